@@ -1,0 +1,78 @@
+"""Benchmark the collector against a plain gymnasium loop of step() + render().
+
+Measures, in one run on this machine: frames/s of the raw loop (random actions, one process),
+then of the collect stage with 1 and with 2 workers (crop, resize, HDF5 writes included,
+worker start-up included), and prints each collector rate as a multiple of the raw rate.
+
+    python stages/bench_collect.py --env cartpole --episodes 400
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
+
+from vmavc.cli import run_stage  # noqa: E402
+from vmavc.data.collect import collect  # noqa: E402
+from vmavc.envs.pixels import ENV_IDS, check_env_name  # noqa: E402
+
+
+@dataclass
+class BenchConfig:
+    env: str = "cartpole"
+    """environment short name"""
+    episodes: int = 400
+    """episodes per collector run"""
+    raw_frames: int = 6000
+    """frames of the raw step()+render() loop"""
+    workers: tuple[int, ...] = (1, 2)
+    """worker counts to measure"""
+    seed: int = 0
+    """seed of every run"""
+
+
+def raw_rate(env_name: str, frames: int, seed: int) -> float:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        env = gym.make(ENV_IDS[env_name], render_mode="rgb_array")
+    rng = np.random.default_rng(seed)
+    env.reset(seed=seed)
+    env.render()
+    t0, n = time.perf_counter(), 0
+    while n < frames:
+        _, _, term, trunc, _ = env.step(int(rng.integers(env.action_space.n)))
+        env.render()
+        n += 1
+        if term or trunc:
+            env.reset()
+            env.render()
+            n += 1
+    return n / (time.perf_counter() - t0)
+
+
+def main(cfg: BenchConfig) -> dict:
+    check_env_name(cfg.env)
+    raw = raw_rate(cfg.env, cfg.raw_frames, cfg.seed)
+    print(f"machine: {os.cpu_count()} cores; env {ENV_IDS[cfg.env]}; seed {cfg.seed}")
+    print(f"{'run':<28}{'frames/s':>10}{'x raw':>8}")
+    print(f"{'raw step()+render()':<28}{raw:>10.0f}{1.0:>8.2f}")
+    out = {"raw": raw}
+    with tempfile.TemporaryDirectory() as tmp:
+        for w in cfg.workers:
+            s = collect(cfg.env, Path(tmp) / f"w{w}.h5", episodes=cfg.episodes, workers=w, seed=cfg.seed, progress=False)
+            out[f"workers_{w}"] = s["frames_per_s"]
+            print(f"{f'collect, {w} worker(s)':<28}{s['frames_per_s']:>10.0f}{s['frames_per_s'] / raw:>8.2f}")
+    return out
+
+
+if __name__ == "__main__":
+    run_stage(main, BenchConfig)

@@ -1,0 +1,160 @@
+"""The episode store: schema readable with plain h5py, crash safety, refusal to mix data."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from vmavc import VmavcError
+from vmavc.data import Episode, EpisodeStore, EpisodeWriter, split_assignment
+from vmavc.data.collect import collect
+
+from conftest import REPO
+
+
+def test_plain_h5py_read(tiny_cartpole):
+    """Everything a later stage needs is readable without importing vmavc."""
+    path = tiny_cartpole / "data" / "cartpole" / "episodes.h5"
+    code = f"""
+import h5py, numpy as np, sys
+assert 'vmavc' not in sys.modules
+with h5py.File({str(path)!r}) as f:
+    assert f.attrs['format'] == 'vmavc-episodes' and f.attrs['schema_version'] == 1
+    assert f.attrs['env_id'] == 'CartPole-v0'
+    fs, ss, ln = f['episodes/frame_start'][:], f['episodes/step_start'][:], f['episodes/length'][:]
+    assert len(ln) == 24 and f['frames'].shape[0] == ln.sum() + len(ln)
+    assert tuple(f.attrs['obs_shape']) == f['frames'].shape[1:] and f['frames'].dtype == np.uint8
+    assert f['frames'].compression == 'gzip' and f['frames'].chunks is not None
+    for e in range(len(ln)):
+        a = f['actions'][ss[e]:ss[e]+ln[e]]; term = f['terminated'][ss[e]:ss[e]+ln[e]]
+        assert len(f['frames'][fs[e]:fs[e]+ln[e]+1]) == ln[e] + 1
+        assert set(np.unique(a)) <= {{0, 1}}
+        assert term[-1] or f['truncated'][ss[e]+ln[e]-1]   # every stored episode is complete
+        assert not term[:-1].any()
+        assert np.isclose(f['rewards'][ss[e]:ss[e]+ln[e]].sum(), f['episodes/return'][e])
+    assert (f['episodes/split'][:] == 1).sum() == 6   # 25% of 24 held out
+print('ok')
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "ok"
+
+
+def test_reader_api(tiny_cartpole):
+    with EpisodeStore(tiny_cartpole / "data" / "cartpole" / "episodes.h5") as s:
+        assert s.n_episodes == 24 and s.n_actions == 2
+        train, test = s.episode_ids("train"), s.episode_ids("test")
+        assert len(train) == 18 and len(test) == 6 and not set(train) & set(test)
+        ep = s.episode(3)
+        assert len(ep["frames"]) == len(ep["actions"]) + 1 == len(ep["state"])
+        rng = np.random.default_rng(0)
+        seen = sum(len(b) for b in s.iter_frames(50, "train", rng, buffer_frames=64))
+        assert seen == s.frame_mask("train").sum()  # each train frame exactly once per epoch
+        seq = s.sample_sequences(8, 16, "test", rng)
+        assert seq["frames"].shape == (8, 17, *s.obs_shape) and seq["mask"].shape == (8, 16)
+        # padding after an episode's end is masked; the last real step of an ending window is a done
+        for i in range(8):
+            m = seq["mask"][i].sum()
+            assert not seq["mask"][i, m:].any()
+        with pytest.raises(VmavcError, match="split"):
+            s.episode_ids("validation")
+
+
+def test_split_is_seeded_and_exact():
+    a, b = split_assignment(2000, 0.25, 7), split_assignment(2000, 0.25, 7)
+    assert (a == b).all() and a.sum() == 500
+    assert (split_assignment(2000, 0.25, 8) != a).any()
+
+
+def _episode(n, shape=(8, 8, 3)):
+    return Episode(
+        frames=np.zeros((n + 1, *shape), np.uint8), state=np.zeros((n + 1, 4), np.float32),
+        actions=np.zeros(n, np.int64), rewards=np.ones(n, np.float32), terminated=np.eye(n, dtype=bool)[-1],
+        truncated=np.zeros(n, bool), seed=0, extras={},
+    )
+
+
+WRITER = dict(env="cartpole", env_id="CartPole-v0", obs_preset="strip", obs_shape=(8, 8, 3), state_dim=4,
+              n_actions=2, policy="random", seed=0, test_fraction=0.25)
+
+
+def test_refuses_to_mix_datasets(tmp_path):
+    path = tmp_path / "e.h5"
+    with EpisodeWriter(path, **WRITER) as w:
+        w.add(_episode(5))
+    before = path.read_bytes()
+    for change in (dict(env="acrobot", env_id="Acrobot-v1"), dict(obs_preset="paper"), dict(obs_shape=(8, 9, 3))):
+        with pytest.raises(VmavcError, match="refusing to mix"):
+            EpisodeWriter(path, **{**WRITER, **change})
+    assert path.read_bytes() == before  # nothing overwritten
+
+
+def test_refuses_foreign_files(tmp_path):
+    junk = tmp_path / "junk.h5"
+    junk.write_bytes(b"not hdf5 at all")
+    with pytest.raises(VmavcError, match="not a readable HDF5"):
+        EpisodeWriter(junk, **WRITER)
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f["x"] = 1
+    with pytest.raises(VmavcError, match="not a vmavc episode file"):
+        EpisodeStore(other)
+    assert junk.read_bytes() == b"not hdf5 at all"
+
+
+def test_commit_is_atomic_and_writes_whole_episodes(tmp_path):
+    path = tmp_path / "e.h5"
+    w = EpisodeWriter(path, **WRITER, commit_interval=3600)
+    w.add(_episode(4))
+    w.add(_episode(6))
+    with EpisodeStore(path) as s:
+        assert s.n_episodes == 0  # buffered, not yet committed
+    w.commit()
+    with EpisodeStore(path) as s:
+        assert s.n_episodes == 2 and list(s.lengths) == [4, 6]
+        assert json.loads(s.attrs["policies"]) == ["random"]
+    assert not (tmp_path / "e.h5.tmp").exists()
+
+
+def _count(path):
+    try:
+        with h5py.File(path, "r") as f:
+            return len(f["episodes/length"])
+    except (OSError, KeyError):
+        return 0
+
+
+def test_sigkill_then_resume(tmp_path):
+    """Kill -9 a collector mid-run: the file holds complete episodes only, and rerunning the
+    same command continues to the target, giving the same data as an uninterrupted run."""
+    path = tmp_path / "root" / "data" / "cartpole" / "episodes.h5"
+    cmd = [sys.executable, str(REPO / "stages" / "01_collect.py"), "--env", "cartpole", "--episodes", "120",
+           "--root", str(tmp_path / "root"), "--seed", "5"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 60
+    while _count(path) < 10 and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.1)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    n_killed = _count(path)
+    assert 10 <= n_killed < 120, n_killed
+    with EpisodeStore(path) as s:
+        for e in range(s.n_episodes):
+            ep = s.episode(e)
+            assert len(ep["frames"]) == len(ep["actions"]) + 1
+            assert ep["terminated"][-1] or ep["truncated"][-1]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    ref = tmp_path / "ref.h5"
+    collect("cartpole", ref, episodes=120, seed=5, progress=False)
+    with EpisodeStore(path) as a, EpisodeStore(ref) as b:
+        assert a.n_episodes == b.n_episodes == 120
+        assert (a.lengths == b.lengths).all() and (a.seeds == b.seeds).all()
+        assert np.array_equal(a.frames[:], b.frames[:])
+        assert np.array_equal(a._f["actions"][:], b._f["actions"][:])

@@ -1,0 +1,37 @@
+"""Typed per-env settings: data budgets (the paper's Table 3) and world-model / PPO defaults
+(the paper's Table 4, adjusted where measurement says so; see the README)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from vmavc.envs.pixels import check_env_name
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    name: str
+    #: real data budget of the collect stage: either a number of episodes or of steps
+    collect_episodes: int | None
+    collect_steps: int | None
+    #: share of episodes held out for testing (the paper's train/test split)
+    test_fraction: float
+    #: discount of the controller's return (Table 4)
+    gamma: float
+    #: does the reward vary (so the MDN-RNN must predict it)? Else ``constant_reward`` is used.
+    predict_reward: bool
+    constant_reward: float = 0.0
+    #: the env's solved threshold / episode limit, for reports
+    max_episode_steps: int = 200
+
+
+ENV_SETTINGS: dict[str, EnvSettings] = {
+    "cartpole": EnvSettings("cartpole", 2000, None, 0.25, 0.95, False, 1.0, 200),
+    "mountaincar": EnvSettings("mountaincar", None, 20_000, 0.2, 0.99, True, 0.0, 200),
+    "acrobot": EnvSettings("acrobot", None, 30_000, 1 / 6, 0.99, False, -1.0, 500),
+    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400),
+}
+
+
+def env_settings(name: str) -> EnvSettings:
+    return ENV_SETTINGS[check_env_name(name)]
