@@ -40,7 +40,8 @@ class StageConfig:
 def run_stage(main: Callable[[C], object], config_type: type[C], args: list[str] | None = None) -> None:
     """Parse ``config_type`` from the command line (tyro) and run ``main(cfg)``; bad input
     ends the process with one ``error: ...`` line and exit status 2."""
-    cfg = tyro.cli(config_type, args=args)
+    # Nested settings groups (e.g. the VAE's) appear as plain --name options, without prefix.
+    cfg = tyro.cli(config_type, args=args, config=(tyro.conf.OmitArgPrefixes,))
     try:
         main(cfg)
     except VmavcError as e:

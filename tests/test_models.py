@@ -1,0 +1,111 @@
+"""V and M: shapes for every preset, the losses against hand-computed values, step == forward."""
+
+import math
+
+import pytest
+import torch
+
+from vmavc.envs import OBS_PRESETS
+from vmavc.models.mdnrnn import MDNRNN, MDNOutput, gmm_log_prob, mdn_loss, sample_next
+from vmavc.models.vae import VAE, conv_plan, vae_loss
+
+SIZES = sorted({p.size for presets in OBS_PRESETS.values() for p in presets.values()} | {(37, 53)})
+
+
+@pytest.mark.parametrize("size", SIZES)
+def test_vae_shapes_every_preset(size):
+    h, w = size
+    vae = VAE((h, w, 3), z_dim=8, channels=(4, 8, 8, 8))
+    frames = torch.randint(0, 256, (3, h, w, 3), dtype=torch.uint8)
+    mu, logstd = vae.encode(frames)
+    assert mu.shape == logstd.shape == (3, 8)
+    out = vae.decode(mu)
+    assert out.shape == (3, h, w, 3) and out.min() >= 0 and out.max() <= 1
+    recon, mu2, _ = vae(VAE.to_input(frames))
+    assert recon.shape == (3, 3, h, w)
+
+
+def test_conv_plan_and_bad_size():
+    assert conv_plan(48, 80) == [(48, 80), (24, 40), (12, 20), (6, 10), (3, 5)]
+    assert conv_plan(40, 80)[-1] == (5, 10)  # stops before a side drops under 3
+    with pytest.raises(ValueError, match="too small"):
+        conv_plan(4, 4)
+    with pytest.raises(ValueError, match="takes frames of shape"):
+        VAE((48, 80, 3), 8, (4, 8)).encode(torch.zeros(1, 40, 80, 3, dtype=torch.uint8))
+
+
+def test_vae_loss_by_hand():
+    recon = torch.tensor([[[[0.5, 1.0]]]])  # (1, 1, 1, 2)
+    target = torch.tensor([[[[0.0, 1.0]]]])
+    mu = torch.tensor([[1.0, 0.0]])
+    logstd = torch.tensor([[0.0, math.log(2.0)]])
+    parts = vae_loss(recon, target, mu, logstd)
+    assert parts["recon"].item() == pytest.approx(0.25)
+    # 1/2 * [(1 + 1 - 0 - 1) + (0 + 4 - ln 4 - 1)]
+    kl = 0.5 * (1.0 + (3.0 - math.log(4.0)))
+    assert parts["kl"].item() == pytest.approx(kl)
+    assert parts["loss"].item() == pytest.approx(0.25 + kl)
+    floored = vae_loss(recon, target, mu, logstd, kl_tolerance=2.0)  # floor = 2 * Z = 4 nats
+    assert floored["loss"].item() == pytest.approx(0.25 + 4.0)
+
+
+def test_gmm_log_prob_by_hand():
+    # one dimension, two components: 0.25 N(0 | 0, 1) + 0.75 N(0 | 2, 2^2)
+    z = torch.tensor([[0.0]])
+    logpi = torch.log(torch.tensor([[0.25, 0.75]]))
+    mu = torch.tensor([[[0.0], [2.0]]])
+    logsigma = torch.log(torch.tensor([[[1.0], [2.0]]]))
+    n1 = 1 / math.sqrt(2 * math.pi)
+    n2 = math.exp(-0.5) / (2 * math.sqrt(2 * math.pi))
+    assert gmm_log_prob(z, logpi, mu, logsigma).item() == pytest.approx(math.log(0.25 * n1 + 0.75 * n2))
+    # stable far from every component (no -inf / nan)
+    far = gmm_log_prob(torch.tensor([[1e4]]), logpi, mu, torch.full_like(logsigma, -7.0))
+    assert torch.isfinite(far).all()
+
+
+def test_mdn_loss_by_hand_and_mask():
+    out = MDNOutput(
+        logpi=torch.zeros(1, 2, 1), mu=torch.zeros(1, 2, 1, 1), logsigma=torch.zeros(1, 2, 1, 1),
+        done_logit=torch.tensor([[0.0, 100.0]]), reward=torch.tensor([[1.0, 5.0]]), h=torch.zeros(1, 2, 4),
+    )
+    z_next = torch.tensor([[[1.0], [123.0]]])
+    done = torch.tensor([[1.0, 0.0]])
+    mask = torch.tensor([[True, False]])  # the second step is padding: it must not count
+    parts = mdn_loss(out, z_next, done, mask, torch.tensor([[3.0, 0.0]]), {"gmm": 1.0, "done": 2.0, "reward": 0.5})
+    gmm = 0.5 + 0.5 * math.log(2 * math.pi)
+    bce = math.log(2.0)
+    assert parts["gmm"].item() == pytest.approx(gmm)
+    assert parts["done"].item() == pytest.approx(bce)
+    assert parts["reward"].item() == pytest.approx(4.0)
+    assert parts["loss"].item() == pytest.approx(gmm + 2 * bce + 0.5 * 4.0)
+    with pytest.raises(AssertionError, match="do not match"):
+        mdn_loss(out, z_next, done, mask, torch.zeros(1, 2), {"gmm": 1.0, "done": 1.0})
+
+
+def test_step_matches_forward():
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=6, n_actions=3, hidden=16, n_gaussians=4, predict_reward=True)
+    z, a = torch.randn(2, 5, 6), torch.randint(0, 3, (2, 5))
+    seq, (hn, cn) = m(z, a)
+    state = m.initial_state(2)
+    for t in range(5):
+        out, state = m.step(z[:, t], a[:, t], state)
+        torch.testing.assert_close(out.mu, seq.mu[:, t], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(out.done_logit, seq.done_logit[:, t], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(out.reward, seq.reward[:, t], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(state[0], hn, atol=1e-5, rtol=1e-5)
+
+
+def test_temperature_sampling():
+    g = torch.Generator().manual_seed(0)
+    out = MDNOutput(
+        logpi=torch.log(torch.tensor([[0.9, 0.1]])).expand(20000, 2), mu=torch.tensor([[[0.0], [10.0]]]).expand(20000, 2, 1),
+        logsigma=torch.zeros(20000, 2, 1), done_logit=torch.zeros(20000), reward=None, h=torch.zeros(20000, 1),
+    )
+    cold = sample_next(out, 1.0, g)
+    hot = sample_next(out, 4.0, g)
+    assert (cold > 5).float().mean().item() == pytest.approx(0.1, abs=0.02)
+    # tau = 4: weights softmax(log p / 4) -> 0.9^.25 / (0.9^.25 + 0.1^.25) ~ 0.634 / 0.366
+    assert (hot > 5).float().mean().item() == pytest.approx(0.1**0.25 / (0.9**0.25 + 0.1**0.25), abs=0.02)
+    near0 = hot[hot < 5]
+    assert near0.std().item() == pytest.approx(2.0, abs=0.1)  # sigma * sqrt(4)

@@ -1,0 +1,259 @@
+"""C: PPO inside the dream, with the AVF (or a plain MLP) as the critic.
+
+Reads top to bottom like CleanRL's ppo.py, with the pieces tests need pulled out:
+:func:`ppo_loss` (the clipped objective, value and entropy terms), :func:`gae`
+(advantages), :class:`HistoryBuffer` (each step's window of MDN-RNN hidden states for the
+AVF, rebuilt at update time from the per-step h instead of being stored n times).
+Every episode here is a **dream episode**; the real env is only touched by evaluation.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+from tqdm import tqdm
+
+from vmavc.checkpoint import load_checkpoint, save_checkpoint
+from vmavc.config import env_settings
+from vmavc.envs.dream import DreamVecEnv
+from vmavc.errors import VmavcError
+from vmavc.models.avf import AVF, MLPCritic, push_history
+from vmavc.models.controller import Controller
+from vmavc.models.mdnrnn import MDNRNN
+from vmavc.train.common import TBLogger, check_finite, setup_torch
+
+
+@dataclass
+class PPOConfig:
+    critic: str = "avf"
+    """'avf' (the paper's attention value function) or 'mlp' (a plain value network on [z, h])"""
+    window: int = 16
+    """AVF: hidden states attended over"""
+    controller_width: int = 0
+    """0: the paper's single linear layer on [z, h]; >0: one hidden tanh layer of that width"""
+    num_envs: int = 512
+    """dream environments stepped together"""
+    num_steps: int = 32
+    """dream steps per environment per update"""
+    total_steps: int = 1_500_000
+    """dream steps in all"""
+    temperature: float = 1.0
+    """tau of the dream (>1: noisier, harder to exploit)"""
+    done_mode: str = "sample"
+    """'sample' (Bernoulli) or 'threshold' (p > 0.5) dream dones"""
+    gamma: float | None = None
+    """discount (default: the env's, Table 4: CartPole 0.95)"""
+    gae_lambda: float = 0.95
+    """GAE lambda (1: Monte Carlo, 0: one-step TD)"""
+    clip: float = 0.1
+    """PPO clip epsilon (Table 4)"""
+    lr: float = 1e-3
+    """Adam learning rate of actor and critic"""
+    update_epochs: int = 4
+    """passes over each batch"""
+    minibatches: int = 4
+    """minibatches per pass"""
+    ent_coef: float = 0.01
+    """entropy bonus"""
+    vf_coef: float = 0.5
+    """value loss weight"""
+    max_grad_norm: float = 0.5
+    """gradient-norm clip"""
+    threads: int = 0
+    """torch threads (0 = one per core)"""
+    device: str = "auto"
+    """auto, cpu or cuda"""
+
+    def validate(self) -> None:
+        if self.critic not in ("avf", "mlp"):
+            raise VmavcError(f"--critic must be 'avf' or 'mlp', got {self.critic!r}")
+        for k in ("window", "num_envs", "num_steps", "total_steps", "update_epochs", "minibatches"):
+            if getattr(self, k) <= 0:
+                raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {getattr(self, k)}")
+        if not 0 < self.clip < 1:
+            raise VmavcError(f"--clip must be in (0, 1), got {self.clip}")
+        if self.gamma is not None and not 0 < self.gamma <= 1:
+            raise VmavcError(f"--gamma must be in (0, 1], got {self.gamma}")
+
+
+def gae(rewards, values, next_values, dones, gamma: float, lam: float):
+    """Generalised advantage estimation. rewards, values, dones (T, N); next_values (T, N):
+    V(s_{t+1}) of the same episode (0 after termination; truncation bootstraps are folded into
+    the rewards by the caller). dones[t] cuts the recursion after step t. Returns
+    (advantages, returns), each (T, N)."""
+    T = rewards.shape[0]
+    adv = torch.zeros_like(rewards)
+    last = torch.zeros_like(rewards[0])
+    for t in reversed(range(T)):
+        nonterminal = 1.0 - dones[t]
+        delta = rewards[t] + gamma * next_values[t] * nonterminal - values[t]
+        last = delta + gamma * lam * nonterminal * last
+        adv[t] = last
+    return adv, adv + values
+
+
+def ppo_loss(new_logp, old_logp, adv, entropy, new_v, returns, clip: float, vf_coef: float, ent_coef: float):
+    """PPO's clipped surrogate (to minimise). All inputs (B,). Returns a dict with
+    ``loss = -mean(min(r A, clip(r, 1-eps, 1+eps) A)) + vf_coef * mean((V - R)^2) / 2 - ent_coef * mean(H)``
+    and its parts, plus approx_kl and clip_frac diagnostics."""
+    ratio = (new_logp - old_logp).exp()
+    pg = -torch.min(ratio * adv, ratio.clamp(1 - clip, 1 + clip) * adv).mean()
+    v_loss = 0.5 * (new_v - returns).pow(2).mean()
+    ent = entropy.mean()
+    with torch.no_grad():
+        approx_kl = ((ratio - 1) - (new_logp - old_logp)).mean()
+        clip_frac = ((ratio - 1).abs() > clip).float().mean()
+    return {"loss": pg + vf_coef * v_loss - ent_coef * ent, "policy": pg, "value": v_loss, "entropy": ent,
+            "approx_kl": approx_kl, "clip_frac": clip_frac}
+
+
+class HistoryBuffer:
+    """The per-step h of a rollout, with the last ``window - 1`` steps of the previous one,
+    so that each step's AVF window (B, n, H) and mask (B, n) can be rebuilt on demand."""
+
+    def __init__(self, window: int, steps: int, num_envs: int, hidden: int, device):
+        self.n = window
+        self.h = torch.zeros(window - 1 + steps + 1, num_envs, hidden, device=device)
+        self.count = torch.zeros(steps + 1, num_envs, dtype=torch.long, device=device)
+
+    def carry_over(self, steps: int) -> None:
+        self.h[: self.n - 1] = self.h[steps : steps + self.n - 1].clone()
+
+    def put(self, t: int, h: torch.Tensor, count: torch.Tensor) -> None:
+        self.h[self.n - 1 + t] = h
+        self.count[t] = count
+
+    def windows(self, t_idx: torch.Tensor, env_idx: torch.Tensor):
+        offs = torch.arange(self.n, device=t_idx.device)
+        hist = self.h[t_idx[:, None] + offs[None, :], env_idx[:, None]]  # (B, n, H)
+        cnt = self.count[t_idx, env_idx]
+        mask = offs[None, :] >= (self.n - cnt)[:, None]
+        return hist, mask
+
+
+def make_critic(kind: str, z_dim: int, hidden: int, window: int) -> nn.Module:
+    return AVF(z_dim, hidden, window) if kind == "avf" else MLPCritic(z_dim, hidden, window=1)
+
+
+def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress: bool = True,
+                     tensorboard: bool = True, fresh: bool = False) -> dict:
+    """PPO in the dream; writes ``controller.pt`` and the trained critic (``critic.pt``)."""
+    cfg.validate()
+    device = setup_torch(cfg.threads, cfg.device, seed)
+    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", map_location=device)
+    env_name = mdn.checkpoint["extra"]["dream"]["env"]
+    gamma = cfg.gamma if cfg.gamma is not None else env_settings(env_name).gamma
+    out_path = ckpt_dir / "controller.pt"
+    if out_path.exists() and not fresh:
+        done = load_checkpoint(out_path, "controller")
+        if done["train_state"].get("complete") and done["dataset"].get("mdnrnn_metrics") == mdn.checkpoint["metrics"]:
+            return {"skipped": True, **done["metrics"]}
+    env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=cfg.temperature, device=str(device),
+                      done_mode=cfg.done_mode, as_tensors=True, seed=seed)
+    Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
+    window = cfg.window if cfg.critic == "avf" else 1
+    actor = Controller(Z, H, A, cfg.controller_width).to(device)
+    critic = make_critic(cfg.critic, Z, H, window).to(device)
+    pre = ckpt_dir / "avf.pt"
+    if cfg.critic == "avf" and pre.exists():
+        ck = load_checkpoint(pre, "avf")
+        if ck["config"] == critic.config:
+            critic.load_state_dict(ck["state_dict"])  # Algorithm 1 step 5: the pre-trained AVF
+    opt = torch.optim.Adam(list(actor.parameters()) + list(critic.parameters()), lr=cfg.lr, eps=1e-5)
+    tb = TBLogger(ckpt_dir / "tb" / f"ppo_{cfg.critic}", tensorboard)
+
+    buf_z = torch.zeros(T, N, Z, device=device)
+    buf_h = torch.zeros(T, N, H, device=device)
+    buf_a = torch.zeros(T, N, dtype=torch.long, device=device)
+    buf_logp, buf_r, buf_v, buf_d = (torch.zeros(T, N, device=device) for _ in range(4))
+    hb = HistoryBuffer(window, T, N, H, device)
+
+    obs, _ = env.reset(seed=seed)
+    z, h = obs[:, :Z], obs[:, Z:]
+    hist = torch.zeros(N, window, H, device=device)
+    count = torch.zeros(N, dtype=torch.long, device=device)
+    hist, count, mask = push_history(hist, count, h)
+    ep_ret = torch.zeros(N, device=device)
+    finished_returns: list[float] = []
+    n_updates = max(1, cfg.total_steps // (N * T))
+    t0, global_step, curve = time.perf_counter(), 0, []
+    bar = tqdm(range(n_updates), desc=f"ppo[{cfg.critic}] in the dream", disable=not progress, dynamic_ncols=True)
+    stats: dict = {}
+    for update in bar:
+        hb.carry_over(T)
+        with torch.no_grad():
+            for t in range(T):
+                logits = actor(z, h)
+                dist = torch.distributions.Categorical(logits=logits)
+                a = dist.sample()
+                v, _ = critic(z, hist, mask)
+                buf_z[t], buf_h[t], buf_a[t], buf_logp[t], buf_v[t] = z, h, a, dist.log_prob(a), v
+                hb.put(t, h, count)
+                obs, r, term, trunc, info = env.step(a)
+                done = term | trunc
+                ep_ret += r
+                r = r.clone()
+                next_z, next_h = obs[:, :Z], obs[:, Z:]
+                if done.any():
+                    # value of the state the episode ended in (for truncation bootstraps)
+                    fo = info["final_obs"]
+                    fh, fc, fm = push_history(hist, count, fo[:, Z:])
+                    v_final, _ = critic(fo[:, :Z], fh, fm)
+                    r = torch.where(trunc, r + gamma * v_final, r)
+                hist, count, mask = push_history(hist, count, next_h, reset=done)
+                buf_r[t], buf_d[t] = r, done.float()
+                if done.any():
+                    finished_returns += ep_ret[done].tolist()
+                    ep_ret[done] = 0
+                z, h = next_z, next_h
+            hb.put(T, h, count)
+            v_last, _ = critic(z, hist, mask)
+            # V(s_{t+1}) is the next step's value; after a done it is masked inside gae()
+            next_v = torch.cat([buf_v[1:], v_last.unsqueeze(0)])
+            adv, ret = gae(buf_r, buf_v, next_v, buf_d, gamma, cfg.gae_lambda)
+        global_step += N * T
+        # ---- update
+        b_t = torch.arange(T, device=device).repeat_interleave(N)
+        b_e = torch.arange(N, device=device).repeat(T)
+        flat = lambda x: x.reshape(T * N, *x.shape[2:])  # noqa: E731
+        bz, bh, ba, blogp, badv, bret = map(flat, (buf_z, buf_h, buf_a, buf_logp, adv, ret))
+        mb = (T * N) // cfg.minibatches
+        for _ in range(cfg.update_epochs):
+            perm = torch.randperm(T * N, device=device)
+            for k in range(cfg.minibatches):
+                idx = perm[k * mb : (k + 1) * mb]
+                dist = actor.dist(bz[idx], bh[idx])
+                hist_b, mask_b = hb.windows(b_t[idx], b_e[idx])
+                v, _ = critic(bz[idx], hist_b, mask_b)
+                a_n = badv[idx]
+                a_n = (a_n - a_n.mean()) / (a_n.std() + 1e-8)
+                parts = ppo_loss(dist.log_prob(ba[idx]), blogp[idx], a_n, dist.entropy(), v, bret[idx],
+                                 cfg.clip, cfg.vf_coef, cfg.ent_coef)
+                check_finite(parts["loss"].item(), f"PPO loss at update {update}", out_path)
+                opt.zero_grad(set_to_none=True)
+                parts["loss"].backward()
+                nn.utils.clip_grad_norm_(list(actor.parameters()) + list(critic.parameters()), cfg.max_grad_norm)
+                opt.step()
+        recent = finished_returns[-500:]
+        stats = {k: v.item() for k, v in parts.items()}
+        stats["dream_return"] = float(np.mean(recent)) if recent else float("nan")
+        stats["steps_per_s"] = global_step / (time.perf_counter() - t0)
+        curve.append({"step": global_step, **stats})
+        tb.scalars(global_step, **{f"ppo/{k}": v for k, v in stats.items()})
+        bar.set_postfix(dream_ret=f"{stats['dream_return']:.1f}", v_loss=f"{stats['value']:.3f}",
+                        ent=f"{stats['entropy']:.2f}", sps=f"{stats['steps_per_s']:.0f}")
+    tb.close()
+    elapsed = time.perf_counter() - t0
+    metrics = {"dream_return": stats.get("dream_return"), "dream_steps": global_step, "seconds": elapsed,
+               "steps_per_s": global_step / elapsed, "critic": cfg.critic, "gamma": gamma}
+    dataset = {**mdn.checkpoint["dataset"], "mdnrnn_metrics": mdn.checkpoint["metrics"]}
+    save_checkpoint(ckpt_dir / f"critic_{cfg.critic}.pt", "avf" if cfg.critic == "avf" else "critic", critic.config,
+                    critic.state_dict(), dataset=dataset, metrics=metrics)
+    save_checkpoint(out_path, "controller", actor.config, actor.state_dict(), dataset=dataset, metrics=metrics,
+                    train_state={"complete": True, "ppo_config": asdict(cfg), "curve": curve})
+    return {"skipped": False, **metrics, "curve": curve}

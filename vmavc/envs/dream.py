@@ -1,0 +1,138 @@
+"""The dream: a trained MDN-RNN run on its own, as a batched gymnasium vector environment.
+
+``gymnasium.make_vec("vmavc/Dream-v0", num_envs=N, checkpoint_dir="checkpoints/cartpole",
+temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
+
+- Observation of each sub-environment: ``[z_t, h_t]`` (Z + H floats): the latent and the
+  MDN-RNN hidden state that summarises the dream so far (what the controller sees).
+- A dream episode starts from the latent of a real starting frame drawn from the training
+  episodes (z ~ N(mu, sigma) of that frame) and h = 0.
+- ``step(a)``: the MDN-RNN advances on (z_t, a_t); z_{t+1} is sampled with temperature tau;
+  done is drawn as Bernoulli(sigmoid(done logit)) (``done_mode="sample"``) or thresholded at
+  0.5 (``"threshold"``); the reward is the MDN-RNN's prediction, or the env's known constant
+  reward (CartPole's +1) when the model was trained without one. Episodes are truncated at
+  the real env's step limit.
+- Finished sub-environments reset in the same step (``AutoresetMode.SAME_STEP``): the
+  returned observation is the new episode's first, and ``info["final_obs"]`` /
+  ``info["_final_obs"]`` hold the last observation of the finished ones.
+- The whole batch lives in torch tensors on ``device`` (CPU or CUDA): no Python loop over
+  sub-environments. ``step`` takes numpy or torch actions and returns numpy arrays unless
+  ``as_tensors=True``, which returns torch tensors (the fast path for our PPO).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+from gymnasium.vector import AutoresetMode, VectorEnv
+
+from vmavc.checkpoint import resolve_device
+from vmavc.errors import VmavcError
+from vmavc.models.mdnrnn import MDNRNN, sample_next
+
+
+class DreamVecEnv(VectorEnv):
+    metadata = {"autoreset_mode": AutoresetMode.SAME_STEP}
+
+    def __init__(
+        self,
+        checkpoint_dir: str | Path | None = None,
+        num_envs: int = 64,
+        temperature: float = 1.0,
+        device: str = "cpu",
+        done_mode: str = "sample",
+        max_episode_steps: int | None = None,
+        as_tensors: bool = False,
+        model: MDNRNN | None = None,
+        seed: int | None = None,
+    ):
+        if model is None:
+            if checkpoint_dir is None:
+                raise VmavcError("the dream needs checkpoint_dir (holding mdnrnn.pt) or a model")
+            model = MDNRNN.load(Path(checkpoint_dir) / "mdnrnn.pt")
+        if temperature <= 0:
+            raise VmavcError(f"temperature must be positive, got {temperature}")
+        if done_mode not in ("sample", "threshold"):
+            raise VmavcError(f"done_mode must be 'sample' or 'threshold', got {done_mode!r}")
+        if num_envs < 1:
+            raise VmavcError(f"num_envs must be at least 1, got {num_envs}")
+        dream = model.checkpoint["extra"]["dream"] if hasattr(model, "checkpoint") else None
+        if dream is None:
+            raise VmavcError("the MDN-RNN checkpoint holds no dream start states; retrain it with stages/04_train_mdnrnn.py")
+        self.device = resolve_device(device)
+        self.model = model.to(self.device).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+        self.num_envs, self.temperature, self.done_mode, self.as_tensors = num_envs, temperature, done_mode, as_tensors
+        self.z_dim, self.hidden = model.z_dim, model.hidden
+        self.max_episode_steps = max_episode_steps or int(dream["max_episode_steps"])
+        self.constant_reward = float(dream["constant_reward"])
+        self.start_mu = dream["start_mu"].to(self.device)
+        self.start_std = dream["start_logstd"].to(self.device).exp()
+        self.env_name = dream["env"]
+        d = self.z_dim + self.hidden
+        self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (d,), np.float32)
+        self.single_action_space = gym.spaces.Discrete(model.n_actions)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self.generator = torch.Generator(device=self.device)
+        self.generator.manual_seed(0 if seed is None else seed)
+        self.z = torch.zeros(num_envs, self.z_dim, device=self.device)
+        self.state = model.initial_state(num_envs, self.device)
+        self.t = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+
+    # ------------------------------------------------------------------ internals
+    def _start_z(self, n: int) -> torch.Tensor:
+        idx = torch.randint(len(self.start_mu), (n,), generator=self.generator, device=self.device)
+        eps = torch.randn(n, self.z_dim, generator=self.generator, device=self.device)
+        return self.start_mu[idx] + self.start_std[idx] * eps
+
+    def _obs(self) -> torch.Tensor:
+        return torch.cat([self.z, self.state[0]], dim=-1)
+
+    def _out(self, x):
+        return x if self.as_tensors else x.cpu().numpy()
+
+    # ------------------------------------------------------------------ API
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        if seed is not None:
+            self.generator.manual_seed(int(seed) if np.isscalar(seed) else int(seed[0]))
+        self.z = self._start_z(self.num_envs)
+        self.state = self.model.initial_state(self.num_envs, self.device)
+        self.t.zero_()
+        return self._out(self._obs()), {}
+
+    @torch.no_grad()
+    def step(self, actions):
+        a = torch.as_tensor(actions, device=self.device).long().reshape(self.num_envs)
+        out, self.state = self.model.step(self.z, a, self.state)
+        self.z = sample_next(out, self.temperature, self.generator)
+        p_done = torch.sigmoid(out.done_logit)
+        if self.done_mode == "sample":
+            terminated = torch.rand(self.num_envs, generator=self.generator, device=self.device) < p_done
+        else:
+            terminated = p_done > 0.5
+        reward = out.reward if out.reward is not None else torch.full_like(p_done, self.constant_reward)
+        self.t += 1
+        truncated = (self.t >= self.max_episode_steps) & ~terminated
+        done = terminated | truncated
+        info: dict = {"done_prob": self._out(p_done)}
+        if done.any():
+            info["final_obs"] = self._out(self._obs())
+            info["_final_obs"] = self._out(done)
+            n = int(done.sum())
+            self.z[done] = self._start_z(n)
+            self.state[0][done] = 0.0
+            self.state[1][done] = 0.0
+            self.t[done] = 0
+        return self._out(self._obs()), self._out(reward), self._out(terminated), self._out(truncated), info
+
+
+def make_dream_vec_env(num_envs: int = 64, **kwargs) -> DreamVecEnv:
+    """Vector entry point of ``vmavc/Dream-v0`` (``gymnasium.make_vec``)."""
+    kwargs.pop("vectorization_mode", None)
+    kwargs.pop("vector_kwargs", None)
+    return DreamVecEnv(num_envs=num_envs, **kwargs)

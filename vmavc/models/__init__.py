@@ -1,0 +1,9 @@
+"""The models: V (VAE), M (MDN-RNN), AVF (attention value function), C (controller); each
+module owns its loss."""
+
+from vmavc.models.avf import AVF, MLPCritic
+from vmavc.models.controller import Controller
+from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, mdn_loss, sample_next
+from vmavc.models.vae import VAE, vae_loss
+
+__all__ = ["AVF", "MDNRNN", "VAE", "Controller", "MLPCritic", "gmm_log_prob", "mdn_loss", "sample_next", "vae_loss"]

@@ -1,0 +1,74 @@
+"""AVF: the attention-based value function (the paper's contribution).
+
+Over a window of the last n MDN-RNN hidden states H = [h_{t-n+1}, ..., h_t] and the current
+latent z_t::
+
+    e_i     = W [h_i, z_t] + b                 one score per hidden state
+    alpha_i = exp(e_i) / sum_k exp(e_k)        (over the valid states of the window)
+    c_t     = sum_i alpha_i h_i
+    V(s_t)  = W_v [z_t, c_t] + b_v
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+
+from vmavc.checkpoint import load_checkpoint
+
+
+class AVF(nn.Module):
+    def __init__(self, z_dim: int, hidden: int, window: int = 16):
+        super().__init__()
+        self.config = {"z_dim": z_dim, "hidden": hidden, "window": window}
+        self.window = window
+        self.score = nn.Linear(hidden + z_dim, 1)  # W, b
+        self.value = nn.Linear(z_dim + hidden, 1)  # W_v, b_v
+
+    def forward(self, z: torch.Tensor, hist: torch.Tensor, mask: torch.Tensor | None = None):
+        """z (B, Z); hist (B, n, H), oldest first, h_t last; mask (B, n) True where a state
+        exists (episode starts have fewer than n). Returns value (B,), alpha (B, n)."""
+        n = hist.shape[1]
+        e = self.score(torch.cat([hist, z.unsqueeze(1).expand(-1, n, -1)], dim=-1)).squeeze(-1)  # (B, n)
+        if mask is not None:
+            e = e.masked_fill(~mask, float("-inf"))
+        alpha = torch.softmax(e, dim=-1)
+        c = (alpha.unsqueeze(-1) * hist).sum(1)  # (B, H)
+        return self.value(torch.cat([z, c], dim=-1)).squeeze(-1), alpha
+
+    @classmethod
+    def load(cls, path: str | Path, map_location="cpu") -> AVF:
+        ckpt = load_checkpoint(path, "avf", map_location)
+        m = cls(**ckpt["config"])
+        m.load_state_dict(ckpt["state_dict"])
+        m.checkpoint = ckpt
+        return m.eval()
+
+
+class MLPCritic(nn.Module):
+    """A plain value network on [z_t, h_t], the baseline the paper compares the AVF with."""
+
+    def __init__(self, z_dim: int, hidden: int, window: int = 1, width: int = 64):
+        super().__init__()
+        self.config = {"z_dim": z_dim, "hidden": hidden, "window": window, "width": width}
+        self.window = window
+        self.net = nn.Sequential(nn.Linear(z_dim + hidden, width), nn.Tanh(), nn.Linear(width, 1))
+
+    def forward(self, z, hist, mask=None):
+        return self.net(torch.cat([z, hist[:, -1]], dim=-1)).squeeze(-1), None
+
+
+def push_history(hist: torch.Tensor, count: torch.Tensor, h: torch.Tensor, reset: torch.Tensor | None = None):
+    """Append h (B, H) to the window hist (B, n, H), oldest dropped; count (B,) valid states.
+    Rows where ``reset`` is True start over with h alone. Returns (hist, count, mask (B, n))."""
+    if reset is not None and reset.any():
+        hist = hist.clone()
+        hist[reset] = 0.0
+        count = torch.where(reset, torch.zeros_like(count), count)
+    hist = torch.cat([hist[:, 1:], h.unsqueeze(1)], dim=1)
+    count = (count + 1).clamp(max=hist.shape[1])
+    n = hist.shape[1]
+    mask = torch.arange(n, device=h.device).unsqueeze(0) >= (n - count).unsqueeze(1)
+    return hist, count, mask

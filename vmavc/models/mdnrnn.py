@@ -1,0 +1,154 @@
+"""M: the MDN-RNN. An LSTM on (z_t, a_t) whose hidden state h_t parameterises a mixture of K
+diagonal Gaussians over z_{t+1}, a done logit and (optionally) a reward prediction.
+
+Sequence tensors are batch-first throughout: (B, T, ...). ``forward`` runs whole sequences
+(training, the encoded real episodes); ``step`` advances one step with the same weights
+(the dream, evaluation in the real env).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from vmavc.checkpoint import load_checkpoint
+
+LOG_2PI = math.log(2 * math.pi)
+
+
+@dataclass
+class MDNOutput:
+    """logpi (..., K) log mixture weights; mu, logsigma (..., K, Z); done_logit (...);
+    reward (...) or None; h (..., H): the LSTM output that produced them."""
+
+    logpi: torch.Tensor
+    mu: torch.Tensor
+    logsigma: torch.Tensor
+    done_logit: torch.Tensor
+    reward: torch.Tensor | None
+    h: torch.Tensor
+
+
+class MDNRNN(nn.Module):
+    def __init__(self, z_dim: int = 32, n_actions: int = 2, hidden: int = 256, n_gaussians: int = 5,
+                 predict_reward: bool = False):
+        super().__init__()
+        self.config = {"z_dim": z_dim, "n_actions": n_actions, "hidden": hidden, "n_gaussians": n_gaussians,
+                       "predict_reward": predict_reward}
+        self.z_dim, self.n_actions, self.hidden, self.k = z_dim, n_actions, hidden, n_gaussians
+        self.predict_reward = predict_reward
+        self.lstm = nn.LSTM(z_dim + n_actions, hidden, batch_first=True)
+        self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1) + 1 + int(predict_reward))
+
+    def initial_state(self, batch: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Zero (h, c), each (B, H)."""
+        device = device or self.head.weight.device
+        z = torch.zeros(batch, self.hidden, device=device)
+        return z, z.clone()
+
+    def _inputs(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        return torch.cat([z, F.one_hot(a.long(), self.n_actions).to(z.dtype)], dim=-1)
+
+    def _heads(self, h: torch.Tensor) -> MDNOutput:
+        out = self.head(h)
+        k, zd = self.k, self.z_dim
+        logits, rest = out[..., :k], out[..., k:]
+        mu = rest[..., : k * zd].unflatten(-1, (k, zd))
+        logsigma = rest[..., k * zd : 2 * k * zd].unflatten(-1, (k, zd)).clamp(-7.0, 3.0)
+        done_logit = rest[..., 2 * k * zd]
+        reward = rest[..., 2 * k * zd + 1] if self.predict_reward else None
+        return MDNOutput(F.log_softmax(logits, -1), mu, logsigma, done_logit, reward, h)
+
+    def forward(self, z: torch.Tensor, a: torch.Tensor, state=None) -> tuple[MDNOutput, tuple]:
+        """z (B, T, Z), a (B, T) int -> per-step MDNOutput (B, T, ...), final (h, c) (B, H)."""
+        if state is not None:
+            state = (state[0].unsqueeze(0), state[1].unsqueeze(0))
+        h, (hn, cn) = self.lstm(self._inputs(z, a), state)
+        return self._heads(h), (hn.squeeze(0), cn.squeeze(0))
+
+    def step(self, z: torch.Tensor, a: torch.Tensor, state) -> tuple[MDNOutput, tuple]:
+        """One step: z (B, Z), a (B,), state (h, c) each (B, H) -> MDNOutput (B, ...), new state.
+
+        The LSTM cell written out with the ``nn.LSTM`` weights (gate order i, f, g, o): one
+        fused matmul per step, no sequence-of-one overhead."""
+        h, c = state
+        x = self._inputs(z, a)
+        gates = torch.addmm(self.lstm.bias_ih_l0 + self.lstm.bias_hh_l0, x, self.lstm.weight_ih_l0.t())
+        gates = gates.addmm_(h, self.lstm.weight_hh_l0.t())
+        i, f, g, o = gates.chunk(4, dim=-1)
+        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
+        h = torch.sigmoid(o) * torch.tanh(c)
+        return self._heads(h), (h, c)
+
+    @classmethod
+    def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> MDNRNN:
+        ckpt = load_checkpoint(path, "mdnrnn", map_location)
+        model = cls(**ckpt["config"])
+        model.load_state_dict(ckpt["state_dict"])
+        model.checkpoint = ckpt
+        return model.eval()
+
+
+def gmm_log_prob(z: torch.Tensor, logpi: torch.Tensor, mu: torch.Tensor, logsigma: torch.Tensor) -> torch.Tensor:
+    """log sum_j pi_j N(z | mu_j, diag(sigma_j^2)).
+
+    z (..., Z); logpi (..., K); mu, logsigma (..., K, Z) -> (...). Computed with
+    ``logsumexp`` over the components (stable for tiny sigmas and far-off z)."""
+    zs = z.unsqueeze(-2)  # (..., 1, Z)
+    comp = (-0.5 * ((zs - mu) * torch.exp(-logsigma)).pow(2) - logsigma - 0.5 * LOG_2PI).sum(-1)  # (..., K)
+    return torch.logsumexp(logpi + comp, dim=-1)
+
+
+def mdn_loss(
+    out: MDNOutput,
+    z_next: torch.Tensor,
+    done: torch.Tensor,
+    mask: torch.Tensor,
+    reward: torch.Tensor | None = None,
+    scales: dict[str, float] | None = None,
+    done_pos_weight: float = 1.0,
+) -> dict[str, torch.Tensor]:
+    """The MDN-RNN loss: ``beta1 * L_G + beta2 * L_p (+ beta3 * L_r)``, averaged over real steps.
+
+    - ``L_G = -mean_t log sum_j pi_j N(z_{t+1} | mu_j, sigma_j)`` (nats per step, summed over Z)
+    - ``L_p = -mean_t [w d log q + (1 - d) log(1 - q)]``, q = sigmoid(done_logit), w = done_pos_weight
+    - ``L_r = mean_t (r_hat - r)^2`` when the model predicts reward
+
+    Shapes: out fields (B, T, ...); z_next (B, T, Z); done, mask, reward (B, T); mask is True
+    on real steps (False on padding). ``scales`` maps "gmm", "done", "reward" to beta1..3
+    (default 1 each); its keys must be the loss terms'. Returns {"loss", "gmm", "done", "reward"?}.
+    """
+    m = mask.to(z_next.dtype)
+    n = m.sum().clamp_min(1.0)
+    terms = {"gmm": -(gmm_log_prob(z_next, out.logpi, out.mu, out.logsigma) * m).sum() / n}
+    bce = F.binary_cross_entropy_with_logits(
+        out.done_logit, done.to(z_next.dtype), reduction="none",
+        pos_weight=torch.tensor(done_pos_weight, dtype=z_next.dtype, device=z_next.device),
+    )
+    terms["done"] = (bce * m).sum() / n
+    if out.reward is not None:
+        if reward is None:
+            raise ValueError("this MDN-RNN predicts reward: pass the target rewards")
+        terms["reward"] = ((out.reward - reward).pow(2) * m).sum() / n
+    scales = {k: 1.0 for k in terms} if scales is None else {k: v for k, v in scales.items() if k in terms}
+    assert set(scales) == set(terms), f"loss scales {sorted(scales)} do not match loss terms {sorted(terms)}"
+    terms["loss"] = sum(scales[k] * terms[k] for k in scales)
+    return terms
+
+
+@torch.no_grad()
+def sample_next(out: MDNOutput, temperature: float = 1.0, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Sample z_{t+1} (B, Z) from a one-step MDNOutput with temperature tau: mixture logits
+    divided by tau, sigma scaled by sqrt(tau) (World Models)."""
+    logits = out.logpi / temperature
+    comp = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)  # (B,)
+    idx = comp[:, None, None].expand(-1, 1, out.mu.shape[-1])
+    mu = out.mu.gather(1, idx).squeeze(1)
+    sigma = out.logsigma.gather(1, idx).squeeze(1).exp() * math.sqrt(temperature)
+    eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
+    return mu + sigma * eps

@@ -1,0 +1,129 @@
+"""What every training stage shares: threads and device, the dataset's identity, resumable
+epoch loops over self-describing checkpoints, TensorBoard logging, the non-finite guard."""
+
+from __future__ import annotations
+
+import math
+import os
+from pathlib import Path
+from typing import Callable
+
+import torch
+
+from vmavc.checkpoint import load_checkpoint, resolve_device, rng_state, save_checkpoint, set_rng_state
+from vmavc.data.store import read_header
+from vmavc.errors import VmavcError
+
+
+def setup_torch(threads: int, device: str, seed: int) -> torch.device:
+    """``threads <= 0``: one per core (measured fastest here when the cores are free)."""
+    torch.set_num_threads(threads if threads > 0 else (os.cpu_count() or 1))
+    torch.manual_seed(seed)
+    return resolve_device(device)
+
+
+def dataset_identity(episodes_path: str | Path) -> dict:
+    """What a model records about the episode file it was trained on."""
+    a = read_header(episodes_path)
+    return {
+        "path": str(Path(episodes_path).resolve()), "env": a["env"], "env_id": a["env_id"],
+        "obs_preset": a["obs_preset"], "obs_shape": tuple(a["obs_shape"]), "n_actions": int(a["n_actions"]),
+        "updated": a["updated"],
+    }
+
+
+def check_same_data(ckpt: dict, dataset: dict, path: Path) -> None:
+    have = ckpt.get("dataset", {})
+    for k in ("env", "obs_preset"):
+        if have.get(k) != dataset[k]:
+            raise VmavcError(
+                f"{path} was trained on {k}={have.get(k)!r}, this dataset has {dataset[k]!r}; "
+                "use --fresh to start over or point --root at the matching data"
+            )
+    if tuple(have.get("obs_shape", ())) != tuple(dataset["obs_shape"]):
+        raise VmavcError(
+            f"{path} is for frames of {tuple(have.get('obs_shape', ()))}, this dataset has {tuple(dataset['obs_shape'])}; "
+            "use --fresh to start over"
+        )
+
+
+def check_finite(value: float, what: str, last_good: Path) -> None:
+    if not math.isfinite(value):
+        raise VmavcError(
+            f"non-finite {what}; stopped. The last good checkpoint is kept at {last_good} "
+            "(lower the learning rate, or rerun to resume from it)"
+        )
+
+
+class TBLogger:
+    """TensorBoard scalars under ``log_dir``; no-op when disabled."""
+
+    def __init__(self, log_dir: Path, enabled: bool = True):
+        self.w = None
+        if enabled:
+            from torch.utils.tensorboard import SummaryWriter
+
+            self.w = SummaryWriter(log_dir=str(log_dir))
+
+    def scalars(self, step: int, **values: float) -> None:
+        if self.w is not None:
+            for k, v in values.items():
+                self.w.add_scalar(k, float(v), step)
+
+    def close(self) -> None:
+        if self.w is not None:
+            self.w.close()
+
+
+class EpochCheckpointer:
+    """Resumable epoch loop state: ``<name>_last.pt`` after every epoch (weights, optimizer,
+    RNG, epoch, best metric) and ``<name>.pt`` for the best validation metric so far."""
+
+    def __init__(self, ckpt_dir: Path, name: str, kind: str, dataset: dict, fresh: bool, extra: dict | None = None):
+        self.extra = extra or {}
+        self.last = ckpt_dir / f"{name}_last.pt"
+        self.best = ckpt_dir / f"{name}.pt"
+        self.kind, self.dataset = kind, dataset
+        self.start_epoch, self.best_metric, self.history = 0, math.inf, []
+        self.resumed: dict | None = None
+        if fresh:
+            for p in (self.last, self.best):
+                p.unlink(missing_ok=True)
+        elif self.last.exists():
+            ckpt = load_checkpoint(self.last, kind)
+            check_same_data(ckpt, dataset, self.last)
+            self.resumed = ckpt
+            ts = ckpt["train_state"]
+            self.start_epoch, self.best_metric = ts["epoch"] + 1, ts["best_metric"]
+            self.history = ts.get("history", [])
+
+    def restore(self, model: torch.nn.Module, optimizer: torch.optim.Optimizer, config: dict) -> None:
+        if self.resumed is None:
+            return
+        if self.resumed["config"] != config:
+            raise VmavcError(
+                f"{self.last} was trained with another architecture {self.resumed['config']}; use --fresh to start over"
+            )
+        model.load_state_dict(self.resumed["state_dict"])
+        optimizer.load_state_dict(self.resumed["train_state"]["optimizer"])
+        set_rng_state(self.resumed["train_state"]["rng"])
+
+    def end_epoch(self, epoch: int, model, optimizer, config: dict, metric: float, metrics: dict,
+                  on_best: Callable[[], None] | None = None) -> bool:
+        """Save the epoch's checkpoints; returns True if this epoch is the best so far."""
+        self.history.append({"epoch": epoch, **metrics})
+        is_best = metric < self.best_metric
+        if is_best:
+            self.best_metric = metric
+        state = {k: v.detach().cpu().clone() for k, v in model.state_dict().items()}
+        if is_best:
+            save_checkpoint(self.best, self.kind, config, state, dataset=self.dataset,
+                            metrics={"epoch": epoch, **metrics}, extra=self.extra)
+            if on_best:
+                on_best()
+        save_checkpoint(
+            self.last, self.kind, config, state, dataset=self.dataset, metrics=metrics, extra=self.extra,
+            train_state={"epoch": epoch, "optimizer": optimizer.state_dict(), "rng": rng_state(),
+                         "best_metric": self.best_metric, "history": self.history},
+        )
+        return is_best

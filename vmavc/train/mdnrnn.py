@@ -1,0 +1,192 @@
+"""Train M on 32-step windows of the encoded episodes (z re-sampled from the VAE's mu/std
+every time, as in the paper); validate on the test split: mixture NLL against the "next z =
+this z" baseline, done-prediction AUC and F1, reward error."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vmavc.config import env_settings
+from vmavc.data.latents import LatentEpisodes
+from vmavc.errors import VmavcError
+from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, mdn_loss
+from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
+
+
+@dataclass
+class MDNTrainConfig:
+    hidden: int = 256
+    """LSTM hidden size"""
+    n_gaussians: int = 5
+    """mixture components"""
+    seq_len: int = 32
+    """steps per training window (the paper's mini-sequences)"""
+    epochs: int = 40
+    """passes over the training windows"""
+    batch_size: int = 64
+    """windows per gradient step"""
+    lr: float = 1e-3
+    """Adam learning rate (the paper's CartPole 4.77e-5 barely learns in 40 epochs here)"""
+    beta_gmm: float = 1.0
+    """beta1: weight of the mixture NLL"""
+    beta_done: float = 1.0
+    """beta2: weight of the done BCE"""
+    beta_reward: float = 1.0
+    """weight of the reward MSE (envs whose reward varies)"""
+    done_pos_weight: float = 10.0
+    """weight of the rare done=1 class in the BCE"""
+    grad_clip: float = 1.0
+    """gradient-norm clip"""
+    threads: int = 0
+    """torch threads (0 = one per core)"""
+    device: str = "auto"
+    """auto, cpu or cuda"""
+
+    def validate(self) -> None:
+        for k in ("hidden", "n_gaussians", "seq_len", "epochs", "batch_size"):
+            if getattr(self, k) <= 0:
+                raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {getattr(self, k)}")
+        if not self.lr > 0:
+            raise VmavcError(f"--lr must be positive, got {self.lr}")
+
+
+def _to(batch: dict, device) -> dict[str, torch.Tensor]:
+    return {k: torch.from_numpy(v).to(device) for k, v in batch.items()}
+
+
+def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
+    """Area under the ROC curve (Mann-Whitney U, ties averaged); nan with one class only."""
+    labels = labels.astype(bool)
+    n_pos, n_neg = labels.sum(), (~labels).sum()
+    if n_pos == 0 or n_neg == 0:
+        return float("nan")
+    order = np.argsort(scores, kind="mergesort")
+    ranks = np.empty(len(scores), np.float64)
+    sorted_scores = scores[order]
+    # average ranks over ties
+    _, first, counts = np.unique(sorted_scores, return_index=True, return_counts=True)
+    avg = first + (counts - 1) / 2.0 + 1.0
+    ranks[order] = np.repeat(avg, counts)
+    return float((ranks[labels].sum() - n_pos * (n_pos + 1) / 2.0) / (n_pos * n_neg))
+
+
+@torch.no_grad()
+def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, device, baseline_sigma: np.ndarray,
+             reward_scale: bool) -> dict[str, float]:
+    """Held-out metrics on whole windows of ``split``, z sampled from the VAE's N(mu, std) as
+    in training (a fixed seed, so every epoch sees the same targets)."""
+    model.eval()
+    rng = np.random.default_rng(12345)
+    w = data.windows(split, seq_len)
+    nll, base, n, scores, labels, r_err = 0.0, 0.0, 0, [], [], 0.0
+    sig = torch.as_tensor(baseline_sigma, device=device)
+    for i in range(0, len(w), 256):
+        b = _to(data.batch(w[i : i + 256], seq_len, rng), device)
+        out, _ = model(b["z"][:, :-1], b["actions"])
+        m = b["mask"]
+        z_next = b["z"][:, 1:]
+        lp = gmm_log_prob(z_next, out.logpi, out.mu, out.logsigma)
+        nll -= lp[m].sum().item()
+        # baseline: next z ~ N(this z, sigma^2), sigma fitted per dimension on the train split
+        zb = b["z"][:, :-1]
+        base_lp = (-0.5 * ((z_next - zb) / sig).pow(2) - sig.log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+        base -= base_lp[m].sum().item()
+        n += int(m.sum())
+        scores.append(torch.sigmoid(out.done_logit)[m].cpu().numpy())
+        labels.append(b["done"][m].cpu().numpy())
+        if out.reward is not None and reward_scale:
+            r_err += (out.reward - b["rewards"]).pow(2)[m].sum().item()
+    s, y = np.concatenate(scores), np.concatenate(labels) > 0.5
+    pred = s > 0.5
+    tp, fp, fn = (pred & y).sum(), (pred & ~y).sum(), (~pred & y).sum()
+    model.train()
+    out = {
+        "nll": nll / n, "baseline_nll": base / n, "done_auc": roc_auc(s, y),
+        "done_f1": float(2 * tp / max(2 * tp + fp + fn, 1)), "steps": n,
+    }
+    if reward_scale:
+        out["reward_mse"] = r_err / n
+    return out
+
+
+def baseline_sigma(data: LatentEpisodes, seed: int = 0) -> np.ndarray:
+    """Per-dimension std of z_{t+1} - z_t (z sampled from N(mu, std)) over the train split:
+    the "next z = this z" baseline's only fitted parameter."""
+    rng, diffs = np.random.default_rng(seed), []
+    for e in data.episode_ids("train"):
+        fs, t = int(data.frame_start[e]), int(data.lengths[e])
+        mu, ls = data.mu[fs : fs + t + 1], data.logstd[fs : fs + t + 1]
+        diffs.append(np.diff(mu + np.exp(ls) * rng.standard_normal(mu.shape, np.float32), axis=0))
+    return np.concatenate(diffs).std(0).clip(1e-4).astype(np.float32)
+
+
+def train_mdnrnn(
+    episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: MDNTrainConfig, *, seed: int = 0,
+    fresh: bool = False, progress: bool = True, tensorboard: bool = True, predict_reward: bool | None = None,
+    max_batches_per_epoch: int | None = None,
+) -> dict:
+    cfg.validate()
+    device = setup_torch(cfg.threads, cfg.device, seed)
+    dataset = dataset_identity(episodes_path)
+    data = LatentEpisodes(latents_path, episodes_path)
+    settings = env_settings(data.env)
+    predict_reward = settings.predict_reward if predict_reward is None else predict_reward
+    model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward).to(device)
+    opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
+    start_mu, start_logstd = data.start_latents("train")
+    dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
+             "constant_reward": settings.constant_reward, "max_episode_steps": settings.max_episode_steps,
+             "real_env_steps": int(data.lengths.sum())}
+    ck = EpochCheckpointer(ckpt_dir, "mdnrnn", "mdnrnn", dataset, fresh, extra={"dream": dream})
+    ck.restore(model, opt, model.config)
+    if ck.start_epoch >= cfg.epochs:
+        return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
+    sigma0 = baseline_sigma(data)
+    val_split = "test" if len(data.episode_ids("test")) else "train"
+    scales = {"gmm": cfg.beta_gmm, "done": cfg.beta_done, **({"reward": cfg.beta_reward} if predict_reward else {})}
+    tb = TBLogger(ckpt_dir / "tb" / "mdnrnn", tensorboard)
+    t0, seqs, metrics = time.perf_counter(), 0, {}
+    step = 0
+    for epoch in range(ck.start_epoch, cfg.epochs):
+        rng = np.random.default_rng([seed, epoch])
+        w = data.windows("train", cfg.seq_len, rng)
+        w = w[rng.permutation(len(w))]
+        n_batches = -(-len(w) // cfg.batch_size)
+        if max_batches_per_epoch:
+            n_batches = min(n_batches, max_batches_per_epoch)
+        step = epoch * n_batches
+        bar = tqdm(range(n_batches), desc=f"mdnrnn epoch {epoch + 1}/{cfg.epochs}", unit="batch",
+                   disable=not progress, dynamic_ncols=True, leave=False)
+        for j in bar:
+            b = _to(data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], cfg.seq_len, rng), device)
+            out, _ = model(b["z"][:, :-1], b["actions"])
+            parts = mdn_loss(out, b["z"][:, 1:], b["done"], b["mask"], b["rewards"] if predict_reward else None,
+                             scales, cfg.done_pos_weight)
+            loss = parts["loss"].item()
+            check_finite(loss, f"MDN-RNN loss at epoch {epoch + 1}, step {step}", ck.best)
+            opt.zero_grad(set_to_none=True)
+            parts["loss"].backward()
+            torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+            opt.step()
+            seqs += len(b["z"])
+            step += 1
+            if step % 10 == 0:
+                tb.scalars(step, **{f"train/{k}": v.item() for k, v in parts.items()})
+            bar.set_postfix(loss=f"{loss:.2f}", seq_s=f"{seqs / (time.perf_counter() - t0):.0f}")
+        metrics = evaluate(model, data, val_split, cfg.seq_len, device, sigma0, predict_reward)
+        metrics["sequences_per_s"] = seqs / (time.perf_counter() - t0)
+        tb.scalars(step, **{f"val/{k}": v for k, v in metrics.items()})
+        ck.end_epoch(epoch, model, opt, model.config, metrics["nll"], metrics)
+        if progress:
+            tqdm.write(f"mdnrnn epoch {epoch + 1}: val nll {metrics['nll']:.2f} (baseline {metrics['baseline_nll']:.2f}), "
+                       f"done auc {metrics['done_auc']:.3f} f1 {metrics['done_f1']:.3f}")
+    tb.close()
+    return {"skipped": False, "epochs": cfg.epochs, **metrics, "seconds": time.perf_counter() - t0,
+            "config": asdict(cfg)}

@@ -1,0 +1,154 @@
+"""Train V: stream random frames from the episode store, RMSProp, validate on the test split
+each epoch, keep the best checkpoint, save a reconstruction grid."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from vmavc.data.store import EpisodeStore
+from vmavc.errors import VmavcError
+from vmavc.models.vae import VAE, vae_loss
+from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
+
+
+@dataclass
+class VAETrainConfig:
+    z_dim: int = 32
+    """latent size"""
+    channels: tuple[int, ...] = (16, 32, 64, 128)
+    """conv channels, one stride-2 layer each (fewer if the frame is small)"""
+    epochs: int = 5
+    """passes over the training frames"""
+    batch_size: int = 64
+    """frames per gradient step"""
+    lr: float = 1e-3
+    """RMSProp learning rate"""
+    kl_tolerance: float = 0.5
+    """free bits: the KL term is floored at kl_tolerance * z_dim nats (0 = off)"""
+    max_frames_per_epoch: int | None = None
+    """cap on training frames per epoch (None = all)"""
+    val_frames: int = 4096
+    """test-split frames used for validation each epoch"""
+    buffer_frames: int = 65536
+    """shuffle buffer: bounded memory for files larger than RAM"""
+    threads: int = 0
+    """torch threads (0 = one per core)"""
+    device: str = "auto"
+    """auto, cpu or cuda"""
+
+    def validate(self) -> None:
+        for k in ("z_dim", "epochs", "batch_size", "val_frames"):
+            if getattr(self, k) <= 0:
+                raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {getattr(self, k)}")
+        if not self.lr > 0:
+            raise VmavcError(f"--lr must be positive, got {self.lr}")
+        if self.kl_tolerance < 0:
+            raise VmavcError(f"--kl-tolerance must be >= 0, got {self.kl_tolerance}")
+
+
+def _val_frames(store: EpisodeStore, n: int, seed: int) -> np.ndarray:
+    split = "test" if len(store.episode_ids("test")) else "train"
+    idx = np.flatnonzero(store.frame_mask(split))
+    idx = np.sort(np.random.default_rng(seed).choice(idx, size=min(n, len(idx)), replace=False))
+    return store.frames[idx]
+
+
+@torch.no_grad()
+def evaluate(model: VAE, frames: np.ndarray, device, batch: int = 256) -> dict[str, float]:
+    model.eval()
+    tot = {"loss": 0.0, "recon": 0.0, "kl": 0.0, "mse_per_pixel": 0.0}
+    for i in range(0, len(frames), batch):
+        x = VAE.to_input(torch.as_tensor(frames[i : i + batch]).to(device))
+        mu, logstd = model._encode(x)
+        recon = model._decode(mu)
+        parts = vae_loss(recon, x, mu, logstd)
+        for k in ("loss", "recon", "kl"):
+            tot[k] += parts[k].item() * len(x)
+        tot["mse_per_pixel"] += (recon - x).pow(2).mean().item() * len(x)
+    model.train()
+    return {k: v / len(frames) for k, v in tot.items()}
+
+
+def save_recon_grid(model: VAE, frames: np.ndarray, path: Path, device, n: int = 8, scale: int = 3) -> None:
+    """Real frames (top row) above their reconstructions (bottom row), upscaled for the eye."""
+    from PIL import Image
+
+    frames = frames[:n]
+    with torch.no_grad():
+        mu, _ = model.encode(frames)
+        recon = (model.decode(mu).cpu().numpy() * 255).round().astype(np.uint8)
+    top, bottom = np.concatenate(list(frames), axis=1), np.concatenate(list(recon), axis=1)
+    grid = np.concatenate([top, np.full((2, top.shape[1], 3), 128, np.uint8), bottom], axis=0)
+    img = Image.fromarray(grid).resize((grid.shape[1] * scale, grid.shape[0] * scale), Image.NEAREST)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    img.save(tmp)
+    tmp.replace(path)
+
+
+def train_vae(
+    episodes_path: Path, ckpt_dir: Path, cfg: VAETrainConfig, *, seed: int = 0, fresh: bool = False,
+    progress: bool = True, tensorboard: bool = True,
+) -> dict:
+    """Train (or resume training) the VAE; returns the final metrics. Writes ``vae.pt`` (best),
+    ``vae_last.pt`` (resume point), ``vae_recon.png`` and TensorBoard logs under ``ckpt_dir``."""
+    cfg.validate()
+    device = setup_torch(cfg.threads, cfg.device, seed)
+    dataset = dataset_identity(episodes_path)
+    store = EpisodeStore(episodes_path)
+    if store.n_episodes == 0:
+        raise VmavcError(f"{episodes_path} holds no episodes; run stages/01_collect.py")
+    model = VAE(store.obs_shape, cfg.z_dim, cfg.channels).to(device)
+    opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
+    ck = EpochCheckpointer(ckpt_dir, "vae", "vae", dataset, fresh)
+    ck.restore(model, opt, model.config)
+    if ck.start_epoch >= cfg.epochs:
+        store.close()
+        return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
+    val = _val_frames(store, cfg.val_frames, seed)
+    tb = TBLogger(ckpt_dir / "tb" / "vae", tensorboard)
+    n_train = int(store.frame_mask("train").sum())
+    per_epoch = min(n_train, cfg.max_frames_per_epoch or n_train)
+    step = ck.start_epoch * (-(-per_epoch // cfg.batch_size))
+    metrics: dict = {}
+    t_start, images = time.perf_counter(), 0
+    for epoch in range(ck.start_epoch, cfg.epochs):
+        rng = np.random.default_rng([seed, epoch])
+        bar = tqdm(total=per_epoch, desc=f"vae epoch {epoch + 1}/{cfg.epochs}", unit="img", disable=not progress,
+                   dynamic_ncols=True)
+        seen = 0
+        model.train()
+        for frames in store.iter_frames(cfg.batch_size, "train", rng, cfg.buffer_frames):
+            if seen >= per_epoch:
+                break
+            x = VAE.to_input(torch.from_numpy(frames).to(device))
+            recon, mu, logstd = model(x)
+            parts = vae_loss(recon, x, mu, logstd, cfg.kl_tolerance)
+            loss = parts["loss"].item()
+            check_finite(loss, f"VAE loss at epoch {epoch + 1}, step {step}", ck.best)
+            opt.zero_grad(set_to_none=True)
+            parts["loss"].backward()
+            opt.step()
+            seen += len(frames)
+            images += len(frames)
+            step += 1
+            if step % 20 == 0:
+                tb.scalars(step, **{f"train/{k}": v.item() for k, v in parts.items()})
+            bar.update(len(frames))
+            bar.set_postfix(loss=f"{loss:.1f}", img_s=f"{images / (time.perf_counter() - t_start):.0f}")
+        bar.close()
+        metrics = evaluate(model, val, device)
+        metrics["images_per_s"] = images / (time.perf_counter() - t_start)
+        tb.scalars(step, **{f"val/{k}": v for k, v in metrics.items()})
+        ck.end_epoch(epoch, model, opt, model.config, metrics["loss"], metrics,
+                     on_best=lambda: save_recon_grid(model, val, ckpt_dir / "vae_recon.png", device))
+    tb.close()
+    store.close()
+    return {"skipped": False, "epochs": cfg.epochs, **metrics, "seconds": time.perf_counter() - t_start,
+            "config": asdict(cfg)}
