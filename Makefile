@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: venv test pipeline collect bench bench-collect smoke clean-venv
+.PHONY: venv test pipeline collect vae encode mdnrnn avf controller evaluate dream smoke bench bench-collect bench-dream experiment clean-venv
 
 venv: .venv/.installed
 
@@ -24,15 +24,43 @@ test: venv
 	$(PY) -m pytest -q
 
 collect: venv
-	$(PY) stages/01_collect.py $(STAGE) --workers $(WORKERS)
+	$(PY) stages/01_collect.py $(STAGE) --workers $(WORKERS) $(ARGS)
+vae: venv
+	$(PY) stages/02_train_vae.py $(STAGE) $(ARGS)
+encode: venv
+	$(PY) stages/03_encode.py $(STAGE) $(ARGS)
+mdnrnn: venv
+	$(PY) stages/04_train_mdnrnn.py $(STAGE) $(ARGS)
+avf: venv
+	$(PY) stages/05_train_avf.py $(STAGE) $(ARGS)
+controller: venv
+	$(PY) stages/06_train_controller.py $(STAGE) $(ARGS)
+evaluate: venv
+	$(PY) stages/07_evaluate.py $(STAGE) $(ARGS)
+dream: venv
+	$(PY) stages/visualize_dream.py $(STAGE) $(ARGS)
 
 # The whole pipeline for ENV, stage by stage; each stage resumes or skips finished work.
-pipeline: venv collect
+pipeline: venv
+	$(PY) stages/run_pipeline.py $(STAGE) --workers $(WORKERS)
+
+# The whole pipeline on tiny settings (--preset smoke) under ROOT (a temporary folder by default).
+smoke: venv
+	@root=$(if $(filter command line environment,$(origin ROOT)),$(ROOT),$$(mktemp -d)); \
+	$(PY) stages/run_pipeline.py --env $(ENV) --root $$root --preset smoke --workers 1 && \
+	echo "smoke: $$root/checkpoints/$(ENV)/eval.json"
 
 bench-collect: venv
 	$(PY) stages/bench_collect.py --env $(ENV)
 
-bench: bench-collect
+bench-dream: venv
+	$(PY) stages/bench_dream.py --env $(ENV)
+
+bench: bench-collect bench-dream
+
+# Every seed of the whole pipeline, each under its own root: the README's results table.
+experiment: venv
+	$(PY) stages/experiment.py --env $(ENV) $(ARGS)
 
 clean-venv:
 	rm -rf .venv

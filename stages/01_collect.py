@@ -14,7 +14,7 @@ from vmavc.data.collect import collect
 
 
 @dataclass
-class CollectConfig(StageConfig):
+class Config(StageConfig):
     episodes: int | None = None
     """episodes to hold in the file (default: the paper's budget for the env)"""
     steps: int | None = None
@@ -34,7 +34,7 @@ class CollectConfig(StageConfig):
 SMOKE = {"episodes": 24}
 
 
-def main(cfg: CollectConfig) -> dict:
+def main(cfg: Config) -> dict:
     episodes, steps = cfg.episodes, cfg.steps
     if cfg.preset == "smoke" and episodes is None and steps is None:
         episodes = SMOKE["episodes"]
@@ -50,4 +50,4 @@ def main(cfg: CollectConfig) -> dict:
 
 
 if __name__ == "__main__":
-    run_stage(main, CollectConfig)
+    run_stage(main, Config)

@@ -40,7 +40,7 @@ class PPOConfig:
     """dream environments stepped together"""
     num_steps: int = 32
     """dream steps per environment per update"""
-    total_steps: int = 1_500_000
+    total_steps: int = 1_000_000
     """dream steps in all"""
     temperature: float = 1.0
     """tau of the dream (>1: noisier, harder to exploit)"""

@@ -1,0 +1,428 @@
+"""V and M trained end to end on a tiny CartPole dataset: files, checkpoints, resume, atomic
+writes, bad input, and the done-AUC metric."""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import vmavc
+from vmavc import VmavcError
+from vmavc.checkpoint import load_checkpoint, save_checkpoint
+from vmavc.data.latents import encode_episodes
+from vmavc.models.mdnrnn import MDNRNN
+from vmavc.models.vae import VAE
+from vmavc.train import mdnrnn as train_mdn_mod
+from vmavc.train import vae as train_vae_mod
+from vmavc.train.common import EpochCheckpointer, dataset_identity
+from vmavc.train.mdnrnn import MDNTrainConfig, roc_auc, train_mdnrnn
+from vmavc.train.vae import VAETrainConfig, train_vae
+
+from conftest import REPO, run_script
+
+Z = 8
+
+
+def vae_cfg(**kw) -> VAETrainConfig:
+    base = dict(z_dim=Z, channels=(8, 16, 32), epochs=1, max_frames_per_epoch=256, val_frames=64, threads=1,
+                device="cpu")
+    return VAETrainConfig(**{**base, **kw})
+
+
+def mdn_cfg(**kw) -> MDNTrainConfig:
+    base = dict(hidden=32, n_gaussians=3, epochs=2, batch_size=16, threads=1, device="cpu")
+    return MDNTrainConfig(**{**base, **kw})
+
+
+def copy_root(src: Path, dst: Path) -> Path:
+    shutil.copytree(src, dst)
+    return dst
+
+
+def paths(root: Path) -> tuple[Path, Path, Path]:
+    d = root / "data" / "cartpole"
+    return d / "episodes.h5", d / "latents.h5", root / "checkpoints" / "cartpole"
+
+
+def states_equal(a: dict, b: dict) -> bool:
+    return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def run_vae(root: Path, **kw):
+    ep, _, ck = paths(root)
+    fresh = kw.pop("fresh", False)
+    return train_vae(ep, ck, vae_cfg(**kw), seed=0, fresh=fresh, progress=False, tensorboard=False)
+
+
+def run_mdn(root: Path, max_batches: int = 3, **kw):
+    ep, lat, ck = paths(root)
+    fresh = kw.pop("fresh", False)
+    return train_mdnrnn(ep, lat, ck, mdn_cfg(**kw), seed=0, fresh=fresh, progress=False, tensorboard=False,
+                        max_batches_per_epoch=max_batches)
+
+
+@pytest.fixture(scope="module")
+def world(tiny_cartpole, tmp_path_factory):
+    """VAE (1 epoch) -> latents -> MDN-RNN (2 epochs) on a private copy of the tiny dataset."""
+    root = copy_root(tiny_cartpole, tmp_path_factory.mktemp("world") / "root")
+    ep, lat, ck = paths(root)
+    vae_metrics = run_vae(root)
+    vae = VAE.load(ck / "vae.pt")
+    enc = encode_episodes(ep, vae, ck / "vae.pt", lat, progress=False)
+    mdn_metrics = run_mdn(root)
+    return {"root": root, "vae_metrics": vae_metrics, "enc": enc, "mdn_metrics": mdn_metrics}
+
+
+# ---------------------------------------------------------------------------- end to end
+def test_pipeline_files_and_checkpoints(world):
+    ep, lat, ck = paths(world["root"])
+    for p in (ck / "vae.pt", ck / "vae_last.pt", ck / "vae_recon.png", lat, ck / "mdnrnn.pt", ck / "mdnrnn_last.pt"):
+        assert p.is_file() and p.stat().st_size > 0, p
+    # no temp files left behind by the atomic writers
+    assert not [p.name for p in ck.iterdir() if ".tmp" in p.name]
+    assert not [p.name for p in lat.parent.iterdir() if ".tmp" in p.name]
+    ident = dataset_identity(ep)
+    for name, kind in (("vae.pt", "vae"), ("mdnrnn.pt", "mdnrnn"), ("vae_last.pt", "vae")):
+        c = load_checkpoint(ck / name)
+        assert {"kind", "config", "state_dict", "versions", "dataset"} <= set(c)
+        assert c["kind"] == kind
+        assert c["versions"]["torch"] == torch.__version__ and c["versions"]["vmavc"] == vmavc.__version__
+        assert c["dataset"]["env"] == "cartpole"
+        assert c["dataset"]["obs_preset"] == ident["obs_preset"]
+        assert tuple(c["dataset"]["obs_shape"]) == tuple(ident["obs_shape"])
+    last = load_checkpoint(ck / "vae_last.pt")
+    assert last["train_state"]["epoch"] == 0 and "optimizer" in last["train_state"]
+    dream = load_checkpoint(ck / "mdnrnn.pt")["extra"]["dream"]
+    assert dream["env"] == "cartpole" and dream["start_mu"].shape[1] == Z
+    assert dream["constant_reward"] == 1.0
+
+
+def test_models_rebuild_from_checkpoints(world):
+    ep, lat, ck = paths(world["root"])
+    obs_shape = tuple(dataset_identity(ep)["obs_shape"])
+    vae = VAE.load(ck / "vae.pt")  # no sizes given by the caller
+    assert vae.obs_shape == obs_shape and vae.z_dim == Z and not vae.training
+    frames = torch.randint(0, 256, (5, *obs_shape), dtype=torch.uint8)
+    mu, logstd = vae.encode(frames)
+    assert mu.shape == logstd.shape == (5, Z)
+    mdn = MDNRNN.load(ck / "mdnrnn.pt")
+    assert (mdn.z_dim, mdn.n_actions, mdn.hidden, mdn.k) == (Z, 2, 32, 3)
+    assert mdn.predict_reward is False  # CartPole's reward is the known constant
+    out, (h, c) = mdn(torch.zeros(2, 3, Z), torch.zeros(2, 3, dtype=torch.long))
+    assert out.mu.shape == (2, 3, 3, Z) and h.shape == (2, 32)
+
+
+def test_latents_match_frames(world):
+    import h5py
+
+    from vmavc.data.store import EpisodeStore
+
+    ep, lat, ck = paths(world["root"])
+    with EpisodeStore(ep) as s:
+        n_frames = s.n_frames
+        first = s.frames[:4]
+    assert world["enc"]["frames"] == n_frames
+    with h5py.File(lat, "r") as f:
+        assert f["mu"].shape == f["logstd"].shape == (n_frames, Z)
+        mu0 = f["mu"][:4]
+    # the stored latents are the VAE's means of the same frames, in the same order
+    mu, _ = VAE.load(ck / "vae.pt").encode(first)
+    np.testing.assert_allclose(mu0, mu.numpy(), rtol=1e-4, atol=1e-5)
+
+
+def test_metrics(world):
+    v = world["vae_metrics"]
+    assert v["skipped"] is False and v["epochs"] == 1
+    assert all(math.isfinite(v[k]) for k in ("loss", "recon", "kl", "mse_per_pixel"))
+    m = world["mdn_metrics"]
+    assert m["skipped"] is False and m["epochs"] == 2
+    for k in ("nll", "baseline_nll", "done_auc"):
+        assert k in m
+    assert math.isfinite(m["nll"]) and math.isfinite(m["baseline_nll"])
+    assert math.isnan(m["done_auc"]) or 0.0 <= m["done_auc"] <= 1.0
+
+
+# ---------------------------------------------------------------------------- resume
+def test_vae_resume_equals_one_go(tiny_cartpole, tmp_path):
+    a = copy_root(tiny_cartpole, tmp_path / "a")
+    b = copy_root(tiny_cartpole, tmp_path / "b")
+    run_vae(a, epochs=2)
+    run_vae(b, epochs=1)
+    m = run_vae(b, epochs=2)  # resumes from vae_last.pt at epoch 1
+    assert m["skipped"] is False
+    for name in ("vae_last.pt", "vae.pt"):
+        ca, cb = load_checkpoint(paths(a)[2] / name), load_checkpoint(paths(b)[2] / name)
+        assert states_equal(ca["state_dict"], cb["state_dict"]), name
+    la, lb = load_checkpoint(paths(a)[2] / "vae_last.pt"), load_checkpoint(paths(b)[2] / "vae_last.pt")
+    assert la["train_state"]["epoch"] == lb["train_state"]["epoch"] == 1
+    assert [h["loss"] for h in la["train_state"]["history"]] == [h["loss"] for h in lb["train_state"]["history"]]
+
+
+def test_mdn_resume_equals_one_go(world, tmp_path):
+    roots = []
+    for name in ("a", "b"):
+        r = copy_root(world["root"], tmp_path / name)
+        for p in paths(r)[2].glob("mdnrnn*"):
+            p.unlink()
+        roots.append(r)
+    a, b = roots
+    run_mdn(a, epochs=2)
+    run_mdn(b, epochs=1)
+    assert run_mdn(b, epochs=2)["skipped"] is False
+    ca, cb = load_checkpoint(paths(a)[2] / "mdnrnn_last.pt"), load_checkpoint(paths(b)[2] / "mdnrnn_last.pt")
+    assert ca["train_state"]["epoch"] == cb["train_state"]["epoch"] == 1
+    assert states_equal(ca["state_dict"], cb["state_dict"])
+
+
+def test_finished_run_skipped_and_fresh_restarts(world, tmp_path):
+    root = copy_root(world["root"], tmp_path / "r")
+    ck = paths(root)[2]
+    mtime = (ck / "vae_last.pt").stat().st_mtime_ns
+    m = run_vae(root, epochs=1)
+    assert m["skipped"] is True and m["epochs"] == 1
+    assert (ck / "vae_last.pt").stat().st_mtime_ns == mtime  # nothing rewritten
+    assert run_mdn(root, epochs=2)["skipped"] is True
+    # fresh: trained again from scratch (history starts over), not resumed
+    m = run_vae(root, epochs=1, fresh=True, z_dim=4)  # another architecture is fine when fresh
+    assert m["skipped"] is False
+    last = load_checkpoint(ck / "vae_last.pt")
+    assert last["train_state"]["epoch"] == 0 and len(last["train_state"]["history"]) == 1
+    assert last["config"]["z_dim"] == 4
+    assert load_checkpoint(ck / "vae.pt")["config"]["z_dim"] == 4
+
+
+# ---------------------------------------------------------------------------- atomic writes
+def test_save_checkpoint_leaves_no_temp_file(tmp_path):
+    p = tmp_path / "m.pt"
+    save_checkpoint(p, "vae", {"a": 1}, {"w": torch.ones(3)})
+    save_checkpoint(p, "vae", {"a": 2}, {"w": torch.zeros(3)})  # overwrite
+    assert sorted(os.listdir(tmp_path)) == ["m.pt"]
+    c = load_checkpoint(p, "vae")
+    assert c["config"] == {"a": 2} and torch.equal(c["state_dict"]["w"], torch.zeros(3))
+
+
+def _failing_save(target: Path, seen: list):
+    real_save = torch.save
+
+    def fake_save(obj, f, *a, **kw):
+        f.write(b"PARTIAL-GARBAGE" * 100)  # half a file on disk...
+        f.flush()
+        # ... while a reader of the target still sees the old, complete checkpoint
+        seen.append(load_checkpoint(target)["config"])
+        raise OSError("disk full")
+
+    return fake_save, real_save
+
+
+def test_failed_write_keeps_old_checkpoint(tmp_path, monkeypatch):
+    p = tmp_path / "m.pt"
+    save_checkpoint(p, "vae", {"a": 1}, {"w": torch.ones(3)})
+    seen: list = []
+    fake, _ = _failing_save(p, seen)
+    monkeypatch.setattr(torch, "save", fake)
+    with pytest.raises(OSError, match="disk full"):
+        save_checkpoint(p, "vae", {"a": 2}, {"w": torch.zeros(3)})
+    monkeypatch.undo()
+    assert seen == [{"a": 1}]
+    c = load_checkpoint(p, "vae")
+    assert c["config"] == {"a": 1} and torch.equal(c["state_dict"]["w"], torch.ones(3))
+
+
+def test_failed_write_leaves_no_temp_file(tmp_path, monkeypatch):
+    p = tmp_path / "m.pt"
+    save_checkpoint(p, "vae", {"a": 1}, {"w": torch.ones(3)})
+    fake, _ = _failing_save(p, [])
+    monkeypatch.setattr(torch, "save", fake)
+    with pytest.raises(OSError):
+        save_checkpoint(p, "vae", {"a": 2}, {"w": torch.zeros(3)})
+    monkeypatch.undo()
+    assert sorted(os.listdir(tmp_path)) == ["m.pt"], "a failed save left its temporary file behind"
+
+
+# ---------------------------------------------------------------------------- bad input
+def test_missing_dataset(tmp_path):
+    with pytest.raises(VmavcError, match="no dataset at .*01_collect"):
+        run_vae(tmp_path)
+    with pytest.raises(VmavcError, match="no dataset at"):
+        run_mdn(tmp_path)
+
+
+def test_missing_latents(tiny_cartpole, tmp_path):
+    root = copy_root(tiny_cartpole, tmp_path / "r")
+    with pytest.raises(VmavcError, match="no latents at .*03_encode"):
+        run_mdn(root)
+
+
+@pytest.mark.parametrize("key,value,msg", [
+    ("env", "acrobot", "trained on env='acrobot'"),
+    ("obs_preset", "other", "trained on obs_preset='other'"),
+    ("obs_shape", (10, 20, 3), r"frames of \(10, 20, 3\)"),
+])
+def test_resume_on_other_data_refused(world, tmp_path, key, value, msg):
+    root = copy_root(world["root"], tmp_path / "r")
+    ck = paths(root)[2]
+    for name in ("vae_last.pt", "mdnrnn_last.pt"):
+        c = load_checkpoint(ck / name)
+        c["dataset"][key] = value
+        torch.save(c, ck / name)
+    with pytest.raises(VmavcError, match=msg) as e:
+        run_vae(root, epochs=2)
+    assert "--fresh" in str(e.value)
+    with pytest.raises(VmavcError, match=msg):
+        run_mdn(root, epochs=3)
+    # --fresh ignores the old checkpoint
+    assert run_vae(root, epochs=1, fresh=True)["skipped"] is False
+
+
+def test_epoch_checkpointer_checks_data(tmp_path):
+    ds = {"env": "cartpole", "obs_preset": "strip", "obs_shape": (48, 80, 3)}
+    save_checkpoint(tmp_path / "x_last.pt", "vae", {}, {}, dataset=ds,
+                    train_state={"epoch": 3, "best_metric": 1.0, "history": []})
+    ck = EpochCheckpointer(tmp_path, "x", "vae", dict(ds), fresh=False)
+    assert ck.start_epoch == 4 and ck.best_metric == 1.0
+    with pytest.raises(VmavcError, match="obs_preset"):
+        EpochCheckpointer(tmp_path, "x", "vae", {**ds, "obs_preset": "paper"}, fresh=False)
+    with pytest.raises(VmavcError, match="frames of"):
+        EpochCheckpointer(tmp_path, "x", "vae", {**ds, "obs_shape": (64, 64, 3)}, fresh=False)
+    with pytest.raises(VmavcError, match="holds a vae checkpoint, not a mdnrnn"):
+        EpochCheckpointer(tmp_path, "x", "mdnrnn", dict(ds), fresh=False)
+    ck = EpochCheckpointer(tmp_path, "x", "vae", {**ds, "env": "acrobot"}, fresh=True)  # fresh: deleted
+    assert ck.start_epoch == 0 and not (tmp_path / "x_last.pt").exists()
+
+
+def test_resume_with_other_architecture_refused(world, tmp_path):
+    root = copy_root(world["root"], tmp_path / "r")
+    with pytest.raises(VmavcError, match="another architecture"):
+        run_vae(root, epochs=2, z_dim=4)
+    with pytest.raises(VmavcError, match="another architecture"):
+        run_mdn(root, epochs=3, hidden=16)
+
+
+@pytest.mark.parametrize("field,value,msg", [
+    ("epochs", -1, "--epochs must be positive"),
+    ("epochs", 0, "--epochs must be positive"),
+    ("lr", 0.0, "--lr must be positive"),
+    ("lr", float("nan"), "--lr must be positive"),
+    ("batch_size", 0, "--batch-size must be positive"),
+])
+def test_bad_hyperparameters(tiny_cartpole, tmp_path, field, value, msg):
+    with pytest.raises(VmavcError, match=msg):
+        run_vae(tiny_cartpole, **{field: value})
+    with pytest.raises(VmavcError, match=msg):
+        run_mdn(tiny_cartpole, **{field: value})
+
+
+def test_bad_model_sizes():
+    with pytest.raises(VmavcError, match="--kl-tolerance"):
+        vae_cfg(kl_tolerance=-0.1).validate()
+    with pytest.raises(VmavcError, match="--z-dim must be positive"):
+        vae_cfg(z_dim=0).validate()
+    with pytest.raises(VmavcError, match="--hidden must be positive"):
+        mdn_cfg(hidden=0).validate()
+    with pytest.raises(VmavcError, match="--seq-len must be positive"):
+        mdn_cfg(seq_len=-3).validate()
+
+
+def _nan_loss(real):
+    def wrapped(*a, **kw):
+        parts = real(*a, **kw)
+        parts["loss"] = parts["loss"] * float("nan")
+        return parts
+
+    return wrapped
+
+
+def test_vae_non_finite_loss_keeps_last_good(world, tmp_path, monkeypatch):
+    root = copy_root(world["root"], tmp_path / "r")
+    ck = paths(root)[2]
+    good = load_checkpoint(ck / "vae.pt")["state_dict"]
+    monkeypatch.setattr(train_vae_mod, "vae_loss", _nan_loss(train_vae_mod.vae_loss))
+    with pytest.raises(VmavcError, match="non-finite VAE loss") as e:
+        run_vae(root, epochs=2)
+    assert str(ck / "vae.pt") in str(e.value) and "learning rate" in str(e.value)
+    assert states_equal(load_checkpoint(ck / "vae.pt")["state_dict"], good)
+    assert load_checkpoint(ck / "vae_last.pt")["train_state"]["epoch"] == 0  # the resume point is untouched
+
+
+def test_vae_absurd_lr_is_non_finite(tiny_cartpole, tmp_path):
+    root = copy_root(tiny_cartpole, tmp_path / "r")
+    with pytest.raises(VmavcError, match="non-finite VAE loss"):
+        run_vae(root, lr=1e30)
+    assert not (paths(root)[2] / "vae_last.pt").exists()
+
+
+def test_mdn_non_finite_loss_keeps_last_good(world, tmp_path, monkeypatch):
+    root = copy_root(world["root"], tmp_path / "r")
+    ck = paths(root)[2]
+    good = load_checkpoint(ck / "mdnrnn.pt")["state_dict"]
+    monkeypatch.setattr(train_mdn_mod, "mdn_loss", _nan_loss(train_mdn_mod.mdn_loss))
+    with pytest.raises(VmavcError, match="non-finite MDN-RNN loss") as e:
+        run_mdn(root, epochs=3)
+    assert str(ck / "mdnrnn.pt") in str(e.value)
+    assert states_equal(load_checkpoint(ck / "mdnrnn.pt")["state_dict"], good)
+
+
+def test_load_checkpoint_errors(tmp_path):
+    with pytest.raises(VmavcError, match="no checkpoint at"):
+        load_checkpoint(tmp_path / "absent.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"this is not a checkpoint")
+    with pytest.raises(VmavcError, match="not a readable checkpoint"):
+        load_checkpoint(junk)
+    other = tmp_path / "other.pt"
+    torch.save([1, 2, 3], other)
+    with pytest.raises(VmavcError, match="not a vmavc checkpoint"):
+        load_checkpoint(other)
+    torch.save({"weights": 1}, other)
+    with pytest.raises(VmavcError, match="not a vmavc checkpoint"):
+        load_checkpoint(other)
+    save_checkpoint(tmp_path / "v.pt", "vae", {}, {})
+    with pytest.raises(VmavcError, match="holds a vae checkpoint, not a mdnrnn"):
+        MDNRNN.load(tmp_path / "v.pt")
+
+
+@pytest.mark.parametrize("script", ["02_train_vae.py", "03_encode.py", "04_train_mdnrnn.py"])
+def test_stage_cli_on_empty_root(tmp_path, script):
+    if not (REPO / "stages" / script).exists():
+        pytest.skip(f"stages/{script} not written yet")
+    p = run_script(script, "--root", str(tmp_path), "--preset", "smoke")
+    assert p.returncode == 2, (p.stdout, p.stderr)
+    assert p.stderr.startswith("error:"), p.stderr
+    assert "no dataset at" in p.stderr and "Traceback" not in p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------- roc_auc
+def _auc_by_pairs(s, y):
+    pos, neg = s[y], s[~y]
+    wins = (pos[:, None] > neg[None, :]).sum() + 0.5 * (pos[:, None] == neg[None, :]).sum()
+    return wins / (len(pos) * len(neg))
+
+
+def test_roc_auc_by_hand():
+    assert roc_auc(np.array([0.1, 0.4, 0.35, 0.8]), np.array([0, 0, 1, 1])) == pytest.approx(0.75)
+    assert roc_auc(np.array([0.1, 0.2, 0.3, 0.4]), np.array([0, 0, 1, 1])) == 1.0
+    assert roc_auc(np.array([0.1, 0.2, 0.3, 0.4]), np.array([1, 1, 0, 0])) == 0.0
+    # ties count one half: pos {0.5, 0.9} vs neg {0.2, 0.5} -> (1 + 0.5 + 1 + 1) / 4
+    assert roc_auc(np.array([0.2, 0.5, 0.5, 0.9]), np.array([0, 1, 0, 1])) == pytest.approx(0.875)
+    assert roc_auc(np.full(6, 0.3), np.array([0, 1, 0, 1, 1, 0])) == pytest.approx(0.5)
+    assert roc_auc(np.array([0.3, 0.3, 0.1]), np.array([True, False, False])) == pytest.approx(0.75)
+    assert math.isnan(roc_auc(np.array([0.1, 0.9]), np.array([0, 0])))
+    assert math.isnan(roc_auc(np.array([0.1, 0.9]), np.array([1, 1])))
+
+
+def test_roc_auc_matches_pairwise_count():
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        n = int(rng.integers(2, 40))
+        s = rng.integers(0, 5, n).astype(np.float32)  # many ties
+        y = rng.random(n) < 0.3
+        if y.all() or not y.any():
+            continue
+        assert roc_auc(s, y) == pytest.approx(_auc_by_pairs(s, y))

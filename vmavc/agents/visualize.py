@@ -1,0 +1,128 @@
+"""Look at the dream (the paper's Figs. 13-15).
+
+``compare``: for one real test episode, side by side, the real frames, their VAE
+reconstructions, and the MDN-RNN's open-loop dream from the same start frame under the same
+actions, decoded by the VAE; below them a bar of the dream's done probability.
+``free``: start from a real frame and let a policy (random or the trained controller) act
+inside the dream only. Both write a GIF and a PNG plot of done probability (and predicted
+reward, where the model has one) over time.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vmavc.data.store import EpisodeStore
+from vmavc.errors import VmavcError
+from vmavc.models.mdnrnn import MDNRNN, sample_next
+from vmavc.models.vae import VAE
+
+
+def _to_u8(x: torch.Tensor) -> np.ndarray:
+    return (x.clamp(0, 1).cpu().numpy() * 255).round().astype(np.uint8)
+
+
+def _bar(p: float, width: int, height: int = 4) -> np.ndarray:
+    bar = np.full((height, width, 3), 230, np.uint8)
+    bar[:, : int(round(p * width))] = (220, 40, 40)
+    return bar
+
+
+def _compose(panels: list[np.ndarray], p_done: float, scale: int) -> np.ndarray:
+    sep = np.full((panels[0].shape[0], 2, 3), 128, np.uint8)
+    row = np.concatenate([x for p in panels for x in (p, sep)][:-1], axis=1)
+    row = np.concatenate([row, _bar(p_done, row.shape[1])], axis=0)
+    return row.repeat(scale, 0).repeat(scale, 1)
+
+
+@torch.no_grad()
+def compare(ckpt_dir: Path, episodes_path: Path, episode: int | None = None, temperature: float = 1.0,
+            seed: int = 0) -> dict:
+    vae, mdn = VAE.load(ckpt_dir / "vae.pt"), MDNRNN.load(ckpt_dir / "mdnrnn.pt")
+    g = torch.Generator().manual_seed(seed)
+    with EpisodeStore(episodes_path) as store:
+        ids = store.episode_ids("test")
+        ids = ids if len(ids) else store.episode_ids(None)
+        if episode is None:
+            episode = int(ids[np.argmax(store.lengths[ids])])  # the longest: most to look at
+        if not 0 <= episode < store.n_episodes:
+            raise VmavcError(f"--episode {episode} is out of range (0..{store.n_episodes - 1})")
+        ep = store.episode(episode)
+    frames, actions = ep["frames"], torch.as_tensor(ep["actions"])
+    mu, _ = vae.encode(frames)
+    recon = _to_u8(vae.decode(mu))
+    z, state = mu[:1], mdn.initial_state(1)
+    dream, p_done, reward = [recon[0]], [0.0], [0.0]
+    for t in range(len(actions)):
+        out, state = mdn.step(z, actions[t : t + 1], state)
+        z = sample_next(out, temperature, g)
+        dream.append(_to_u8(vae.decode(z))[0])
+        p_done.append(float(torch.sigmoid(out.done_logit)[0]))
+        reward.append(float(out.reward[0]) if out.reward is not None else float("nan"))
+    return {"panels": [frames, recon, np.stack(dream)], "p_done": p_done, "reward": reward, "episode": episode,
+            "labels": ["real", "VAE", "dream"], "terminated": bool(ep["terminated"][-1])}
+
+
+@torch.no_grad()
+def free(ckpt_dir: Path, episodes_path: Path, policy: str = "random", steps: int = 200, temperature: float = 1.0,
+         seed: int = 0) -> dict:
+    vae, mdn = VAE.load(ckpt_dir / "vae.pt"), MDNRNN.load(ckpt_dir / "mdnrnn.pt")
+    controller = None
+    if policy == "controller":
+        from vmavc.models.controller import Controller
+
+        controller = Controller.load(ckpt_dir / "controller.pt")
+    elif policy != "random":
+        raise VmavcError(f"--policy must be 'random' or 'controller', got {policy!r}")
+    g = torch.Generator().manual_seed(seed)
+    with EpisodeStore(episodes_path) as store:
+        e = int(np.random.default_rng(seed).choice(store.episode_ids(None)))
+        start = store.episode(e)["frames"][:1]
+    z, _ = vae.encode(start)
+    state = mdn.initial_state(1)
+    frames, p_done, reward = [_to_u8(vae.decode(z))[0]], [0.0], [0.0]
+    for _ in range(steps):
+        if controller is not None:
+            a = controller.act(z, state[0])
+        else:
+            a = torch.randint(mdn.n_actions, (1,), generator=g)
+        out, state = mdn.step(z, a, state)
+        z = sample_next(out, temperature, g)
+        frames.append(_to_u8(vae.decode(z))[0])
+        p_done.append(float(torch.sigmoid(out.done_logit)[0]))
+        reward.append(float(out.reward[0]) if out.reward is not None else float("nan"))
+        if torch.rand(1, generator=g).item() < p_done[-1]:
+            break  # the dream says the episode ended
+    return {"panels": [np.stack(frames)], "p_done": p_done, "reward": reward, "labels": [f"dream ({policy})"]}
+
+
+def write_outputs(result: dict, out_gif: Path, fps: int = 15, scale: int = 3) -> tuple[Path, Path]:
+    """GIF of the panels side by side (done probability as a red bar) and a PNG plot."""
+    import imageio.v3 as iio
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    n = min(len(p) for p in result["panels"])
+    frames = np.stack([_compose([p[t] for p in result["panels"]], result["p_done"][t], scale) for t in range(n)])
+    out_gif.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out_gif.with_name(f".{out_gif.name}.tmp.gif")
+    iio.imwrite(tmp, frames, duration=1000 / fps, loop=0)
+    os.replace(tmp, out_gif)
+    fig, ax = plt.subplots(figsize=(7, 2.6))
+    ax.plot(result["p_done"], label="dream P(done)")
+    if not np.all(np.isnan(result["reward"])):
+        ax.plot(result["reward"], label="dream reward")
+    ax.set_xlabel("step")
+    ax.set_title(" | ".join(result["labels"]))
+    ax.legend(loc="upper left")
+    fig.tight_layout()
+    png = out_gif.with_suffix(".png")
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+    return out_gif, png
