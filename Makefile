@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: venv test pipeline collect vae encode mdnrnn avf controller evaluate dream smoke bench bench-collect bench-dream experiment clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream smoke bench bench-collect bench-dream experiment clean-venv
 
 venv: .venv/.installed
 
@@ -57,6 +57,9 @@ bench-dream: venv
 	$(PY) stages/bench_dream.py --env $(ENV)
 
 bench: bench-collect bench-dream
+
+lint: venv
+	$(PY) -m ruff check vmavc stages tests
 
 # Every seed of the whole pipeline, each under its own root: the README's results table.
 experiment: venv

@@ -9,6 +9,7 @@ from dataclasses import dataclass, field
 
 from vmavc.checkpoint import load_checkpoint
 from vmavc.cli import StageConfig, run_stage
+from vmavc.data.latents import file_sha256
 from vmavc.train.avf import AVFTrainConfig, pretrain_avf
 
 
@@ -23,7 +24,7 @@ def main(cfg: Config) -> dict:
     out, mdn_path = cfg.ckpt_dir / "avf.pt", cfg.ckpt_dir / "mdnrnn.pt"
     if not cfg.fresh and out.exists() and mdn_path.exists():
         done = load_checkpoint(out, "avf")
-        if done["dataset"] == load_checkpoint(mdn_path, "mdnrnn")["dataset"] and done["config"]["window"] == cfg.train.window:
+        if done["dataset"].get("mdnrnn_sha256") == file_sha256(mdn_path) and done["config"]["window"] == cfg.train.window:
             print(f"avf: {out} is up to date (use --fresh to retrain)")
             return {"skipped": True}
     t, max_batches = cfg.train, None

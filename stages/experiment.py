@@ -12,9 +12,9 @@ import platform
 from dataclasses import dataclass
 from pathlib import Path
 
-from vmavc.cli import REPO_ROOT, run_stage
-
 import run_pipeline  # noqa: E402  (stages/ is on sys.path when this script runs)
+
+from vmavc.cli import REPO_ROOT, run_stage
 
 
 @dataclass

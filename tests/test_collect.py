@@ -2,12 +2,10 @@
 
 import numpy as np
 import pytest
+from conftest import run_script
 
-from vmavc import VmavcError
 from vmavc.data import EpisodeStore
 from vmavc.data.collect import collect
-
-from conftest import run_script
 
 
 def test_determinism_across_workers(tmp_path):

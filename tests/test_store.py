@@ -10,12 +10,11 @@ import time
 import h5py
 import numpy as np
 import pytest
+from conftest import REPO
 
 from vmavc import VmavcError
 from vmavc.data import Episode, EpisodeStore, EpisodeWriter, split_assignment
 from vmavc.data.collect import collect
-
-from conftest import REPO
 
 
 def test_plain_h5py_read(tiny_cartpole):

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from conftest import REPO, run_script
 
 import vmavc
 from vmavc import VmavcError
@@ -23,8 +24,6 @@ from vmavc.train import vae as train_vae_mod
 from vmavc.train.common import EpochCheckpointer, dataset_identity
 from vmavc.train.mdnrnn import MDNTrainConfig, roc_auc, train_mdnrnn
 from vmavc.train.vae import VAETrainConfig, train_vae
-
-from conftest import REPO, run_script
 
 Z = 8
 
@@ -154,12 +153,14 @@ def test_vae_resume_equals_one_go(tiny_cartpole, tmp_path):
     b = copy_root(tiny_cartpole, tmp_path / "b")
     run_vae(a, epochs=2)
     run_vae(b, epochs=1)
+    after_one = load_checkpoint(paths(b)[2] / "vae_last.pt")["state_dict"]
     m = run_vae(b, epochs=2)  # resumes from vae_last.pt at epoch 1
     assert m["skipped"] is False
     for name in ("vae_last.pt", "vae.pt"):
         ca, cb = load_checkpoint(paths(a)[2] / name), load_checkpoint(paths(b)[2] / name)
         assert states_equal(ca["state_dict"], cb["state_dict"]), name
     la, lb = load_checkpoint(paths(a)[2] / "vae_last.pt"), load_checkpoint(paths(b)[2] / "vae_last.pt")
+    assert not states_equal(after_one, lb["state_dict"])  # the second epoch did train
     assert la["train_state"]["epoch"] == lb["train_state"]["epoch"] == 1
     assert [h["loss"] for h in la["train_state"]["history"]] == [h["loss"] for h in lb["train_state"]["history"]]
 
@@ -174,10 +175,13 @@ def test_mdn_resume_equals_one_go(world, tmp_path):
     a, b = roots
     run_mdn(a, epochs=2)
     run_mdn(b, epochs=1)
+    after_one = load_checkpoint(paths(b)[2] / "mdnrnn_last.pt")["state_dict"]
     assert run_mdn(b, epochs=2)["skipped"] is False
     ca, cb = load_checkpoint(paths(a)[2] / "mdnrnn_last.pt"), load_checkpoint(paths(b)[2] / "mdnrnn_last.pt")
     assert ca["train_state"]["epoch"] == cb["train_state"]["epoch"] == 1
     assert states_equal(ca["state_dict"], cb["state_dict"])
+    assert not states_equal(after_one, cb["state_dict"])
+    assert [h["nll"] for h in ca["train_state"]["history"]] == [h["nll"] for h in cb["train_state"]["history"]]
 
 
 def test_finished_run_skipped_and_fresh_restarts(world, tmp_path):

@@ -11,8 +11,8 @@ Importing ``vmavc`` registers its gymnasium environments (``vmavc/Penetration-v0
 
 __version__ = "0.1.0"
 
-from vmavc.errors import VmavcError  # noqa: E402
 from vmavc.envs import register_envs  # noqa: E402
+from vmavc.errors import VmavcError  # noqa: E402
 
 register_envs()
 

@@ -37,11 +37,15 @@ def atomic_torch_save(obj: Any, path: str | Path) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    with open(tmp, "wb") as fh:
-        torch.save(obj, fh)
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with open(tmp, "wb") as fh:
+            torch.save(obj, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)  # the old checkpoint stays as it was
+        raise
 
 
 def save_checkpoint(
@@ -111,3 +115,19 @@ def resolve_device(device: str) -> torch.device:
     if dev.type == "cuda" and not torch.cuda.is_available():
         raise VmavcError("--device cuda asked for, but no CUDA device is available; use --device auto or cpu")
     return dev
+
+
+class Loadable:
+    """Mixin for models whose constructor arguments live in ``self.config``:
+    ``Model.load(path)`` rebuilds the model from its checkpoint without the caller knowing
+    its sizes, checks the checkpoint's kind, and keeps the checkpoint as ``model.checkpoint``."""
+
+    checkpoint_kind: str = ""
+
+    @classmethod
+    def load(cls, path: str | Path, map_location: str | torch.device = "cpu"):
+        ckpt = load_checkpoint(path, cls.checkpoint_kind, map_location)
+        model = cls(**ckpt["config"])
+        model.load_state_dict(ckpt["state_dict"])
+        model.checkpoint = ckpt
+        return model.eval()

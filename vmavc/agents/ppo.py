@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from vmavc.checkpoint import load_checkpoint, save_checkpoint
 from vmavc.config import env_settings
+from vmavc.data.latents import file_sha256
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.errors import VmavcError
 from vmavc.models.avf import AVF, MLPCritic, push_history
@@ -151,7 +152,7 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     out_path = ckpt_dir / "controller.pt"
     if out_path.exists() and not fresh:
         done = load_checkpoint(out_path, "controller")
-        if done["train_state"].get("complete") and done["dataset"].get("mdnrnn_metrics") == mdn.checkpoint["metrics"]:
+        if done["train_state"].get("complete") and done["dataset"].get("mdnrnn_sha256") == file_sha256(ckpt_dir / "mdnrnn.pt"):
             return {"skipped": True, **done["metrics"]}
     env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=cfg.temperature, device=str(device),
                       done_mode=cfg.done_mode, as_tensors=True, seed=seed)
@@ -251,7 +252,7 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     elapsed = time.perf_counter() - t0
     metrics = {"dream_return": stats.get("dream_return"), "dream_steps": global_step, "seconds": elapsed,
                "steps_per_s": global_step / elapsed, "critic": cfg.critic, "gamma": gamma}
-    dataset = {**mdn.checkpoint["dataset"], "mdnrnn_metrics": mdn.checkpoint["metrics"]}
+    dataset = {**mdn.checkpoint["dataset"], "mdnrnn_sha256": file_sha256(ckpt_dir / "mdnrnn.pt")}
     save_checkpoint(ckpt_dir / f"critic_{cfg.critic}.pt", "avf" if cfg.critic == "avf" else "critic", critic.config,
                     critic.state_dict(), dataset=dataset, metrics=metrics)
     save_checkpoint(out_path, "controller", actor.config, actor.state_dict(), dataset=dataset, metrics=metrics,

@@ -263,7 +263,7 @@ def _collect_parallel(spec: _EnvSpec, workers: int, start: int, take, done) -> N
             except queue.Empty:
                 dead = [p for p in procs if not p.is_alive()]
                 if dead:
-                    raise VmavcError(f"a collector worker died (exit code {dead[0].exitcode}); see its error above")
+                    raise VmavcError(f"a collector worker died (exit code {dead[0].exitcode}); see its error above") from None
                 continue
             in_flight -= 1
             ready[i] = ep

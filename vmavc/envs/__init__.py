@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import gymnasium as gym
 
+from vmavc.envs.penetration import ENV_ID as PENETRATION_ID
+from vmavc.envs.penetration import register_envs as _register_penetration
 from vmavc.envs.pixels import (
     DEFAULT_OBS,
     ENV_IDS,
@@ -14,9 +16,6 @@ from vmavc.envs.pixels import (
     get_obs_preset,
     make_pixel_env,
 )
-
-from vmavc.envs.penetration import ENV_ID as PENETRATION_ID
-from vmavc.envs.penetration import register_envs as _register_penetration
 
 DREAM_ID = "vmavc/Dream-v0"
 

@@ -59,7 +59,7 @@ class DreamVecEnv(VectorEnv):
             raise VmavcError(f"done_mode must be 'sample' or 'threshold', got {done_mode!r}")
         if num_envs < 1:
             raise VmavcError(f"num_envs must be at least 1, got {num_envs}")
-        dream = model.checkpoint["extra"]["dream"] if hasattr(model, "checkpoint") else None
+        dream = getattr(model, "checkpoint", {}).get("extra", {}).get("dream")
         if dream is None:
             raise VmavcError("the MDN-RNN checkpoint holds no dream start states; retrain it with stages/04_train_mdnrnn.py")
         self.device = resolve_device(device)

@@ -11,15 +11,15 @@ latent z_t::
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 import torch.nn as nn
 
-from vmavc.checkpoint import load_checkpoint
+from vmavc.checkpoint import Loadable
 
 
-class AVF(nn.Module):
+class AVF(Loadable, nn.Module):
+    checkpoint_kind = "avf"
+
     def __init__(self, z_dim: int, hidden: int, window: int = 16):
         super().__init__()
         self.config = {"z_dim": z_dim, "hidden": hidden, "window": window}
@@ -38,13 +38,6 @@ class AVF(nn.Module):
         c = (alpha.unsqueeze(-1) * hist).sum(1)  # (B, H)
         return self.value(torch.cat([z, c], dim=-1)).squeeze(-1), alpha
 
-    @classmethod
-    def load(cls, path: str | Path, map_location="cpu") -> AVF:
-        ckpt = load_checkpoint(path, "avf", map_location)
-        m = cls(**ckpt["config"])
-        m.load_state_dict(ckpt["state_dict"])
-        m.checkpoint = ckpt
-        return m.eval()
 
 
 class MLPCritic(nn.Module):

@@ -2,16 +2,16 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import torch
 import torch.nn as nn
 from torch.distributions import Categorical
 
-from vmavc.checkpoint import load_checkpoint
+from vmavc.checkpoint import Loadable
 
 
-class Controller(nn.Module):
+class Controller(Loadable, nn.Module):
+    checkpoint_kind = "controller"
+
     """The paper's single fully connected layer [z, h] -> action logits (``width=0``), or one
     hidden tanh layer of ``width`` units."""
 
@@ -22,9 +22,11 @@ class Controller(nn.Module):
         if width > 0:
             self.net = nn.Sequential(nn.Linear(d, width), nn.Tanh(), nn.Linear(width, n_actions))
             nn.init.zeros_(self.net[-1].weight)
+            nn.init.zeros_(self.net[-1].bias)
         else:
             self.net = nn.Linear(d, n_actions)
             nn.init.zeros_(self.net.weight)
+            nn.init.zeros_(self.net.bias)
         # zero output weights: the first policy is uniform, as random data was
 
     def forward(self, z: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
@@ -37,12 +39,8 @@ class Controller(nn.Module):
     @torch.no_grad()
     def act(self, z, h, greedy: bool = True) -> torch.Tensor:
         logits = self(z, h)
-        return logits.argmax(-1) if greedy else Categorical(logits=logits).sample()
+        if greedy:
+            return logits.argmax(-1)
+        u = torch.rand_like(logits).clamp_min(1e-20)
+        return (logits - torch.log(-torch.log(u))).argmax(-1)  # Gumbel-max draw from softmax(logits)
 
-    @classmethod
-    def load(cls, path: str | Path, map_location="cpu") -> Controller:
-        ckpt = load_checkpoint(path, "controller", map_location)
-        m = cls(**ckpt["config"])
-        m.load_state_dict(ckpt["state_dict"])
-        m.checkpoint = ckpt
-        return m.eval()

@@ -10,13 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from pathlib import Path
 
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from vmavc.checkpoint import load_checkpoint
+from vmavc.checkpoint import Loadable
 
 LOG_2PI = math.log(2 * math.pi)
 
@@ -34,7 +33,9 @@ class MDNOutput:
     h: torch.Tensor
 
 
-class MDNRNN(nn.Module):
+class MDNRNN(Loadable, nn.Module):
+    checkpoint_kind = "mdnrnn"
+
     def __init__(self, z_dim: int = 32, n_actions: int = 2, hidden: int = 256, n_gaussians: int = 5,
                  predict_reward: bool = False):
         super().__init__()
@@ -74,24 +75,14 @@ class MDNRNN(nn.Module):
     def step(self, z: torch.Tensor, a: torch.Tensor, state) -> tuple[MDNOutput, tuple]:
         """One step: z (B, Z), a (B,), state (h, c) each (B, H) -> MDNOutput (B, ...), new state.
 
-        The LSTM cell written out with the ``nn.LSTM`` weights (gate order i, f, g, o): one
-        fused matmul per step, no sequence-of-one overhead."""
-        h, c = state
-        x = self._inputs(z, a)
-        gates = torch.addmm(self.lstm.bias_ih_l0 + self.lstm.bias_hh_l0, x, self.lstm.weight_ih_l0.t())
-        gates = gates.addmm_(h, self.lstm.weight_hh_l0.t())
-        i, f, g, o = gates.chunk(4, dim=-1)
-        c = torch.sigmoid(f) * c + torch.sigmoid(i) * torch.tanh(g)
-        h = torch.sigmoid(o) * torch.tanh(c)
+        ATen's fused LSTM cell (the op behind ``nn.LSTMCell``) on the ``nn.LSTM``'s own
+        weights: no sequence-of-one overhead, identical numbers."""
+        lstm = self.lstm
+        h, c = torch.ops.aten.lstm_cell(
+            self._inputs(z, a), [state[0], state[1]], lstm.weight_ih_l0, lstm.weight_hh_l0, lstm.bias_ih_l0, lstm.bias_hh_l0
+        )
         return self._heads(h), (h, c)
 
-    @classmethod
-    def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> MDNRNN:
-        ckpt = load_checkpoint(path, "mdnrnn", map_location)
-        model = cls(**ckpt["config"])
-        model.load_state_dict(ckpt["state_dict"])
-        model.checkpoint = ckpt
-        return model.eval()
 
 
 def gmm_log_prob(z: torch.Tensor, logpi: torch.Tensor, mu: torch.Tensor, logsigma: torch.Tensor) -> torch.Tensor:
@@ -146,7 +137,9 @@ def sample_next(out: MDNOutput, temperature: float = 1.0, generator: torch.Gener
     """Sample z_{t+1} (B, Z) from a one-step MDNOutput with temperature tau: mixture logits
     divided by tau, sigma scaled by sqrt(tau) (World Models)."""
     logits = out.logpi / temperature
-    comp = torch.multinomial(torch.softmax(logits, -1), 1, generator=generator).squeeze(-1)  # (B,)
+    # Gumbel-max: argmax(logits + Gumbel noise) is a draw from softmax(logits); cheaper than multinomial
+    u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
+    comp = (logits - torch.log(-torch.log(u.clamp_min(1e-20)))).argmax(-1)  # (B,)
     idx = comp[:, None, None].expand(-1, 1, out.mu.shape[-1])
     mu = out.mu.gather(1, idx).squeeze(1)
     sigma = out.logsigma.gather(1, idx).squeeze(1).exp() * math.sqrt(temperature)

@@ -9,14 +9,11 @@ restores the exact sizes, so any preset's frame size works and no size is hard-c
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 
-from vmavc.checkpoint import load_checkpoint
+from vmavc.checkpoint import Loadable
 
 
 def conv_plan(height: int, width: int, max_layers: int = 4, min_side: int = 3) -> list[tuple[int, int]]:
@@ -33,7 +30,9 @@ def conv_plan(height: int, width: int, max_layers: int = 4, min_side: int = 3) -
     return sizes
 
 
-class VAE(nn.Module):
+class VAE(Loadable, nn.Module):
+    checkpoint_kind = "vae"
+
     """Convolutional VAE: frame (B, H, W, 3) uint8 <-> latent z (B, Z)."""
 
     def __init__(self, obs_shape: tuple[int, int, int], z_dim: int = 32, channels: tuple[int, ...] = (32, 64, 128, 256)):
@@ -95,13 +94,6 @@ class VAE(nn.Module):
         """latent z (B, Z) -> float frames in [0, 1], (B, H, W, 3)."""
         return self._decode(z).permute(0, 2, 3, 1)
 
-    @classmethod
-    def load(cls, path: str | Path, map_location: str | torch.device = "cpu") -> VAE:
-        ckpt = load_checkpoint(path, "vae", map_location)
-        model = cls(**ckpt["config"])
-        model.load_state_dict(ckpt["state_dict"])
-        model.checkpoint = ckpt
-        return model.eval()
 
 
 def vae_loss(

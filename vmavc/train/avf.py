@@ -22,7 +22,7 @@ from tqdm import tqdm
 
 from vmavc.checkpoint import save_checkpoint
 from vmavc.config import env_settings
-from vmavc.data.latents import LatentEpisodes
+from vmavc.data.latents import LatentEpisodes, file_sha256
 from vmavc.errors import VmavcError
 from vmavc.models.avf import AVF
 from vmavc.models.mdnrnn import MDNRNN
@@ -136,5 +136,6 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
     tb.close()
     metrics = {"loss": losses[-1], "losses": losses, "gamma": gamma, "seconds": time.perf_counter() - t0}
     save_checkpoint(ckpt_dir / "avf.pt", "avf", avf.config, avf.state_dict(),
-                    dataset=mdn.checkpoint["dataset"], metrics=metrics)
+                    dataset={**mdn.checkpoint["dataset"], "mdnrnn_sha256": file_sha256(ckpt_dir / "mdnrnn.pt")},
+                    metrics=metrics)
     return metrics

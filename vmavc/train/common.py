@@ -105,7 +105,10 @@ class EpochCheckpointer:
                 f"{self.last} was trained with another architecture {self.resumed['config']}; use --fresh to start over"
             )
         model.load_state_dict(self.resumed["state_dict"])
+        lrs = [g["lr"] for g in optimizer.param_groups]
         optimizer.load_state_dict(self.resumed["train_state"]["optimizer"])
+        for g, lr in zip(optimizer.param_groups, lrs):
+            g["lr"] = lr  # the learning rate asked for now wins over the saved one
         set_rng_state(self.resumed["train_state"]["rng"])
 
     def end_epoch(self, epoch: int, model, optimizer, config: dict, metric: float, metrics: dict,

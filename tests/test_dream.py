@@ -1,0 +1,312 @@
+"""The dream vector env (vmavc/Dream-v0): gymnasium vector API, auto-reset, seeding, done
+modes, bad input, and PPO learning inside a small hand-built dream."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+import vmavc  # noqa: F401  (registers vmavc/Dream-v0)
+from vmavc import VmavcError
+from vmavc.checkpoint import save_checkpoint
+from vmavc.envs.dream import DreamVecEnv
+from vmavc.models.mdnrnn import MDNRNN
+
+Z, A, H, K = 4, 2, 16, 2
+MAX_STEPS = 20
+
+
+def dream_extra(**kw) -> dict:
+    g = torch.Generator().manual_seed(0)
+    d = {"env": "cartpole", "start_mu": torch.randn(10, Z, generator=g), "start_logstd": torch.full((10, Z), -1.0),
+         "constant_reward": 1.0, "max_episode_steps": MAX_STEPS, "real_env_steps": 100}
+    return {**d, **kw}
+
+
+def save_mdn(d: Path, model: MDNRNN, **dream) -> Path:
+    d.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(d / "mdnrnn.pt", "mdnrnn", model.config, model.state_dict(), extra={"dream": dream_extra(**dream)})
+    return d
+
+
+def random_mdn(predict_reward: bool = False) -> MDNRNN:
+    torch.manual_seed(0)
+    return MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=predict_reward)
+
+
+def done_index(m: MDNRNN) -> int:
+    return m.k + 2 * m.k * m.z_dim
+
+
+def constant_done_mdn(p_done: float) -> MDNRNN:
+    """Random dynamics, but the done probability is p_done whatever the state."""
+    m = random_mdn()
+    with torch.no_grad():
+        i = done_index(m)
+        m.head.weight[i] = 0.0
+        m.head.bias[i] = math.log(p_done / (1 - p_done))
+    return m
+
+
+def action_done_mdn() -> MDNRNN:
+    """A dream where action 1 ends the episode (p ~ 0.99) and action 0 is safe (p ~ 2e-5).
+
+    LSTM unit 0 copies the action just taken into h: input gate open (bias +10), forget
+    gate shut (bias -10), output gate open (bias +10), cell input g = tanh(5 (a1 - a0)), so
+    h_0 ~ +0.76 after action 1 and -0.76 after action 0; every other unit stays 0. The head's
+    done logit is 10 h_0 - 3. The next z is N(0, 1) (mu = 0, log sigma = 0)."""
+    m = MDNRNN(Z, A, H, K, predict_reward=False)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.zero_()
+        m.lstm.bias_ih_l0[0] = 10.0  # i
+        m.lstm.bias_ih_l0[H] = -10.0  # f
+        m.lstm.bias_ih_l0[3 * H] = 10.0  # o
+        m.lstm.weight_ih_l0[2 * H, Z] = -5.0  # g <- one-hot action 0
+        m.lstm.weight_ih_l0[2 * H, Z + 1] = 5.0  # g <- one-hot action 1
+        m.head.weight[done_index(m), 0] = 10.0
+        m.head.bias[done_index(m)] = -3.0
+    return m
+
+
+@pytest.fixture
+def ckpt_dir(tmp_path) -> Path:
+    return save_mdn(tmp_path / "ck", random_mdn())
+
+
+def make(ckpt_dir, num_envs=8, **kw) -> DreamVecEnv:
+    return gymnasium.make_vec("vmavc/Dream-v0", num_envs=num_envs, checkpoint_dir=ckpt_dir, **kw)
+
+
+# ---------------------------------------------------------------------------- API
+def test_make_vec_builds_dream(ckpt_dir):
+    env = make(ckpt_dir, temperature=1.2)
+    assert isinstance(env, DreamVecEnv)
+    assert env.num_envs == 8 and env.temperature == 1.2
+    assert (env.z_dim, env.hidden, env.max_episode_steps, env.env_name) == (Z, H, MAX_STEPS, "cartpole")
+    assert env.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.SAME_STEP
+
+
+def test_spaces_and_reset(ckpt_dir):
+    env = make(ckpt_dir)
+    assert env.single_observation_space.shape == (Z + H,)
+    assert env.observation_space.shape == (8, Z + H) and env.observation_space.dtype == np.float32
+    assert env.single_action_space == gymnasium.spaces.Discrete(A)
+    assert isinstance(env.action_space, gymnasium.spaces.MultiDiscrete)
+    assert env.action_space.nvec.tolist() == [A] * 8
+    obs, info = env.reset(seed=0)
+    assert isinstance(obs, np.ndarray) and obs.dtype == np.float32 and obs.shape == (8, Z + H)
+    assert info == {}
+    assert env.observation_space.contains(obs)
+    assert np.all(obs[:, Z:] == 0.0)  # h = 0 at the start
+    assert np.isfinite(obs[:, :Z]).all() and obs[:, :Z].std(0).min() > 0  # drawn starts, not one point
+
+
+def test_step_numpy(ckpt_dir):
+    env = make(ckpt_dir)
+    env.reset(seed=0)
+    actions = env.action_space.sample()
+    obs, rew, term, trunc, info = env.step(actions)
+    assert obs.shape == (8, Z + H) and obs.dtype == np.float32
+    assert rew.shape == (8,) and rew.dtype == np.float32 and np.all(rew == 1.0)  # CartPole's constant reward
+    assert term.shape == trunc.shape == (8,) and term.dtype == trunc.dtype == np.bool_
+    p = info["done_prob"]
+    assert p.shape == (8,) and np.all((p >= 0) & (p <= 1))
+    assert not np.any(term & trunc)
+
+
+def test_step_as_tensors(ckpt_dir):
+    env = make(ckpt_dir, as_tensors=True)
+    obs, _ = env.reset(seed=0)
+    assert isinstance(obs, torch.Tensor) and obs.dtype == torch.float32 and obs.shape == (8, Z + H)
+    for actions in (torch.ones(8, dtype=torch.long), np.zeros(8, np.int64)):
+        obs, rew, term, trunc, info = env.step(actions)
+        assert all(isinstance(x, torch.Tensor) for x in (obs, rew, term, trunc, info["done_prob"]))
+        assert obs.shape == (8, Z + H) and rew.dtype == torch.float32 and term.dtype == torch.bool
+        assert torch.all(rew == 1.0)
+
+
+def test_predicted_reward_used(tmp_path):
+    m = random_mdn(predict_reward=True)
+    with torch.no_grad():
+        m.head.weight[-1] = 0.0
+        m.head.bias[-1] = 0.7
+    env = DreamVecEnv(save_mdn(tmp_path, m), num_envs=4)
+    env.reset(seed=0)
+    _, rew, *_ = env.step(np.zeros(4, np.int64))
+    np.testing.assert_allclose(rew, 0.7, rtol=1e-6)  # the model's reward, not the constant 1
+
+
+def test_truncation_at_max_episode_steps(tmp_path):
+    env = DreamVecEnv(save_mdn(tmp_path, constant_done_mdn(1e-6)), num_envs=8, done_mode="threshold")
+    env.reset(seed=0)
+    a = np.zeros(8, np.int64)
+    for t in range(1, 2 * MAX_STEPS + 1):
+        obs, rew, term, trunc, info = env.step(a)
+        assert not term.any()
+        if t % MAX_STEPS:
+            assert not trunc.any() and "final_obs" not in info, t
+        else:
+            assert trunc.all(), t
+            assert info["_final_obs"].all() and info["final_obs"].shape == (8, Z + H)
+            assert np.abs(info["final_obs"][:, Z:]).sum() > 0  # the last state of the old episode
+            assert np.all(obs[:, Z:] == 0.0)  # the new episode's first
+    # the limit can be overridden
+    env = DreamVecEnv(tmp_path, num_envs=2, done_mode="threshold", max_episode_steps=3)
+    env.reset(seed=0)
+    truncs = [env.step(np.zeros(2, np.int64))[3].all() for _ in range(6)]
+    assert truncs == [False, False, True, False, False, True]
+
+
+def test_autoreset_same_step(tmp_path):
+    """Action 1 ends the episode: those rows restart in the same step (z from a start
+    latent, h = 0), the others go on; final_obs holds the finished rows' last observation."""
+    start_mu = torch.randn(10, Z)
+    d = save_mdn(tmp_path, action_done_mdn(), start_mu=start_mu, start_logstd=torch.full((10, Z), -20.0))
+    env = DreamVecEnv(d, num_envs=6, done_mode="threshold", as_tensors=True)
+    obs0, _ = env.reset(seed=0)
+    a = torch.tensor([1, 0, 1, 0, 0, 1])
+    obs, rew, term, trunc, info = env.step(a)
+    assert term.tolist() == [True, False, True, False, False, True] and not trunc.any()
+    assert info["_final_obs"].tolist() == term.tolist()
+    # the finished rows' final h is the MDN-RNN's step from the start state
+    _, (h1, _) = env.model.step(obs0[:, :Z], a, env.model.initial_state(6))
+    torch.testing.assert_close(info["final_obs"][term][:, Z:], h1[term])
+    assert torch.all(obs[term][:, Z:] == 0.0)  # fresh memory
+    torch.testing.assert_close(obs[~term][:, Z:], h1[~term])  # the others go on
+    # every restarted z is one of the start latents (sigma ~ 0 here)
+    dist = (obs[term][:, None, :Z] - start_mu[None]).abs().amax(-1).amin(-1)
+    assert dist.max() < 1e-5
+    # the step counters restart too: rows restarted at step 1 truncate one step later
+    for t in range(2, MAX_STEPS + 2):
+        obs, rew, term, trunc, info = env.step(torch.zeros(6, dtype=torch.long))
+        assert not term.any()
+        expect = [False, True, False, True, True, False] if t == MAX_STEPS else (
+            [True, False, True, False, False, True] if t == MAX_STEPS + 1 else [False] * 6)
+        assert trunc.tolist() == expect, t
+
+
+def _trajectory(env, seed, actions):
+    obs, _ = env.reset(seed=seed)
+    out = [obs]
+    for a in actions:
+        obs, rew, term, trunc, _ = env.step(a)
+        out += [obs, rew, term, trunc]
+    return out
+
+
+def test_seeding(ckpt_dir):
+    rng = np.random.default_rng(0)
+    actions = [rng.integers(0, A, 8) for _ in range(25)]  # long enough for auto-resets
+    t1 = _trajectory(make(ckpt_dir), 7, actions)
+    t2 = _trajectory(make(ckpt_dir), 7, actions)
+    assert all(np.array_equal(x, y) for x, y in zip(t1, t2))
+    assert any(x.any() for x in t1[3::4])  # some episodes did end (the resets are covered)
+    env = make(ckpt_dir)
+    assert all(np.array_equal(x, y) for x, y in zip(_trajectory(env, 7, actions), _trajectory(env, 7, actions)))
+    t3 = _trajectory(make(ckpt_dir), 8, actions)
+    assert not np.array_equal(t1[0], t3[0]) and not np.array_equal(t1[-4], t3[-4])
+    # the constructor's seed fixes the stream too
+    e1, e2 = make(ckpt_dir, seed=3), make(ckpt_dir, seed=3)
+    assert np.array_equal(e1.reset()[0], e2.reset()[0])
+
+
+def test_done_modes(tmp_path):
+    d = save_mdn(tmp_path / "lo", constant_done_mdn(0.3))
+    thr = DreamVecEnv(d, num_envs=512, done_mode="threshold")
+    smp = DreamVecEnv(d, num_envs=512, done_mode="sample")
+    thr.reset(seed=0)
+    smp.reset(seed=0)
+    a = np.zeros(512, np.int64)
+    terms = []
+    for _ in range(10):
+        _, _, t_thr, _, info = thr.step(a)
+        assert not t_thr.any()  # 0.3 < 0.5
+        np.testing.assert_allclose(info["done_prob"], 0.3, rtol=1e-5)
+        terms.append(smp.step(a)[2])
+    assert 0.26 < np.mean(terms) < 0.34  # Bernoulli(0.3)
+    hi = DreamVecEnv(save_mdn(tmp_path / "hi", constant_done_mdn(0.7)), num_envs=64, done_mode="threshold")
+    hi.reset(seed=0)
+    assert all(hi.step(a[:64])[2].all() for _ in range(5))
+
+
+@pytest.mark.parametrize("kw,msg", [
+    ({"temperature": 0.0}, "temperature must be positive"),
+    ({"temperature": -1.0}, "temperature must be positive"),
+    ({"num_envs": 0}, "num_envs must be at least 1"),
+    ({"done_mode": "coin"}, "done_mode must be"),
+])
+def test_bad_arguments(ckpt_dir, kw, msg):
+    with pytest.raises(VmavcError, match=msg):
+        make(ckpt_dir, **{"num_envs": 8, **kw})
+
+
+def test_bad_checkpoints(tmp_path):
+    with pytest.raises(VmavcError, match="checkpoint_dir"):
+        DreamVecEnv()
+    with pytest.raises(VmavcError, match="no checkpoint at"):
+        make(tmp_path)
+    with pytest.raises(VmavcError, match="no dream start states"):
+        DreamVecEnv(model=random_mdn())  # a bare model, not loaded from a checkpoint
+    save_checkpoint(tmp_path / "mdnrnn.pt", "vae", {}, {})
+    with pytest.raises(VmavcError, match="not a mdnrnn"):
+        make(tmp_path)
+
+
+def test_checkpoint_without_dream_states(tmp_path):
+    m = random_mdn()
+    save_checkpoint(tmp_path / "mdnrnn.pt", "mdnrnn", m.config, m.state_dict())  # extra = {}: no "dream"
+    with pytest.raises(VmavcError, match="no dream start states"):
+        make(tmp_path)
+
+
+# ---------------------------------------------------------------------------- learning
+def _greedy_dream_return(ckpt_dir: Path, policy, n: int = 256) -> float:
+    env = DreamVecEnv(ckpt_dir, num_envs=n, as_tensors=True, seed=123)
+    obs, _ = env.reset(seed=123)
+    ret, alive = torch.zeros(n), torch.ones(n, dtype=torch.bool)
+    for _ in range(env.max_episode_steps):
+        obs, r, term, trunc, _ = env.step(policy(obs))
+        ret += r * alive
+        alive &= ~(term | trunc)
+    return float(ret.mean())
+
+
+@pytest.mark.parametrize("critic", ["avf", "mlp"])
+def test_ppo_learns_safe_action_in_dream(tmp_path, critic):
+    from vmavc.agents.ppo import PPOConfig, train_controller
+    from vmavc.models.controller import Controller
+
+    d = save_mdn(tmp_path, action_done_mdn())
+    gen = torch.Generator().manual_seed(0)
+    random_ret = _greedy_dream_return(d, lambda o: torch.randint(0, A, (len(o),), generator=gen))
+    assert random_ret < 4.0  # p(done) ~ 1/2 per step
+    assert _greedy_dream_return(d, lambda o: torch.zeros(len(o), dtype=torch.long)) > MAX_STEPS - 0.5
+
+    cfg = PPOConfig(critic=critic, window=4, num_envs=64, num_steps=16, total_steps=32768, lr=5e-3,
+                    threads=1, device="cpu")
+    m = train_controller(d, cfg, seed=0, progress=False, tensorboard=False, fresh=True)
+    assert m["skipped"] is False and m["critic"] == critic and m["dream_steps"] == 32768
+    assert (d / "controller.pt").exists() and (d / f"critic_{critic}.pt").exists()
+    curve = [c["dream_return"] for c in m["curve"]]
+    assert curve[-1] > curve[0] + 5  # the dream return rose during training
+
+    ctrl = Controller.load(d / "controller.pt")
+    trained_ret = _greedy_dream_return(d, lambda o: ctrl.act(o[:, :Z], o[:, Z:]))
+    assert trained_ret > 15.0 > random_ret + 10
+    # on states the dream visits, the safe action is clearly preferred
+    env = DreamVecEnv(d, num_envs=256, as_tensors=True, seed=5)
+    obs, _ = env.reset(seed=5)
+    probs = []
+    with torch.no_grad():
+        for _ in range(10):
+            probs.append(torch.softmax(ctrl(obs[:, :Z], obs[:, Z:]), -1)[:, 0])
+            obs, *_ = env.step(ctrl.act(obs[:, :Z], obs[:, Z:], greedy=False))
+    assert torch.cat(probs).mean() > 0.9
+    # a finished run on the same MDN-RNN is skipped
+    assert train_controller(d, cfg, seed=0, progress=False, tensorboard=False)["skipped"] is True

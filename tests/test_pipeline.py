@@ -1,0 +1,54 @@
+"""The whole pipeline on tiny settings: every stage, eval.json's schema, the videos, and a
+rerun that skips finished work."""
+
+import json
+
+import h5py
+import imageio.v3 as iio
+import pytest
+from conftest import run_script
+
+EVAL_KEYS = {"env", "episodes", "mean_return", "std_return", "returns", "real_env_steps", "seed", "checkpoints",
+             "dream_mean_return"}
+
+
+@pytest.fixture(scope="module")
+def smoke_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("smoke")
+    out = run_script("run_pipeline.py", "--root", root, "--preset", "smoke", "--workers", "1", timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return root
+
+
+def test_smoke_pipeline_end_to_end_and_rerun(smoke_root):
+    tmp_path = smoke_root
+    ck = tmp_path / "checkpoints" / "cartpole"
+    report = json.loads((ck / "eval.json").read_text())
+    assert EVAL_KEYS <= set(report)
+    assert report["env"] == "cartpole" and report["episodes"] == len(report["returns"]) == 3
+    with h5py.File(tmp_path / "data" / "cartpole" / "episodes.h5") as f:
+        assert report["real_env_steps"] == int(f["episodes/length"][:].sum())
+    for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):
+        assert name in report["checkpoints"] and (ck / name).exists()
+    assert all(1 <= r <= 200 for r in report["returns"])
+    # the dream video and the evaluation video are real multi-frame GIFs
+    for gif in ("dream_compare.gif", "eval_real.gif"):
+        frames = iio.imread(ck / gif)
+        assert frames.ndim == 4 and len(frames) > 2
+    assert (ck / "dream_compare.png").exists() and (ck / "vae_recon.png").exists()
+    # a rerun finds every training stage complete and skips it
+    again = run_script("run_pipeline.py", "--root", tmp_path, "--preset", "smoke", "--workers", "1", timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    for msg in ("already trained", "is up to date", "controller: complete"):
+        assert msg in again.stdout, again.stdout
+
+
+def test_free_dream_visualizer(smoke_root, tmp_path):
+    for policy in ("random", "controller"):
+        gif = tmp_path / f"free_{policy}.gif"
+        res = run_script("visualize_dream.py", "--root", smoke_root, "--preset", "smoke", "--mode", "free",
+                         "--policy", policy, "--out", gif)
+        assert res.returncode == 0, res.stderr[-2000:]
+        assert len(iio.imread(gif)) >= 1 and gif.with_suffix(".png").exists()
+    bad = run_script("visualize_dream.py", "--root", smoke_root, "--mode", "free", "--policy", "greedy")
+    assert bad.returncode == 2 and bad.stderr.startswith("error:")

@@ -1,0 +1,243 @@
+"""PPO's pieces by hand: the clipped loss, GAE, the AVF and its history windows, the controller."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from vmavc import VmavcError
+from vmavc.agents.ppo import HistoryBuffer, PPOConfig, gae, make_critic, ppo_loss
+from vmavc.models.avf import AVF, MLPCritic, push_history
+from vmavc.models.controller import Controller
+
+
+# ---------------------------------------------------------------------------- ppo_loss
+def test_ppo_loss_by_hand():
+    eps = 0.2
+    ratio = torch.tensor([1.0, 1.5, 0.5, 1.05, 0.5, 1.5])
+    adv = torch.tensor([1.0, 1.0, -1.0, -2.0, 1.0, -1.0])
+    # min(r A, clip(r) A) per sample:
+    #   r=1    A=+1 -> 1        r=1.5 A=+1 -> 1.2 (clipped)   r=0.5 A=-1 -> -0.8 (clipped)
+    #   r=1.05 A=-2 -> -2.1     r=0.5 A=+1 -> 0.5 (unclipped: pessimistic)  r=1.5 A=-1 -> -1.5
+    surrogate = [1.0, 1.2, -0.8, -2.1, 0.5, -1.5]
+    old_logp = torch.tensor([-0.7, -1.2, -0.3, -2.0, -0.9, -0.1])
+    new_logp = (old_logp + ratio.log()).requires_grad_()
+    new_v = torch.tensor([1.0, 2.0, 0.0, -1.0, 0.5, 3.0])
+    returns = torch.tensor([0.0, 2.0, 1.0, 1.0, 0.5, 1.0])  # errors 1, 0, -1, -2, 0, 2 -> mean sq 10/6
+    entropy = torch.tensor([0.6, 0.5, 0.4, 0.3, 0.2, 0.1])
+    p = ppo_loss(new_logp, old_logp, adv, entropy, new_v, returns, clip=eps, vf_coef=0.5, ent_coef=0.01)
+    pg = -sum(surrogate) / 6
+    v = 0.5 * 10 / 6
+    h = 2.1 / 6
+    assert p["policy"].item() == pytest.approx(pg, rel=1e-5)
+    assert p["value"].item() == pytest.approx(v, rel=1e-6)
+    assert p["entropy"].item() == pytest.approx(h, rel=1e-6)
+    assert p["loss"].item() == pytest.approx(pg + 0.5 * v - 0.01 * h, rel=1e-5)
+    assert p["clip_frac"].item() == pytest.approx(4 / 6)  # |r - 1| > 0.2: 1.5, 0.5, 0.5, 1.5
+    kl = sum((r - 1) - math.log(r) for r in ratio.tolist()) / 6
+    assert p["approx_kl"].item() == pytest.approx(kl, rel=1e-5)
+    # clipped samples carry no policy gradient; d(-r A / 6)/d logp = -r A / 6 elsewhere
+    p["policy"].backward()
+    expect = [-(r * a) / 6 if s_clipped is False else 0.0
+              for r, a, s_clipped in zip(ratio.tolist(), adv.tolist(), [False, True, True, False, False, False])]
+    torch.testing.assert_close(new_logp.grad, torch.tensor(expect), rtol=1e-5, atol=1e-7)
+
+
+def test_ppo_loss_ratio_one_is_plain_policy_gradient():
+    logp = torch.log(torch.tensor([0.2, 0.5, 0.9]))
+    adv = torch.tensor([2.0, -1.0, 0.5])
+    z = torch.zeros(3)
+    p = ppo_loss(logp, logp, adv, z, z, z, clip=0.1, vf_coef=1.0, ent_coef=0.0)
+    assert p["policy"].item() == pytest.approx(-adv.mean().item())
+    assert p["clip_frac"].item() == 0.0 and p["approx_kl"].item() == pytest.approx(0.0, abs=1e-7)
+    assert p["value"].item() == 0.0
+
+
+# ---------------------------------------------------------------------------- gae
+def _gae_inputs():
+    # two envs; env 0 ends after step 1, env 1 never
+    rewards = torch.tensor([[1.0, 0.0], [2.0, 1.0], [3.0, 1.0]])
+    values = torch.tensor([[0.5, 1.0], [1.0, 1.0], [1.5, 1.0]])
+    next_values = torch.tensor([[1.0, 1.0], [9.0, 1.0], [2.0, 4.0]])  # 9: after a done, must be ignored
+    dones = torch.tensor([[0.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
+    return rewards, values, next_values, dones
+
+
+def test_gae_by_hand():
+    r, v, nv, d = _gae_inputs()
+    adv, ret = gae(r, v, nv, d, gamma=0.5, lam=0.5)
+    # env 0: delta = [1 + .5*1 - .5, 2 - 1, 3 + .5*2 - 1.5] = [1, 1, 2.5]
+    #        adv2 = 2.5; adv1 = 1 (cut by the done); adv0 = 1 + .25 * 1 = 1.25
+    # env 1: delta = [0 + .5 - 1, 1 + .5 - 1, 1 + 2 - 1] = [-.5, .5, 2]
+    #        adv2 = 2; adv1 = .5 + .25 * 2 = 1; adv0 = -.5 + .25 * 1 = -.25
+    torch.testing.assert_close(adv, torch.tensor([[1.25, -0.25], [1.0, 1.0], [2.5, 2.0]]))
+    torch.testing.assert_close(ret, adv + v)
+
+
+def test_gae_lambda_zero_is_one_step_td():
+    r, v, nv, d = _gae_inputs()
+    adv, ret = gae(r, v, nv, d, gamma=0.5, lam=0.0)
+    td = r + 0.5 * nv * (1 - d) - v
+    torch.testing.assert_close(adv, td)
+    torch.testing.assert_close(ret, r + 0.5 * nv * (1 - d))
+
+
+def test_gae_lambda_one_is_monte_carlo():
+    r, v, nv, d = _gae_inputs()
+    _, ret = gae(r, v, nv, d, gamma=0.5, lam=1.0)
+    # env 0: G2 = 3 + .5 * V(s3) = 4; G1 = 2 (done); G0 = 1 + .5 * 2 = 2
+    # env 1: G2 = 1 + .5 * 4 = 3; G1 = 1 + .5 * 3 = 2.5; G0 = 0 + .5 * 2.5 = 1.25
+    torch.testing.assert_close(ret, torch.tensor([[2.0, 1.25], [2.0, 2.5], [4.0, 3.0]]))
+
+
+# ---------------------------------------------------------------------------- AVF
+def test_avf_attention_normalised_and_masked():
+    torch.manual_seed(0)
+    avf = AVF(z_dim=3, hidden=5, window=4)
+    z, hist = torch.randn(6, 3), torch.randn(6, 4, 5)
+    count = torch.tensor([1, 2, 3, 4, 4, 1])
+    mask = torch.arange(4)[None] >= (4 - count)[:, None]
+    v, alpha = avf(z, hist, mask)
+    assert v.shape == (6,) and alpha.shape == (6, 4)
+    torch.testing.assert_close(alpha.sum(-1), torch.ones(6))
+    assert torch.all(alpha[~mask] == 0) and torch.all(alpha[mask] > 0)
+    # what is masked out does not matter
+    v2, _ = avf(z, torch.where(mask[..., None], hist, torch.full_like(hist, 1e3)), mask)
+    torch.testing.assert_close(v, v2)
+    _, a_nomask = avf(z, hist)
+    torch.testing.assert_close(a_nomask.sum(-1), torch.ones(6))
+    assert torch.all(a_nomask > 0)
+
+
+def test_avf_by_hand():
+    avf = AVF(z_dim=1, hidden=2, window=2)
+    with torch.no_grad():
+        avf.score.weight.copy_(torch.tensor([[1.0, 0.0, 5.0]]))  # e_i = h_i[0] + 5 z (z shifts all e alike)
+        avf.score.bias.fill_(0.3)
+        avf.value.weight.copy_(torch.tensor([[2.0, 1.0, -1.0]]))  # V = 2 z + c[0] - c[1] + 0.5
+        avf.value.bias.fill_(0.5)
+    z = torch.tensor([[1.0]])
+    hist = torch.tensor([[[0.0, 1.0], [math.log(3.0), 0.0]]])
+    v, alpha = avf(z, hist)
+    # e = [0, ln 3] + const -> alpha = [1/4, 3/4]; c = [3/4 ln 3, 1/4]
+    torch.testing.assert_close(alpha, torch.tensor([[0.25, 0.75]]))
+    assert v.item() == pytest.approx(2.0 + 0.75 * math.log(3.0) - 0.25 + 0.5, rel=1e-6)
+    v, alpha = avf(z, hist, torch.tensor([[False, True]]))
+    torch.testing.assert_close(alpha, torch.tensor([[0.0, 1.0]]))
+    assert v.item() == pytest.approx(2.0 + math.log(3.0) + 0.5, rel=1e-6)
+
+
+def test_mlp_critic_reads_last_state():
+    torch.manual_seed(0)
+    c = make_critic("mlp", 3, 4, 16)
+    assert isinstance(c, MLPCritic) and c.window == 1
+    assert isinstance(make_critic("avf", 3, 4, 7), AVF) and make_critic("avf", 3, 4, 7).window == 7
+    z, hist = torch.randn(5, 3), torch.randn(5, 2, 4)
+    v, alpha = c(z, hist)
+    assert v.shape == (5,) and alpha is None
+    v2, _ = c(z, torch.cat([torch.randn(5, 1, 4), hist[:, -1:]], 1))  # only h_t counts
+    torch.testing.assert_close(v, v2)
+
+
+def test_push_history_shifts_resets_and_masks():
+    hist, count = torch.zeros(2, 3, 1), torch.zeros(2, dtype=torch.long)
+    hist, count, mask = push_history(hist, count, torch.tensor([[1.0], [10.0]]))
+    assert hist[..., 0].tolist() == [[0, 0, 1], [0, 0, 10]] and count.tolist() == [1, 1]
+    assert mask.tolist() == [[False, False, True]] * 2
+    hist, count, mask = push_history(hist, count, torch.tensor([[2.0], [20.0]]))
+    assert hist[..., 0].tolist() == [[0, 1, 2], [0, 10, 20]] and mask.tolist() == [[False, True, True]] * 2
+    before = hist.clone()
+    hist, count, mask = push_history(hist, count, torch.tensor([[3.0], [30.0]]), reset=torch.tensor([False, True]))
+    assert torch.equal(before, torch.tensor([[[0.0], [1.0], [2.0]], [[0.0], [10.0], [20.0]]]))  # input untouched
+    assert hist[..., 0].tolist() == [[1, 2, 3], [0, 0, 30]] and count.tolist() == [3, 1]
+    assert mask.tolist() == [[True, True, True], [False, False, True]]
+    hist, count, mask = push_history(hist, count, torch.tensor([[4.0], [40.0]]))
+    assert hist[..., 0].tolist() == [[2, 3, 4], [0, 30, 40]] and count.tolist() == [3, 2]  # count capped at n
+    assert mask.tolist() == [[True, True, True], [False, True, True]]
+
+
+@pytest.mark.parametrize("window,steps", [(4, 6), (4, 2), (5, 3), (1, 3)])
+def test_history_buffer_rebuilds_live_windows(window, steps):
+    """Replay train_controller's bookkeeping: the windows rebuilt at update time equal the
+    live push_history windows the rollout used, across resets and rollouts."""
+    g = torch.Generator().manual_seed(0)
+    N, Hd = 4, 2
+    hb = HistoryBuffer(window, steps, N, Hd, "cpu")
+    h = torch.randn(N, Hd, generator=g)
+    hist, count = torch.zeros(N, window, Hd), torch.zeros(N, dtype=torch.long)
+    hist, count, mask = push_history(hist, count, h)
+    n_resets, reached_back = 0, 0
+    for rollout in range(4):
+        hb.carry_over(steps)
+        live = []
+        for t in range(steps):
+            live.append((hist.clone(), mask.clone()))
+            if rollout > 0:  # windows that hold states of the previous rollout
+                reached_back += int((count > t + 1).sum())
+            hb.put(t, h, count)
+            done = torch.rand(N, generator=g) < 0.15
+            n_resets += int(done.sum())
+            h = torch.where(done[:, None], torch.zeros(N, Hd), torch.randn(N, Hd, generator=g))
+            hist, count, mask = push_history(hist, count, h, reset=done)
+        hb.put(steps, h, count)
+        live.append((hist.clone(), mask.clone()))
+        for t, (lh, lm) in enumerate(live):
+            bh, bm = hb.windows(torch.full((N,), t), torch.arange(N))
+            assert torch.equal(bm, lm), (rollout, t, bm, lm)
+            torch.testing.assert_close(bh * bm[..., None], lh * lm[..., None])
+    # random single-index lookups agree with the per-step ones
+    t_idx, e_idx = torch.tensor([steps - 1, 0, steps // 2]), torch.tensor([0, N - 1, 1])
+    bh, bm = hb.windows(t_idx, e_idx)
+    for i in range(3):
+        lh, lm = live[int(t_idx[i])]
+        assert torch.equal(bm[i], lm[e_idx[i]])
+    assert n_resets > 0
+    assert reached_back > 0 or window == 1
+
+
+# ---------------------------------------------------------------------------- controller
+@pytest.mark.parametrize("width", [0, 8])
+def test_controller_first_policy_is_uniform(width):
+    torch.manual_seed(0)
+    c = Controller(z_dim=4, hidden=6, n_actions=3, width=width)
+    probs = c.dist(torch.randn(10, 4), torch.randn(10, 6)).probs
+    torch.testing.assert_close(probs, torch.full((10, 3), 1 / 3))
+
+
+@pytest.mark.parametrize("width", [0, 8])
+def test_controller_first_policy_ignores_state(width):
+    torch.manual_seed(0)
+    c = Controller(z_dim=4, hidden=6, n_actions=3, width=width)
+    logits = c(torch.randn(10, 4) * 5, torch.randn(10, 6) * 5)
+    torch.testing.assert_close(logits, logits[:1].expand(10, 3))
+
+
+def test_controller_shapes():
+    c0 = Controller(4, 6, 3)
+    assert isinstance(c0.net, torch.nn.Linear) and c0.net.in_features == 10
+    c = Controller(4, 6, 3, width=8)
+    assert c.config == {"z_dim": 4, "hidden": 6, "n_actions": 3, "width": 8}
+    assert [m.__class__.__name__ for m in c.net] == ["Linear", "Tanh", "Linear"]
+    assert c.net[0].weight.shape == (8, 10) and c.net[-1].weight.shape == (3, 8)
+    z, h = torch.randn(5, 4), torch.randn(5, 6)
+    assert c(z, h).shape == (5, 3)
+    a = c.act(z, h)
+    assert a.shape == (5,) and a.dtype == torch.long and a.min() >= 0 and a.max() < 3
+    s = c.act(z, h, greedy=False)
+    assert s.shape == (5,) and s.max() < 3
+    with torch.no_grad():
+        c.net[-1].weight.normal_()
+    assert torch.equal(c.act(z, h), c(z, h).argmax(-1))
+
+
+# ---------------------------------------------------------------------------- config
+@pytest.mark.parametrize("kw,msg", [
+    ({"critic": "transformer"}, "--critic"), ({"window": 0}, "--window"), ({"num_envs": -1}, "--num-envs"),
+    ({"clip": 1.0}, "--clip"), ({"clip": 0.0}, "--clip"), ({"gamma": 1.5}, "--gamma"), ({"gamma": 0.0}, "--gamma"),
+])
+def test_ppo_config_validate(kw, msg):
+    with pytest.raises(VmavcError, match=msg):
+        PPOConfig(**kw).validate()
+    PPOConfig().validate()
