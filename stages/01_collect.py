@@ -21,8 +21,9 @@ class Config(StageConfig):
     """or: steps to hold in the file (MountainCar and Acrobot budgets are in steps)"""
     workers: int = 1
     """worker processes that run the env (one per core is the sweet spot)"""
-    policy: str = "random"
-    """'random', 'scripted' (penetration only) or 'controller:CHECKPOINT_DIR[:EPSILON]'"""
+    policy: str | None = None
+    """'random', 'scripted' or 'mix:P' (penetration only) or 'controller:CHECKPOINT_DIR[:EPSILON]'
+    (default: random; penetration mix:0.5)"""
     obs: str | None = None
     """observation preset (default: the env's default; see vmavc.envs.pixels)"""
     size: tuple[int, int] | None = None

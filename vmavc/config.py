@@ -23,13 +23,16 @@ class EnvSettings:
     constant_reward: float = 0.0
     #: the env's solved threshold / episode limit, for reports
     max_episode_steps: int = 200
+    #: the collect stage's default policy ("mix:P": scripted with probability P per episode, else random)
+    collect_policy: str = "random"
 
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
     "cartpole": EnvSettings("cartpole", 2000, None, 0.25, 0.95, False, 1.0, 200),
     "mountaincar": EnvSettings("mountaincar", None, 20_000, 0.2, 0.99, True, 0.0, 200),
     "acrobot": EnvSettings("acrobot", None, 30_000, 1 / 6, 0.99, False, -1.0, 500),
-    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400),
+    # half scripted, half random episodes, so that the data shows successes as well as failures
+    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5"),
 }
 
 

@@ -148,6 +148,11 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int
     if any(o is not None for o in outcomes):
         for key, name in (("success_rate", "success"), ("shot_down_rate", "shot_down"), ("fuel_out_rate", "fuel_empty")):
             report[key] = float(np.mean([o == name for o in outcomes]))
+    if real["env"] == "penetration":
+        from vmavc.envs.penetration import evaluate_reference
+
+        # the same seeded episodes' scale: the random floor and the scripted (true-state) reference
+        report["references"] = {p: evaluate_reference(p, episodes, seed) for p in ("random", "scripted")}
     out = ckpt_dir / "eval.json"
     tmp = out.with_name(".eval.json.tmp")
     tmp.write_text(json.dumps(report, indent=2))

@@ -131,7 +131,9 @@ class HistoryBuffer:
 
     def windows(self, t_idx: torch.Tensor, env_idx: torch.Tensor):
         offs = torch.arange(self.n, device=t_idx.device)
-        hist = self.h[t_idx[:, None] + offs[None, :], env_idx[:, None]]  # (B, n, H)
+        n_env, hdim = self.h.shape[1], self.h.shape[2]
+        rows = ((t_idx[:, None] + offs[None, :]) * n_env + env_idx[:, None]).reshape(-1)
+        hist = self.h.reshape(-1, hdim).index_select(0, rows).view(len(t_idx), self.n, hdim)  # (B, n, H)
         cnt = self.count[t_idx, env_idx]
         mask = offs[None, :] >= (self.n - cnt)[:, None]
         return hist, mask

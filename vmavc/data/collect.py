@@ -7,7 +7,8 @@ written in index order, so a file always holds episodes ``0..k-1`` of the collec
 rerun resumes at ``k``.
 
 Policies are named by a spec string, built inside each worker by :func:`make_policy`:
-``random`` (uniform actions), or ``controller:<checkpoint dir>[:<epsilon>]`` (a trained
+``random`` (uniform actions), ``scripted`` and ``mix:P`` (the penetration mission's
+reference, or per episode the reference with probability P and random otherwise), or ``controller:<checkpoint dir>[:<epsilon>]`` (a trained
 VMAV-C controller acting on its own view, with probability ``epsilon`` of a random action),
 for iterative collection.
 """
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import queue
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -63,10 +65,36 @@ class ScriptedPolicy:
         return scripted_policy(info)
 
 
+class MixPolicy:
+    """Per episode, the scripted reference with probability ``p``, else uniform random; the
+    choice is seeded by the episode's seed."""
+
+    def __init__(self, p: float, n_actions: int):
+        self.p, self.scripted, self.random = p, ScriptedPolicy(), RandomPolicy(n_actions)
+        self.current: Policy = self.random
+
+    def reset(self, seed: int) -> None:
+        self.current = self.scripted if np.random.default_rng([seed, 1]).random() < self.p else self.random
+        self.current.reset(seed)
+
+    def act(self, obs, info) -> int:
+        return self.current.act(obs, info)
+
+
 def make_policy(spec: str, env_name: str, n_actions: int) -> Policy:
     """Build a policy from its spec string (see the module docstring)."""
     if spec == "random":
         return RandomPolicy(n_actions)
+    if spec.startswith("mix:"):
+        if env_name != "penetration":
+            raise VmavcError("the mix policy (scripted/random) exists for the penetration env only")
+        try:
+            p = float(spec.split(":", 1)[1])
+        except ValueError:
+            raise VmavcError(f"bad policy {spec!r}: use mix:P with P in [0, 1]") from None
+        if not 0 <= p <= 1:
+            raise VmavcError(f"bad policy {spec!r}: use mix:P with P in [0, 1]")
+        return MixPolicy(p, n_actions)
     if spec == "scripted":
         if env_name != "penetration":
             raise VmavcError("the scripted policy exists for the penetration env only")
@@ -77,7 +105,7 @@ def make_policy(spec: str, env_name: str, n_actions: int) -> Policy:
         parts = spec.split(":")
         eps = float(parts[2]) if len(parts) > 2 else 0.0
         return ControllerPolicy(parts[1], epsilon=eps, n_actions=n_actions)
-    raise VmavcError(f"unknown policy {spec!r}: use 'random', 'scripted' or 'controller:DIR[:EPS]'")
+    raise VmavcError(f"unknown policy {spec!r}: use 'random', 'scripted', 'mix:P' or 'controller:DIR[:EPS]'")
 
 
 def episode_seed(seed: int, index: int) -> int:
@@ -164,7 +192,7 @@ def collect(
     size: tuple[int, int] | None = None,
     workers: int = 1,
     seed: int = 0,
-    policy: str = "random",
+    policy: str | None = None,
     progress: bool = True,
     commit_interval: float = 1.0,
 ) -> dict:
@@ -187,8 +215,9 @@ def collect(
     out = Path(out)
     if out.exists() and out.is_dir():
         raise VmavcError(f"--out {out} is a directory; give a file path such as {out / 'episodes.h5'}")
-    if policy not in ("random", "scripted") and not policy.startswith("controller:"):
-        make_policy(policy, env, 0)  # raises the clear error before any env is built
+    policy = policy or settings.collect_policy
+    if not policy.startswith("controller:"):
+        make_policy(policy, env, 2)  # raises the clear error before any env is built
     probe = make_pixel_env(env, preset.name, preset.size)
     probe_obs, probe_info = probe.reset(seed=0)
     n_actions = int(probe.action_space.n)
@@ -245,7 +274,10 @@ def collect(
 
 
 def _collect_parallel(spec: _EnvSpec, workers: int, start: int, take, done) -> None:
-    ctx = mp.get_context("spawn")
+    # fork starts workers in milliseconds (spawn re-imports everything: about a second); but
+    # forking a process whose torch already started its thread pools is unsafe, so spawn then.
+    fork_ok = "fork" in mp.get_all_start_methods() and "torch" not in sys.modules
+    ctx = mp.get_context("fork" if fork_ok else "spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
     procs = [ctx.Process(target=_worker, args=(spec, tasks, results), daemon=True) for _ in range(workers)]
     for p in procs:

@@ -30,12 +30,13 @@ class AVF(Loadable, nn.Module):
     def forward(self, z: torch.Tensor, hist: torch.Tensor, mask: torch.Tensor | None = None):
         """z (B, Z); hist (B, n, H), oldest first, h_t last; mask (B, n) True where a state
         exists (episode starts have fewer than n). Returns value (B,), alpha (B, n)."""
-        n = hist.shape[1]
-        e = self.score(torch.cat([hist, z.unsqueeze(1).expand(-1, n, -1)], dim=-1)).squeeze(-1)  # (B, n)
+        hd = hist.shape[-1]
+        w = self.score.weight[0]  # W = [W_h, W_z]: the same parameters, applied without concatenating
+        e = hist @ w[:hd] + (z @ w[hd:] + self.score.bias).unsqueeze(1)  # (B, n)
         if mask is not None:
             e = e.masked_fill(~mask, float("-inf"))
         alpha = torch.softmax(e, dim=-1)
-        c = (alpha.unsqueeze(-1) * hist).sum(1)  # (B, H)
+        c = torch.bmm(alpha.unsqueeze(1), hist).squeeze(1)  # (B, H)
         return self.value(torch.cat([z, c], dim=-1)).squeeze(-1), alpha
 
 
