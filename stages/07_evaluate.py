@@ -8,6 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from vmavc.agents.evaluate import evaluate
+from vmavc.agents.visualize import attention_figure
 from vmavc.cli import StageConfig, run_stage
 
 
@@ -27,6 +28,8 @@ def main(cfg: Config) -> dict:
         episodes, dream = min(episodes, 3), min(dream, 16)
     r = evaluate(cfg.ckpt_dir, cfg.data_dir / "episodes.h5", episodes, seed=cfg.seed + 1000,
                  video_episodes=min(cfg.video_episodes, episodes), dream_episodes=dream)
+    if (cfg.ckpt_dir / "critic_avf.pt").exists() or (cfg.ckpt_dir / "avf.pt").exists():
+        attention_figure(cfg.ckpt_dir, cfg.data_dir / "episodes.h5", cfg.ckpt_dir / "attention.png")
     extra = "".join(f", {k} {r[k]:.2f}" for k in ("success_rate", "shot_down_rate", "fuel_out_rate") if k in r)
     print(f"evaluate: {r['env_id']} real return {r['mean_return']:.1f} +- {r['std_return']:.1f} over {r['episodes']} "
           f"episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")

@@ -35,7 +35,8 @@ def test_smoke_pipeline_end_to_end_and_rerun(smoke_root):
     for gif in ("dream_compare.gif", "eval_real.gif"):
         frames = iio.imread(ck / gif)
         assert frames.ndim == 4 and len(frames) > 2
-    assert (ck / "dream_compare.png").exists() and (ck / "vae_recon.png").exists()
+    for png in ("dream_compare.png", "vae_recon.png", "attention.png"):
+        assert (ck / png).stat().st_size > 1000
     # a rerun finds every training stage complete and skips it
     again = run_script("run_pipeline.py", "--root", tmp_path, "--preset", "smoke", "--workers", "1", timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]

@@ -126,3 +126,46 @@ def write_outputs(result: dict, out_gif: Path, fps: int = 15, scale: int = 3) ->
     fig.savefig(png, dpi=100)
     plt.close(fig)
     return out_gif, png
+
+
+@torch.no_grad()
+def attention_figure(ckpt_dir: Path, episodes_path: Path, out: Path, episode: int | None = None) -> Path:
+    """The AVF's attention weights over its window of hidden states, step by step along one
+    real test episode (the paper's Fig. 8): a heat map (window position x time) and the
+    value estimate. Uses the critic trained with the controller (``critic_avf.pt``), else the
+    pre-trained ``avf.pt``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vmavc.models.avf import AVF
+    from vmavc.train.avf import hidden_windows
+
+    path = ckpt_dir / "critic_avf.pt"
+    path = path if path.exists() else ckpt_dir / "avf.pt"
+    avf, vae, mdn = AVF.load(path), VAE.load(ckpt_dir / "vae.pt"), MDNRNN.load(ckpt_dir / "mdnrnn.pt")
+    with EpisodeStore(episodes_path) as store:
+        ids = store.episode_ids("test")
+        ids = ids if len(ids) else store.episode_ids(None)
+        e = int(ids[np.argmax(store.lengths[ids])]) if episode is None else episode
+        ep = store.episode(e)
+    mu, _ = vae.encode(ep["frames"])  # (T+1, Z)
+    out_seq, _ = mdn(mu[None, :-1], torch.as_tensor(ep["actions"])[None])
+    h_seq = torch.cat([torch.zeros_like(out_seq.h[:, :1]), out_seq.h], dim=1)  # (1, T+1, H)
+    wins, mask = hidden_windows(h_seq, avf.window)
+    value, alpha = avf(mu, wins[0], mask[0])  # (T+1,), (T+1, n)
+    fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
+    im = a1.imshow(alpha.T.numpy(), aspect="auto", origin="lower", cmap="viridis",
+                   extent=(-0.5, len(alpha) - 0.5, -avf.window + 0.5, 0.5))
+    a1.set_ylabel("hidden state h_{t-k}, k")
+    a1.set_title(f"AVF attention weights along real test episode {e} ({path.name})")
+    fig.colorbar(im, ax=a1, label="alpha")
+    a2.plot(value.numpy())
+    a2.set_xlabel("step t")
+    a2.set_ylabel("V(s_t)")
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

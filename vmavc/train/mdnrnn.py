@@ -30,14 +30,14 @@ class MDNTrainConfig:
     """steps per training window (the paper's mini-sequences)"""
     epochs: int = 40
     """passes over the training windows"""
-    batch_size: int = 64
-    """windows per gradient step"""
+    batch_size: int | None = None
+    """windows per gradient step (default: the env's; 64, penetration 128)"""
     lr: float = 1e-3
     """Adam learning rate (the paper's CartPole 4.77e-5 barely learns in 40 epochs here)"""
     beta_gmm: float = 1.0
     """beta1: weight of the mixture NLL"""
-    beta_done: float = 1.0
-    """beta2: weight of the done BCE"""
+    beta_done: float | None = None
+    """beta2: weight of the done BCE (default: the env's; 1, penetration 2.5)"""
     beta_reward: float = 1.0
     """weight of the reward MSE (envs whose reward varies)"""
     done_pos_weight: float = 10.0
@@ -51,7 +51,7 @@ class MDNTrainConfig:
 
     def validate(self) -> None:
         for k in ("hidden", "n_gaussians", "seq_len", "epochs", "batch_size"):
-            if getattr(self, k) <= 0:
+            if getattr(self, k) is not None and getattr(self, k) <= 0:
                 raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {getattr(self, k)}")
         if not self.lr > 0:
             raise VmavcError(f"--lr must be positive, got {self.lr}")
@@ -137,6 +137,8 @@ def train_mdnrnn(
     dataset = dataset_identity(episodes_path)
     data = LatentEpisodes(latents_path, episodes_path)
     settings = env_settings(data.env)
+    cfg.batch_size = cfg.batch_size or settings.mdn_batch_size
+    cfg.beta_done = settings.mdn_beta_done if cfg.beta_done is None else cfg.beta_done
     predict_reward = settings.predict_reward if predict_reward is None else predict_reward
     model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
