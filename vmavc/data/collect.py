@@ -8,9 +8,9 @@ rerun resumes at ``k``.
 
 Policies are named by a spec string, built inside each worker by :func:`make_policy`:
 ``random`` (uniform actions), ``scripted`` and ``mix:P`` (the penetration mission's
-reference, or per episode the reference with probability P and random otherwise), or ``controller:<checkpoint dir>[:<epsilon>]`` (a trained
-VMAV-C controller acting on its own view, with probability ``epsilon`` of a random action),
-for iterative collection.
+reference, or per episode the reference with probability P and random otherwise), or
+``controller:<checkpoint dir>[:<epsilon>]`` (a trained VMAV-C controller acting on its own
+view, with probability ``epsilon`` of a random action), for iterative collection.
 """
 
 from __future__ import annotations
