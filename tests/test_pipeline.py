@@ -53,3 +53,18 @@ def test_free_dream_visualizer(smoke_root, tmp_path):
         assert len(iio.imread(gif)) >= 1 and gif.with_suffix(".png").exists()
     bad = run_script("visualize_dream.py", "--root", smoke_root, "--mode", "free", "--policy", "greedy")
     assert bad.returncode == 2 and bad.stderr.startswith("error:")
+
+
+def test_collect_with_trained_controller(smoke_root, tmp_path):
+    """The collector's policy hook: a trained agent (with 10% random actions) collects real
+    episodes, recorded as such in the file."""
+    ck = smoke_root / "checkpoints" / "cartpole"
+    out = tmp_path / "more.h5"
+    res = run_script("01_collect.py", "--episodes", "3", "--policy", f"controller:{ck}:0.1", "--out", out)
+    assert res.returncode == 0, res.stderr[-2000:]
+    with h5py.File(out) as f:
+        assert json.loads(f.attrs["policies"]) == [f"controller:{ck}:0.1"]
+        assert len(f["episodes/length"]) == 3
+    missing = run_script("01_collect.py", "--episodes", "1", "--policy", f"controller:{tmp_path}", "--out", tmp_path / "x.h5")
+    assert missing.returncode == 2 and "no checkpoint" in missing.stderr
+    assert not (tmp_path / "x.h5").exists()

@@ -223,7 +223,7 @@ def collect(
     n_actions = int(probe.action_space.n)
     state_dim = len(_state_of(probe_info))
     probe.close()
-    make_policy(policy, env, n_actions)  # validate the spec here, with a clear error
+    make_policy(policy, env, n_actions)  # validate the spec (and load a controller) before any file is made
 
     writer = EpisodeWriter(
         out, env=env, env_id=ENV_IDS[env], obs_preset=preset.name, obs_shape=probe_obs.shape,
