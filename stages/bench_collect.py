@@ -30,7 +30,7 @@ from vmavc.envs.pixels import ENV_IDS, check_env_name  # noqa: E402
 class BenchConfig:
     env: str = "cartpole"
     """environment short name"""
-    episodes: int = 400
+    episodes: int = 600
     """episodes per collector run"""
     raw_frames: int = 6000
     """frames of the raw step()+render() loop"""
@@ -38,6 +38,8 @@ class BenchConfig:
     """worker counts to measure"""
     seed: int = 0
     """seed of every run"""
+    repeats: int = 3
+    """rounds of (raw, collectors) interleaved; the medians are reported (this machine's speed drifts)"""
 
 
 def raw_rate(env_name: str, frames: int, seed: int) -> float:
@@ -61,16 +63,26 @@ def raw_rate(env_name: str, frames: int, seed: int) -> float:
 
 def main(cfg: BenchConfig) -> dict:
     check_env_name(cfg.env)
-    raw = raw_rate(cfg.env, cfg.raw_frames, cfg.seed)
-    print(f"machine: {os.cpu_count()} cores; env {ENV_IDS[cfg.env]}; seed {cfg.seed}")
-    print(f"{'run':<28}{'frames/s':>10}{'x raw':>8}")
-    print(f"{'raw step()+render()':<28}{raw:>10.0f}{1.0:>8.2f}")
-    out = {"raw": raw}
+    raws, rates = [], {w: [] for w in cfg.workers}
     with tempfile.TemporaryDirectory() as tmp:
-        for w in cfg.workers:
-            s = collect(cfg.env, Path(tmp) / f"w{w}.h5", episodes=cfg.episodes, workers=w, seed=cfg.seed, progress=False)
-            out[f"workers_{w}"] = s["frames_per_s"]
-            print(f"{f'collect, {w} worker(s)':<28}{s['frames_per_s']:>10.0f}{s['frames_per_s'] / raw:>8.2f}")
+        for r in range(cfg.repeats):
+            raws.append(raw_rate(cfg.env, cfg.raw_frames, cfg.seed))
+            for w in cfg.workers:
+                path = Path(tmp) / f"r{r}w{w}.h5"
+                s = collect(cfg.env, path, episodes=cfg.episodes, workers=w, seed=cfg.seed, progress=False)
+                rates[w].append(s["frames_per_s"])
+                path.unlink()
+    raw = float(np.median(raws))
+    print(f"machine: {os.cpu_count()} cores; env {ENV_IDS[cfg.env]}; seed {cfg.seed}; "
+          f"{cfg.episodes} episodes per collector run; medians of {cfg.repeats} interleaved rounds")
+    print(f"{'run':<28}{'frames/s':>10}{'x raw':>8}   all rounds")
+    print(f"{'raw step()+render()':<28}{raw:>10.0f}{1.0:>8.2f}   {', '.join(f'{x:.0f}' for x in raws)}")
+    out = {"raw": raw, "raw_all": raws}
+    for w in cfg.workers:
+        med = float(np.median(rates[w]))
+        out[f"workers_{w}"], out[f"workers_{w}_all"] = med, rates[w]
+        ratios = ", ".join(f"{x / y:.2f}" for x, y in zip(rates[w], raws))
+        print(f"{f'collect, {w} worker(s)':<28}{med:>10.0f}{med / raw:>8.2f}   x raw per round: {ratios}")
     return out
 
 
