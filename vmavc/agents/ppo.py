@@ -26,7 +26,7 @@ from vmavc.errors import VmavcError
 from vmavc.models.avf import AVF, MLPCritic, push_history
 from vmavc.models.controller import Controller
 from vmavc.models.mdnrnn import MDNRNN
-from vmavc.train.common import TBLogger, check_finite, setup_torch
+from vmavc.train.common import TBLogger, check_finite, require_positive, setup_torch
 
 
 @dataclass
@@ -73,9 +73,7 @@ class PPOConfig:
     def validate(self) -> None:
         if self.critic not in ("avf", "mlp"):
             raise VmavcError(f"--critic must be 'avf' or 'mlp', got {self.critic!r}")
-        for k in ("window", "num_envs", "num_steps", "total_steps", "update_epochs", "minibatches"):
-            if getattr(self, k) <= 0:
-                raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {getattr(self, k)}")
+        require_positive(self, "window", "num_envs", "num_steps", "total_steps", "update_epochs", "minibatches", "lr")
         if not 0 < self.clip < 1:
             raise VmavcError(f"--clip must be in (0, 1), got {self.clip}")
         if self.gamma is not None and not 0 < self.gamma <= 1:

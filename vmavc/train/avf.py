@@ -23,10 +23,9 @@ from tqdm import tqdm
 from vmavc.checkpoint import save_checkpoint
 from vmavc.config import env_settings
 from vmavc.data.latents import LatentEpisodes, file_sha256
-from vmavc.errors import VmavcError
 from vmavc.models.avf import AVF
 from vmavc.models.mdnrnn import MDNRNN
-from vmavc.train.common import TBLogger, check_finite, setup_torch
+from vmavc.train.common import TBLogger, check_finite, require_positive, setup_torch
 
 
 @dataclass
@@ -49,9 +48,7 @@ class AVFTrainConfig:
     """auto, cpu or cuda"""
 
     def validate(self) -> None:
-        for k in ("window", "n_step", "epochs", "batch_size"):
-            if getattr(self, k) <= 0:
-                raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {getattr(self, k)}")
+        require_positive(self, "window", "n_step", "epochs", "batch_size", "lr")
 
 
 def hidden_windows(h_seq: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:

@@ -15,6 +15,14 @@ from vmavc.data.store import read_header
 from vmavc.errors import VmavcError
 
 
+def require_positive(cfg, *names: str) -> None:
+    """A clear error for each settings field in ``names`` that is set but not positive."""
+    for k in names:
+        v = getattr(cfg, k)
+        if v is not None and not v > 0:
+            raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {v}")
+
+
 def setup_torch(threads: int, device: str, seed: int) -> torch.device:
     """``threads <= 0``: one per core (measured fastest here when the cores are free)."""
     torch.set_num_threads(threads if threads > 0 else (os.cpu_count() or 1))

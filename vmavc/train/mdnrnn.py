@@ -15,9 +15,15 @@ from tqdm import tqdm
 
 from vmavc.config import env_settings
 from vmavc.data.latents import LatentEpisodes
-from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, mdn_loss
-from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
+from vmavc.train.common import (
+    EpochCheckpointer,
+    TBLogger,
+    check_finite,
+    dataset_identity,
+    require_positive,
+    setup_torch,
+)
 
 
 @dataclass
@@ -50,11 +56,7 @@ class MDNTrainConfig:
     """auto, cpu or cuda"""
 
     def validate(self) -> None:
-        for k in ("hidden", "n_gaussians", "seq_len", "epochs", "batch_size"):
-            if getattr(self, k) is not None and getattr(self, k) <= 0:
-                raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {getattr(self, k)}")
-        if not self.lr > 0:
-            raise VmavcError(f"--lr must be positive, got {self.lr}")
+        require_positive(self, "hidden", "n_gaussians", "seq_len", "epochs", "batch_size", "lr")
 
 
 def _to(batch: dict, device) -> dict[str, torch.Tensor]:

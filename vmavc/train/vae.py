@@ -14,7 +14,14 @@ from tqdm import tqdm
 from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
 from vmavc.models.vae import VAE, vae_loss
-from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
+from vmavc.train.common import (
+    EpochCheckpointer,
+    TBLogger,
+    check_finite,
+    dataset_identity,
+    require_positive,
+    setup_torch,
+)
 
 
 @dataclass
@@ -43,11 +50,7 @@ class VAETrainConfig:
     """auto, cpu or cuda"""
 
     def validate(self) -> None:
-        for k in ("z_dim", "epochs", "batch_size", "val_frames"):
-            if getattr(self, k) <= 0:
-                raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {getattr(self, k)}")
-        if not self.lr > 0:
-            raise VmavcError(f"--lr must be positive, got {self.lr}")
+        require_positive(self, "z_dim", "epochs", "batch_size", "val_frames", "lr")
         if self.kl_tolerance < 0:
             raise VmavcError(f"--kl-tolerance must be >= 0, got {self.kl_tolerance}")
 
