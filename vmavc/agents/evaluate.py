@@ -23,11 +23,11 @@ from vmavc.envs.pixels import ENV_IDS, make_pixel_env
 from vmavc.errors import VmavcError
 
 
-def evaluate_real(ckpt_dir: Path, episodes: int = 100, seed: int = 0, batch: int = 10, video_episodes: int = 0,
+def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episodes: int = 0,
                   progress: bool = True) -> dict:
     """Greedy controller in the real pixel env. Returns returns, lengths, outcomes (info)
     and, for the first ``video_episodes`` episodes, frames and the VAE's view of them."""
-    agent = Agent(ckpt_dir, batch=batch)
+    batch = agent.batch
     env_name = agent.mdn.checkpoint["extra"]["dream"]["env"]
     preset = agent.vae.checkpoint["dataset"]["obs_preset"]
     envs = [make_pixel_env(env_name, preset) for _ in range(batch)]
@@ -78,9 +78,8 @@ def evaluate_real(ckpt_dir: Path, episodes: int = 100, seed: int = 0, batch: int
 
 
 @torch.no_grad()
-def evaluate_dream(ckpt_dir: Path, episodes: int = 256, seed: int = 0, temperature: float = 1.0) -> dict:
+def evaluate_dream(agent: Agent, episodes: int = 256, seed: int = 0, temperature: float = 1.0) -> dict:
     """The same greedy controller in the dream: mean return of ``episodes`` dream episodes."""
-    agent = Agent(ckpt_dir)
     env = DreamVecEnv(model=agent.mdn, num_envs=episodes, temperature=temperature, as_tensors=True, seed=seed)
     obs, _ = env.reset(seed=seed)
     Z = env.z_dim
@@ -128,8 +127,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int
         if not (ckpt_dir / name).exists():
             raise VmavcError(f"no {name} in {ckpt_dir}: run the training stages first")
     t0 = time.perf_counter()
-    real = evaluate_real(ckpt_dir, episodes, seed=seed, video_episodes=video_episodes, progress=progress)
-    dream = evaluate_dream(ckpt_dir, dream_episodes, seed=seed)
+    agent = Agent(ckpt_dir, batch=10)  # 10 real episodes in lockstep
+    real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress)
+    dream = evaluate_dream(agent, dream_episodes, seed=seed)
     with EpisodeStore(episodes_path) as store:
         header, real_steps = store.attrs, store.n_steps
     r = np.array(real["returns"], np.float64)

@@ -127,8 +127,9 @@ def _extras_of(env_name: str, state: np.ndarray) -> dict[str, np.ndarray]:
     return {}
 
 
-def extras_shapes(env_name: str) -> dict[str, tuple]:
-    return {"dis": (1,)} if env_name == "mountaincar" else {}
+def extras_shapes(env_name: str, state_dim: int) -> dict[str, tuple]:
+    """Per-frame shapes of the env's extras, derived from :func:`_extras_of` itself."""
+    return {k: v.shape[1:] for k, v in _extras_of(env_name, np.zeros((1, state_dim), np.float32)).items()}
 
 
 def run_episode(env, policy: Policy, seed: int, env_name: str) -> Episode:
@@ -216,8 +217,6 @@ def collect(
     if out.exists() and out.is_dir():
         raise VmavcError(f"--out {out} is a directory; give a file path such as {out / 'episodes.h5'}")
     policy = policy or settings.collect_policy
-    if not policy.startswith("controller:"):
-        make_policy(policy, env, 2)  # raises the clear error before any env is built
     probe = make_pixel_env(env, preset.name, preset.size)
     probe_obs, probe_info = probe.reset(seed=0)
     n_actions = int(probe.action_space.n)
@@ -228,7 +227,7 @@ def collect(
     writer = EpisodeWriter(
         out, env=env, env_id=ENV_IDS[env], obs_preset=preset.name, obs_shape=probe_obs.shape,
         state_dim=state_dim, n_actions=n_actions, policy=policy, seed=seed,
-        test_fraction=settings.test_fraction, extras=extras_shapes(env), commit_interval=commit_interval,
+        test_fraction=settings.test_fraction, extras=extras_shapes(env, state_dim), commit_interval=commit_interval,
     )
     spec = _EnvSpec(env, preset.name, preset.size, policy, seed)
 

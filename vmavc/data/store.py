@@ -392,10 +392,6 @@ class EpisodeStore:
             out[k] = self._f[f"extras/{k}"][fs : fs + t + 1]
         return out
 
-    def step_arrays(self, e: int) -> dict[str, np.ndarray]:
-        """Per-step arrays of episode ``e`` without its frames."""
-        ss, t = int(self.step_start[e]), int(self.lengths[e])
-        return {k: self._f[k][ss : ss + t] for k in _STEP_KEYS}
 
     def frame_mask(self, split: str | None) -> np.ndarray:
         """(F,) bool: frames belonging to ``split``."""
