@@ -28,6 +28,8 @@ class EnvSettings:
     #: MDN-RNN defaults (Table 4 and the penetration row: beta2, batch size)
     mdn_beta_done: float = 1.0
     mdn_batch_size: int = 64
+    #: VAE: power of the colour-rarity weighting of the reconstruction error (0 = the paper's plain sum)
+    vae_colour_weight: float = 0.0
 
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
@@ -35,7 +37,7 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     "mountaincar": EnvSettings("mountaincar", None, 20_000, 0.2, 0.99, True, 0.0, 200),
     "acrobot": EnvSettings("acrobot", None, 30_000, 1 / 6, 0.99, False, -1.0, 500),
     # half scripted, half random episodes, so that the data shows successes as well as failures
-    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", 2.5, 128),
+    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", 2.5, 128, 0.5),
 }
 
 

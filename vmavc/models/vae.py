@@ -15,6 +15,8 @@ import torch.nn as nn
 
 from vmavc.checkpoint import Loadable
 
+COLOUR_LEVELS = 8  # colour quantisation of colour_weights: 8 levels per channel, 512 bins
+
 
 def conv_plan(height: int, width: int, max_layers: int = 4, min_side: int = 3) -> list[tuple[int, int]]:
     """Feature-map sizes [(H, W) of the input, then after each stride-2 conv]."""
@@ -96,18 +98,51 @@ class VAE(Loadable, nn.Module):
 
 
 
+def colour_bins(frames: torch.Tensor | np.ndarray, levels: int = COLOUR_LEVELS) -> torch.Tensor:
+    """uint8 frames (..., 3) -> each pixel's colour bin (...,) in [0, levels**3): every channel
+    quantised to ``levels`` equal steps."""
+    q = torch.as_tensor(frames).long() // (256 // levels)
+    return (q[..., 0] * levels + q[..., 1]) * levels + q[..., 2]
+
+
+def colour_weights(frames: np.ndarray, power: float, max_weight: float = 100.0, levels: int = COLOUR_LEVELS) -> torch.Tensor:
+    """Per-colour-bin reconstruction weights ``freq ** -power``, from the colour frequencies of
+    ``frames`` (uint8 (N, H, W, 3)), normalised so that the mean weight over their pixels is 1
+    and capped at ``max_weight``; bins absent from ``frames`` get weight 1.
+
+    A plain pixel sum lets a VAE ignore small objects: in the penetration mission the aircraft
+    covers 10-26 of 4,096 pixels and the target about 32, and the unweighted VAE reconstructs
+    neither (it learns the large circles and the background). Weighting each pixel's squared
+    error by how rare its true colour is (``power`` 0.5 gives the aircraft's white about 14 times
+    the background's weight) makes them worth learning. ``power = 0`` gives all-ones weights,
+    i.e. the paper's loss.
+    """
+    counts = torch.bincount(colour_bins(frames).flatten(), minlength=levels**3).double()
+    freq = counts / counts.sum()
+    w = torch.ones_like(freq)
+    present = counts > 0
+    w[present] = freq[present] ** -power
+    w[present] /= (freq[present] * w[present]).sum()
+    return w.clamp(max=max_weight).float()
+
+
 def vae_loss(
-    recon: torch.Tensor, target: torch.Tensor, mu: torch.Tensor, logstd: torch.Tensor, kl_tolerance: float = 0.0
+    recon: torch.Tensor, target: torch.Tensor, mu: torch.Tensor, logstd: torch.Tensor, kl_tolerance: float = 0.0,
+    pixel_weight: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """The paper's VAE loss, per sample, averaged over the batch.
 
-    recon, target: (B, C, H, W) in [0, 1]; mu, logstd: (B, Z).
-    ``recon_loss = sum_pixels (recon - target)^2``;
+    recon, target: (B, C, H, W) in [0, 1]; mu, logstd: (B, Z); pixel_weight: optional (B, H, W)
+    weight of each pixel's squared error (summed over channels), e.g. from :func:`colour_weights`.
+    ``recon_loss = sum_pixels w * (recon - target)^2`` (w = 1 without ``pixel_weight``);
     ``kl = 1/2 * sum_m (mu_m^2 + sigma_m^2 - ln sigma_m^2 - 1)``, floored at
     ``kl_tolerance * Z`` nats ("free bits", as in World Models) when ``kl_tolerance > 0``.
     Returns {"loss", "recon", "kl"} (kl before the floor).
     """
-    recon_l = (recon - target).pow(2).flatten(1).sum(1).mean()
+    se = (recon - target).pow(2)
+    if pixel_weight is not None:
+        se = se * pixel_weight.unsqueeze(1)
+    recon_l = se.flatten(1).sum(1).mean()
     kl = 0.5 * (mu.pow(2) + (2 * logstd).exp() - 2 * logstd - 1).sum(1).mean()
     kl_term = torch.clamp(kl, min=kl_tolerance * mu.shape[1]) if kl_tolerance > 0 else kl
     return {"loss": recon_l + kl_term, "recon": recon_l, "kl": kl}

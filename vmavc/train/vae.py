@@ -11,9 +11,10 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from vmavc.config import env_settings
 from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
-from vmavc.models.vae import VAE, vae_loss
+from vmavc.models.vae import VAE, colour_bins, colour_weights, vae_loss
 from vmavc.train.common import (
     EpochCheckpointer,
     TBLogger,
@@ -38,6 +39,9 @@ class VAETrainConfig:
     """RMSProp learning rate"""
     kl_tolerance: float = 0.5
     """free bits: the KL term is floored at kl_tolerance * z_dim nats (0 = off)"""
+    colour_weight: float | None = None
+    """weight each pixel's error by (frequency of its colour) ** -colour_weight, so small rare
+    objects count (0 = the paper's plain sum; default: the env's, 0.5 for penetration, else 0)"""
     max_frames_per_epoch: int | None = None
     """cap on training frames per epoch (None = all)"""
     val_frames: int = 4096
@@ -53,6 +57,8 @@ class VAETrainConfig:
         require_positive(self, "z_dim", "epochs", "batch_size", "val_frames", "lr")
         if self.kl_tolerance < 0:
             raise VmavcError(f"--kl-tolerance must be >= 0, got {self.kl_tolerance}")
+        if self.colour_weight is not None and not 0 <= self.colour_weight <= 1:
+            raise VmavcError(f"--colour-weight must be in [0, 1], got {self.colour_weight}")
 
 
 def _val_frames(store: EpisodeStore, n: int, seed: int) -> np.ndarray:
@@ -63,14 +69,16 @@ def _val_frames(store: EpisodeStore, n: int, seed: int) -> np.ndarray:
 
 
 @torch.no_grad()
-def evaluate(model: VAE, frames: np.ndarray, device, batch: int = 256) -> dict[str, float]:
+def evaluate(model: VAE, frames: np.ndarray, device, batch: int = 256, weights: torch.Tensor | None = None) -> dict[str, float]:
+    """Validation loss (weighted like training when ``weights`` is given) and plain MSE per pixel."""
     model.eval()
     tot = {"loss": 0.0, "recon": 0.0, "kl": 0.0, "mse_per_pixel": 0.0}
     for i in range(0, len(frames), batch):
-        x = VAE.to_input(torch.as_tensor(frames[i : i + batch]).to(device))
+        b = torch.as_tensor(frames[i : i + batch]).to(device)
+        x = VAE.to_input(b)
         mu, logstd = model._encode(x)
         recon = model._decode(mu)
-        parts = vae_loss(recon, x, mu, logstd)
+        parts = vae_loss(recon, x, mu, logstd, pixel_weight=None if weights is None else weights[colour_bins(b)])
         for k in ("loss", "recon", "kl"):
             tot[k] += parts[k].item() * len(x)
         tot["mse_per_pixel"] += (recon - x).pow(2).mean().item() * len(x)
@@ -107,9 +115,20 @@ def train_vae(
     store = EpisodeStore(episodes_path)
     if store.n_episodes == 0:
         raise VmavcError(f"{episodes_path} holds no episodes; run stages/01_collect.py")
+    if cfg.colour_weight is None:
+        cfg.colour_weight = env_settings(store.env).vae_colour_weight
+    weights = None
+    if cfg.colour_weight > 0:  # colour frequencies of a fixed sample of training frames
+        idx = np.flatnonzero(store.frame_mask("train"))
+        idx = np.sort(np.random.default_rng([seed, 7]).choice(idx, size=min(4096, len(idx)), replace=False))
+        weights = colour_weights(store.frames[idx], cfg.colour_weight).to(device)
     model = VAE(store.obs_shape, cfg.z_dim, cfg.channels).to(device)
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
-    ck = EpochCheckpointer(ckpt_dir, "vae", "vae", dataset, fresh)
+    extra = {"colour_weight": cfg.colour_weight, "colour_weights": None if weights is None else weights.cpu()}
+    ck = EpochCheckpointer(ckpt_dir, "vae", "vae", dataset, fresh, extra=extra)
+    if ck.resumed is not None and ck.resumed["extra"].get("colour_weight", 0.0) != cfg.colour_weight:
+        raise VmavcError(f"{ck.last} was trained with --colour-weight {ck.resumed['extra'].get('colour_weight', 0.0)}, "
+                         f"not {cfg.colour_weight}; pass that or use --fresh to start over")
     ck.restore(model, opt, model.config)
     if ck.start_epoch >= cfg.epochs:
         store.close()
@@ -130,9 +149,10 @@ def train_vae(
         for frames in store.iter_frames(cfg.batch_size, "train", rng, cfg.buffer_frames):
             if seen >= per_epoch:
                 break
-            x = VAE.to_input(torch.from_numpy(frames).to(device))
+            b = torch.from_numpy(frames).to(device)
+            x = VAE.to_input(b)
             recon, mu, logstd = model(x)
-            parts = vae_loss(recon, x, mu, logstd, cfg.kl_tolerance)
+            parts = vae_loss(recon, x, mu, logstd, cfg.kl_tolerance, None if weights is None else weights[colour_bins(b)])
             loss = parts["loss"].item()
             check_finite(loss, f"VAE loss at epoch {epoch + 1}, step {step}", ck.best)
             opt.zero_grad(set_to_none=True)
@@ -146,7 +166,7 @@ def train_vae(
             bar.update(len(frames))
             bar.set_postfix(loss=f"{loss:.1f}", img_s=f"{images / (time.perf_counter() - t_start):.0f}")
         bar.close()
-        metrics = evaluate(model, val, device)
+        metrics = evaluate(model, val, device, weights=weights)
         metrics["images_per_s"] = images / (time.perf_counter() - t_start)
         tb.scalars(step, **{f"val/{k}": v for k, v in metrics.items()})
         ck.end_epoch(epoch, model, opt, model.config, metrics["loss"], metrics,
