@@ -2,12 +2,13 @@
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 from vmavc.envs import OBS_PRESETS
 from vmavc.models.mdnrnn import MDNRNN, MDNOutput, gmm_log_prob, mdn_loss, sample_next
-from vmavc.models.vae import VAE, conv_plan, vae_loss
+from vmavc.models.vae import VAE, colour_bins, colour_weights, conv_plan, vae_loss
 
 SIZES = sorted({p.size for presets in OBS_PRESETS.values() for p in presets.values()} | {(37, 53)})
 
@@ -47,6 +48,35 @@ def test_vae_loss_by_hand():
     assert parts["loss"].item() == pytest.approx(0.25 + kl)
     floored = vae_loss(recon, target, mu, logstd, kl_tolerance=2.0)  # floor = 2 * Z = 4 nats
     assert floored["loss"].item() == pytest.approx(0.25 + 4.0)
+
+
+def test_vae_loss_pixel_weight():
+    recon = torch.tensor([[[[0.5, 1.0]], [[0.0, 0.0]]]])  # (1, 2 channels, 1, 2)
+    target = torch.tensor([[[[0.0, 1.0]], [[0.5, 0.5]]]])
+    mu, logstd = torch.zeros(1, 2), torch.zeros(1, 2)
+    plain = vae_loss(recon, target, mu, logstd)["recon"].item()  # 0.25 + 0 + 0.25 + 0.25
+    assert plain == pytest.approx(0.75)
+    assert vae_loss(recon, target, mu, logstd, pixel_weight=torch.ones(1, 1, 2))["recon"].item() == pytest.approx(plain)
+    # pixel 0 errs by 0.25 + 0.25 (both channels), pixel 1 by 0 + 0.25
+    w = torch.tensor([[[4.0, 2.0]]])
+    assert vae_loss(recon, target, mu, logstd, pixel_weight=w)["recon"].item() == pytest.approx(4 * 0.5 + 2 * 0.25)
+
+
+def test_colour_weights():
+    frames = np.zeros((2, 10, 10, 3), np.uint8)  # 196 black pixels, 4 white ones
+    frames[0, :2, :2] = 255
+    bins = colour_bins(frames)
+    assert bins.shape == (2, 10, 10) and bins[0, 0, 0].item() == 511 and bins[1, 0, 0].item() == 0
+    assert colour_bins(np.array([[32, 64, 255]], np.uint8)).item() == (1 * 8 + 2) * 8 + 7
+    w = colour_weights(frames, 0.5)
+    # freq 0.98 and 0.02, weights freq ** -0.5 normalised to a pixel mean of 1
+    raw_black, raw_white = 0.98**-0.5, 0.02**-0.5
+    norm = 0.98 * raw_black + 0.02 * raw_white
+    assert w[0].item() == pytest.approx(raw_black / norm) and w[511].item() == pytest.approx(raw_white / norm)
+    assert w[bins].mean().item() == pytest.approx(1.0)
+    assert w[5].item() == 1.0  # a colour never seen
+    assert torch.equal(colour_weights(frames, 0.0), torch.ones(512))
+    assert colour_weights(frames, 1.0, max_weight=3.0).max().item() == 3.0
 
 
 def test_gmm_log_prob_by_hand():

@@ -308,6 +308,18 @@ def test_resume_with_other_architecture_refused(world, tmp_path):
         run_mdn(root, epochs=3, hidden=16)
 
 
+def test_vae_colour_weight_recorded_and_resume_checked(world, tmp_path):
+    root = copy_root(world["root"], tmp_path / "r")
+    ep, _, ck = paths(root)
+    assert torch.load(ck / "vae.pt", weights_only=False)["extra"]["colour_weight"] == 0.0  # cartpole's default
+    with pytest.raises(VmavcError, match="--colour-weight 0.0, not 0.5"):
+        run_vae(root, epochs=2, colour_weight=0.5)
+    m = run_vae(root, epochs=1, colour_weight=0.5, fresh=True)
+    extra = torch.load(ck / "vae.pt", weights_only=False)["extra"]
+    assert extra["colour_weight"] == 0.5 and extra["colour_weights"].shape == (512,)
+    assert m["loss"] > 0 and extra["colour_weights"].max() > 1.0
+
+
 @pytest.mark.parametrize("field,value,msg", [
     ("epochs", -1, "--epochs must be positive"),
     ("epochs", 0, "--epochs must be positive"),
