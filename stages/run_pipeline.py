@@ -1,5 +1,7 @@
 """Run every stage in order for one env: collect, train VAE, encode, train MDN-RNN,
-pre-train AVF, train the controller in the dream, evaluate, write the dream video.
+pre-train AVF, train the controller in the dream, evaluate, write the dream video; then,
+where the env asks for it (``--rounds``), iterative rounds: collect real episodes with the
+latest controller, re-encode, retrain M, AVF and C, evaluate (``eval_round<r>.json``).
 
 Each stage is the stage script's own ``main(cfg)``; each skips work whose output is already
 complete and valid, so a rerun after an interruption picks up where it stopped.
@@ -9,12 +11,18 @@ complete and valid, so a rerun after an interruption picks up where it stopped.
 from __future__ import annotations
 
 import importlib.util
+import json
+import shutil
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from vmavc.checkpoint import load_checkpoint
 from vmavc.cli import StageConfig, run_stage
+from vmavc.config import env_settings
+from vmavc.data.store import read_header
+from vmavc.errors import VmavcError
 
 HERE = Path(__file__).resolve().parent
 STAGES = ["01_collect", "02_train_vae", "03_encode", "04_train_mdnrnn", "05_train_avf", "06_train_controller",
@@ -33,22 +41,88 @@ def load_stage(name: str):
 class Config(StageConfig):
     workers: int = 2
     """collector worker processes"""
+    rounds: int | None = None
+    """iterative rounds after the first controller: collect with it, retrain M, AVF and C
+    (default: the env's; penetration 3, the others 0)"""
+    round_episodes: int | None = None
+    """real episodes per round (default: the env's; penetration 100); the first collection is
+    shortened by rounds * round_episodes so that the total stays the env's budget"""
+    round_epsilon: float | None = None
+    """share of uniform-random actions of the round's controller (default: the env's, 0.2)"""
+
+
+def plan_rounds(cfg: Config, smoke_episodes: int) -> tuple[int, int, float, int | None]:
+    """(rounds, episodes per round, epsilon, episodes of the first collection or None = the
+    collect stage's default)."""
+    s = env_settings(cfg.env)
+    rounds = s.rounds if cfg.rounds is None else cfg.rounds
+    k = s.round_episodes if cfg.round_episodes is None else cfg.round_episodes
+    eps = s.round_epsilon if cfg.round_epsilon is None else cfg.round_epsilon
+    if rounds < 0:
+        raise VmavcError(f"--rounds must be >= 0, got {rounds}")
+    if rounds == 0:
+        return 0, 0, eps, None
+    if k <= 0:
+        raise VmavcError(f"--round-episodes must be positive with --rounds {rounds}, got {k}")
+    if not 0 <= eps <= 1:
+        raise VmavcError(f"--round-epsilon must be in [0, 1], got {eps}")
+    budget = smoke_episodes if cfg.preset == "smoke" else s.collect_episodes
+    if budget is None:
+        raise VmavcError(f"{cfg.env}'s data budget is in steps; --rounds needs an episode budget")
+    first = budget - rounds * k
+    if first < 1:
+        raise VmavcError(f"{rounds} rounds of {k} episodes leave nothing of the {budget}-episode budget for the first collection")
+    return rounds, k, eps, first
 
 
 def main(cfg: Config) -> dict:
-    times, results = {}, {}
+    times: dict[str, float] = {}
     t_all = time.perf_counter()
-    for name in STAGES:
+    collect_mod = load_stage("01_collect")
+    rounds, k, eps, first = plan_rounds(cfg, collect_mod.SMOKE["episodes"])
+
+    def run(name: str, **overrides):
         mod = load_stage(name)
         stage_cfg = mod.Config(env=cfg.env, root=cfg.root, preset=cfg.preset, seed=cfg.seed)
         if hasattr(stage_cfg, "workers"):
             stage_cfg.workers = cfg.workers
+        for key, v in overrides.items():
+            setattr(stage_cfg, key, v)
         t0 = time.perf_counter()
-        results[name] = mod.main(stage_cfg)
-        times[name] = time.perf_counter() - t0
+        out = mod.main(stage_cfg)
+        times[name] = times.get(name, 0.0) + time.perf_counter() - t0
+        return out
+
+    def keep_eval(r: int) -> dict:
+        src = cfg.ckpt_dir / "eval.json"
+        dst = cfg.ckpt_dir / f"eval_round{r}.json"
+        tmp = dst.with_name(f".{dst.name}.tmp")
+        shutil.copyfile(src, tmp)
+        tmp.replace(dst)
+        return json.loads(src.read_text())
+
+    run("01_collect", **({"episodes": first} if first is not None else {}))
+    for name in STAGES[1:7]:
+        result = run(name)
+    evals = [keep_eval(0)] if rounds else []
+    for r in range(1, rounds + 1):
+        print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps})")
+        run("01_collect", episodes=first + r * k, policy=f"controller:{cfg.ckpt_dir}:{eps}")
+        run("03_encode")
+        episodes = cfg.data_dir / "episodes.h5"
+        trained_on = load_checkpoint(cfg.ckpt_dir / "mdnrnn_last.pt", "mdnrnn")["dataset"].get("updated")
+        run("04_train_mdnrnn", fresh=trained_on != read_header(episodes)["updated"])
+        for name in STAGES[4:7]:
+            result = run(name)
+        evals.append(keep_eval(r))
+    run(STAGES[7])
     total = time.perf_counter() - t_all
-    print("pipeline times: " + ", ".join(f"{k} {v:.0f}s" for k, v in times.items()) + f"; total {total:.0f}s")
-    return {"times": times, "total_seconds": total, "eval": results["07_evaluate"]}
+    print("pipeline times: " + ", ".join(f"{key} {v:.0f}s" for key, v in times.items()) + f"; total {total:.0f}s")
+    if evals:
+        print("pipeline rounds: " + "; ".join(
+            f"{i}: return {e['mean_return']:.2f}" + (f", success {e['success_rate']:.2f}" if "success_rate" in e else "")
+            for i, e in enumerate(evals)))
+    return {"times": times, "total_seconds": total, "eval": result, "rounds": evals}
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ import json
 import h5py
 import imageio.v3 as iio
 import pytest
+import torch
 from conftest import run_script
 
 EVAL_KEYS = {"env", "episodes", "mean_return", "std_return", "returns", "real_env_steps", "seed", "checkpoints",
@@ -68,3 +69,34 @@ def test_collect_with_trained_controller(smoke_root, tmp_path):
     missing = run_script("01_collect.py", "--episodes", "1", "--policy", f"controller:{tmp_path}", "--out", tmp_path / "x.h5")
     assert missing.returncode == 2 and "no checkpoint" in missing.stderr
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_iterative_rounds(tmp_path):
+    """--rounds: the first collection is shortened, each round adds controller episodes, and
+    M (then AVF, C) is retrained on the grown file; every round's evaluation is kept."""
+    res = run_script("run_pipeline.py", "--root", tmp_path, "--preset", "smoke", "--workers", "1", "--rounds", "1",
+                     "--round-episodes", "6", timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ck, ep = tmp_path / "checkpoints" / "cartpole", tmp_path / "data" / "cartpole" / "episodes.h5"
+    with h5py.File(ep) as f:
+        assert len(f["episodes/length"]) == 24  # the smoke budget: 18 random + 6 by the controller
+        assert json.loads(f.attrs["policies"]) == ["random", f"controller:{ck}:0.2"]
+        assert list(f["episodes/policy"][:]) == [0] * 18 + [1] * 6
+        steps, updated = int(f["episodes/length"][:].sum()), f.attrs["updated"]
+    assert torch.load(ck / "mdnrnn.pt", weights_only=False)["dataset"]["updated"] == updated
+    r0, r1 = (json.loads((ck / f"eval_round{r}.json").read_text()) for r in (0, 1))
+    assert r0["real_env_steps"] < r1["real_env_steps"] == steps
+    assert json.loads((ck / "eval.json").read_text()) == r1
+    assert "pipeline rounds: 0: return" in res.stdout
+
+
+@pytest.mark.parametrize("args,msg", [
+    (["--env", "mountaincar", "--rounds", "1", "--round-episodes", "5"], "needs an episode budget"),
+    (["--env", "penetration", "--rounds", "5", "--round-episodes", "200"], "leave nothing"),
+    (["--rounds", "-1"], "--rounds must be >= 0"),
+    (["--rounds", "2", "--round-episodes", "3", "--round-epsilon", "1.5"], "--round-epsilon must be in"),
+])
+def test_bad_rounds(tmp_path, args, msg):
+    res = run_script("run_pipeline.py", "--root", tmp_path, *args)
+    assert res.returncode == 2 and msg in res.stderr, res.stderr[-2000:]
+    assert not (tmp_path / "data").exists()

@@ -17,6 +17,7 @@ import vmavc
 from vmavc import VmavcError
 from vmavc.checkpoint import load_checkpoint, save_checkpoint
 from vmavc.data.latents import encode_episodes
+from vmavc.data.store import read_header
 from vmavc.models.mdnrnn import MDNRNN
 from vmavc.models.vae import VAE
 from vmavc.train import mdnrnn as train_mdn_mod
@@ -306,6 +307,22 @@ def test_resume_with_other_architecture_refused(world, tmp_path):
         run_vae(root, epochs=2, z_dim=4)
     with pytest.raises(VmavcError, match="another architecture"):
         run_mdn(root, epochs=3, hidden=16)
+
+
+def test_mdn_refuses_to_skip_on_grown_data(world, tmp_path):
+    """More episodes in the file (an iterative round) must not leave a finished MDN-RNN
+    silently trained on the old data."""
+    from vmavc.data.collect import collect
+
+    root = copy_root(world["root"], tmp_path / "r")
+    ep, lat, ck = paths(root)
+    collect("cartpole", ep, episodes=25, seed=0, progress=False)
+    encode_episodes(ep, VAE.load(ck / "vae.pt"), ck / "vae.pt", lat, progress=False)
+    with pytest.raises(VmavcError, match="has changed since"):
+        run_mdn(root)
+    m = run_mdn(root, fresh=True)
+    assert not m["skipped"]
+    assert torch.load(ck / "mdnrnn.pt", weights_only=False)["dataset"]["updated"] == read_header(ep)["updated"]
 
 
 def test_vae_colour_weight_recorded_and_resume_checked(world, tmp_path):

@@ -30,14 +30,21 @@ class EnvSettings:
     mdn_batch_size: int = 64
     #: VAE: power of the colour-rarity weighting of the reconstruction error (0 = the paper's plain sum)
     vae_colour_weight: float = 0.0
+    #: iterative training (World Models' section 5): rounds of ``round_episodes`` real episodes
+    #: collected by the latest controller (epsilon-random), then M, AVF and C retrained; the
+    #: first collection is shortened so that the budget ``collect_episodes`` stays the paper's
+    rounds: int = 0
+    round_episodes: int = 0
+    round_epsilon: float = 0.2
 
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
     "cartpole": EnvSettings("cartpole", 2000, None, 0.25, 0.95, False, 1.0, 200),
     "mountaincar": EnvSettings("mountaincar", None, 20_000, 0.2, 0.99, True, 0.0, 200),
     "acrobot": EnvSettings("acrobot", None, 30_000, 1 / 6, 0.99, False, -1.0, 500),
-    # half scripted, half random episodes, so that the data shows successes as well as failures
-    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", 2.5, 128, 0.5),
+    # half scripted, half random episodes, so that the data shows successes as well as failures;
+    # then 3 rounds of 100 controller episodes show M the controller's own mistakes
+    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", 2.5, 128, 0.5, 3, 100),
 }
 
 

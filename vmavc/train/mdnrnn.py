@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from vmavc.config import env_settings
 from vmavc.data.latents import LatentEpisodes
+from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, mdn_loss
 from vmavc.train.common import (
     EpochCheckpointer,
@@ -149,6 +150,12 @@ def train_mdnrnn(
              "constant_reward": settings.constant_reward, "max_episode_steps": settings.max_episode_steps,
              "real_env_steps": int(data.lengths.sum())}
     ck = EpochCheckpointer(ckpt_dir, "mdnrnn", "mdnrnn", dataset, fresh, extra={"dream": dream})
+    if ck.resumed is not None and ck.resumed["dataset"].get("updated") != dataset["updated"]:
+        # the dynamics must be learnt from all the data (e.g. after an iterative collection round)
+        raise VmavcError(
+            f"{ck.last} was trained on {episodes_path} as it was at {ck.resumed['dataset'].get('updated')}; the file "
+            f"has changed since ({dataset['updated']}): use --fresh to retrain on the current data"
+        )
     ck.restore(model, opt, model.config)
     if ck.start_epoch >= cfg.epochs:
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
