@@ -1,7 +1,9 @@
-"""The CartPole-from-pixels experiment: the whole pipeline once per seed, each seed under its
-own root (``runs/<env>/seed<k>``: its own data, models and eval.json), then a table of every
-seed's real mean return over 100 episodes, with the real env steps and the wall time.
+"""The from-pixels experiment: the whole pipeline once per seed, each seed under its own root
+(``runs/<env>/seed<k>``: its own data, models and eval.json), then a table of every seed's
+real mean return over 100 episodes (and, for the penetration mission, success, shot-down and
+fuel-out rates), with the real env steps and the wall time.
     python stages/experiment.py --env cartpole --seeds 0 1 2
+    python stages/experiment.py --env penetration --seeds 0 1 2
 """
 
 from __future__ import annotations
@@ -42,16 +44,21 @@ def main(cfg: Config) -> dict:
                      "min_return": min(ev["returns"]), "episodes": ev["episodes"],
                      "real_env_steps": ev["real_env_steps"], "dream_mean_return": ev["dream_mean_return"],
                      "pipeline_seconds": r["total_seconds"], "stage_seconds": r["times"],
-                     "eval_json": str(root / "checkpoints" / cfg.env / "eval.json")})
+                     "eval_json": str(root / "checkpoints" / cfg.env / "eval.json"),
+                     **{k: ev[k] for k in ("success_rate", "shot_down_rate", "fuel_out_rate", "references") if k in ev},
+                     "rounds": [{k: e.get(k) for k in ("mean_return", "success_rate", "real_env_steps")} for e in r["rounds"]]})
     report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
               "rows": rows}
     out = cfg.runs / cfg.env / "experiment.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))
-    print(f"\n{'seed':>4} {'real mean':>10} {'std':>6} {'min':>6} {'dream':>7} {'real steps':>10} {'minutes':>8}")
+    rates = "success_rate" in rows[0] if rows else False
+    print(f"\n{'seed':>4} {'real mean':>10} {'std':>6} {'min':>6} {'dream':>7} {'real steps':>10} {'minutes':>8}"
+          + (f" {'success':>8} {'shot':>6} {'fuel':>6}" if rates else ""))
     for r in rows:
-        print(f"{r['seed']:>4} {r['mean_return']:>10.1f} {r['std_return']:>6.1f} {r['min_return']:>6.0f} "
-              f"{r['dream_mean_return']:>7.1f} {r['real_env_steps']:>10} {r['pipeline_seconds'] / 60:>8.1f}")
+        print(f"{r['seed']:>4} {r['mean_return']:>10.2f} {r['std_return']:>6.2f} {r['min_return']:>6.2f} "
+              f"{r['dream_mean_return']:>7.2f} {r['real_env_steps']:>10} {r['pipeline_seconds'] / 60:>8.1f}"
+              + (f" {r['success_rate']:>8.2f} {r['shot_down_rate']:>6.2f} {r['fuel_out_rate']:>6.2f}" if rates else ""))
     print(f"report: {out}")
     return report
 

@@ -57,6 +57,8 @@ def plan_rounds(cfg: Config, smoke_episodes: int) -> tuple[int, int, float, int 
     s = env_settings(cfg.env)
     rounds = s.rounds if cfg.rounds is None else cfg.rounds
     k = s.round_episodes if cfg.round_episodes is None else cfg.round_episodes
+    if cfg.preset == "smoke" and cfg.round_episodes is None:
+        k = min(k, 2)  # the smoke budget is tiny
     eps = s.round_epsilon if cfg.round_epsilon is None else cfg.round_epsilon
     if rounds < 0:
         raise VmavcError(f"--rounds must be >= 0, got {rounds}")
