@@ -28,6 +28,9 @@ class EnvSettings:
     #: MDN-RNN defaults (Table 4 and the penetration row: beta2, batch size)
     mdn_beta_done: float = 1.0
     mdn_batch_size: int = 64
+    mdn_done_pos_weight: float = 10.0
+    #: a separate MDN-RNN reward head for episode-ending steps (for rewards paid at the end)
+    terminal_reward: bool = False
     #: VAE: power of the colour-rarity weighting of the reconstruction error (0 = the paper's plain sum)
     vae_colour_weight: float = 0.0
     #: iterative training (World Models' section 5): rounds of ``round_episodes`` real episodes
@@ -36,6 +39,9 @@ class EnvSettings:
     rounds: int = 0
     round_episodes: int = 0
     round_epsilon: float = 0.2
+    #: PPO defaults: controller hidden width (0 = the paper's single linear layer), dream steps
+    controller_width: int = 0
+    ppo_total_steps: int = 1_000_000
 
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
@@ -44,7 +50,9 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     "acrobot": EnvSettings("acrobot", None, 30_000, 1 / 6, 0.99, False, -1.0, 500),
     # half scripted, half random episodes, so that the data shows successes as well as failures;
     # then 3 rounds of 100 controller episodes show M the controller's own mistakes
-    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", 2.5, 128, 0.5, 3, 100),
+    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5,
+                               mdn_batch_size=128, mdn_done_pos_weight=1.0, terminal_reward=True, vae_colour_weight=0.5,
+                               rounds=3, round_episodes=100, controller_width=64, ppo_total_steps=2_000_000),
 }
 
 

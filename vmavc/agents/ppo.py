@@ -35,14 +35,15 @@ class PPOConfig:
     """'avf' (the paper's attention value function) or 'mlp' (a plain value network on [z, h])"""
     window: int = 16
     """AVF: hidden states attended over"""
-    controller_width: int = 0
-    """0: the paper's single linear layer on [z, h]; >0: one hidden tanh layer of that width"""
+    controller_width: int | None = None
+    """0: the paper's single linear layer on [z, h]; >0: one hidden tanh layer of that width
+    (default: the env's; 0, penetration 64)"""
     num_envs: int = 512
     """dream environments stepped together"""
     num_steps: int = 32
     """dream steps per environment per update"""
-    total_steps: int = 1_000_000
-    """dream steps in all"""
+    total_steps: int | None = None
+    """dream steps in all (default: the env's; 1M, penetration 2M)"""
     temperature: float = 1.0
     """tau of the dream (>1: noisier, harder to exploit)"""
     done_mode: str = "sample"
@@ -76,6 +77,8 @@ class PPOConfig:
         require_positive(self, "window", "num_envs", "num_steps", "total_steps", "update_epochs", "minibatches", "lr")
         if not 0 < self.clip < 1:
             raise VmavcError(f"--clip must be in (0, 1), got {self.clip}")
+        if self.controller_width is not None and self.controller_width < 0:
+            raise VmavcError(f"--controller-width must be >= 0, got {self.controller_width}")
         if self.gamma is not None and not 0 < self.gamma <= 1:
             raise VmavcError(f"--gamma must be in (0, 1], got {self.gamma}")
 
@@ -148,7 +151,10 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     device = setup_torch(cfg.threads, cfg.device, seed)
     mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", map_location=device)
     env_name = mdn.checkpoint["extra"]["dream"]["env"]
-    gamma = cfg.gamma if cfg.gamma is not None else env_settings(env_name).gamma
+    settings = env_settings(env_name)
+    gamma = cfg.gamma if cfg.gamma is not None else settings.gamma
+    cfg.controller_width = settings.controller_width if cfg.controller_width is None else cfg.controller_width
+    cfg.total_steps = settings.ppo_total_steps if cfg.total_steps is None else cfg.total_steps
     out_path = ckpt_dir / "controller.pt"
     if out_path.exists() and not fresh:
         done = load_checkpoint(out_path, "controller")

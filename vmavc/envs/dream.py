@@ -9,8 +9,9 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
   episodes (z ~ N(mu, sigma) of that frame) and h = 0.
 - ``step(a)``: the MDN-RNN advances on (z_t, a_t); z_{t+1} is sampled with temperature tau;
   done is drawn as Bernoulli(sigmoid(done logit)) (``done_mode="sample"``) or thresholded at
-  0.5 (``"threshold"``); the reward is the MDN-RNN's prediction, or the env's known constant
-  reward (CartPole's +1) when the model was trained without one. Episodes are truncated at
+  0.5 (``"threshold"``); the reward is the MDN-RNN's prediction (its terminal head's on a step
+  drawn as terminal, where it has one), or the env's known constant reward (CartPole's +1)
+  when the model was trained without one. Episodes are truncated at
   the real env's step limit.
 - Finished sub-environments reset in the same step (``AutoresetMode.SAME_STEP``): the
   returned observation is the new episode's first, and ``info["final_obs"]`` /
@@ -115,7 +116,7 @@ class DreamVecEnv(VectorEnv):
             terminated = torch.rand(self.num_envs, generator=self.generator, device=self.device) < p_done
         else:
             terminated = p_done > 0.5
-        reward = out.reward if out.reward is not None else torch.full_like(p_done, self.constant_reward)
+        reward = out.reward_given(terminated) if out.reward is not None else torch.full_like(p_done, self.constant_reward)
         self.t += 1
         truncated = (self.t >= self.max_episode_steps) & ~terminated
         done = terminated | truncated

@@ -23,7 +23,9 @@ LOG_2PI = math.log(2 * math.pi)
 @dataclass
 class MDNOutput:
     """logpi (..., K) log mixture weights; mu, logsigma (..., K, Z); done_logit (...);
-    reward (...) or None; h (..., H): the LSTM output that produced them."""
+    reward (...) or None: the reward of a step the episode goes on after (of every step
+    without a terminal head); terminal_reward (...) or None: the reward of a step that ends
+    the episode; h (..., H): the LSTM output that produced them."""
 
     logpi: torch.Tensor
     mu: torch.Tensor
@@ -31,20 +33,34 @@ class MDNOutput:
     done_logit: torch.Tensor
     reward: torch.Tensor | None
     h: torch.Tensor
+    terminal_reward: torch.Tensor | None = None
+
+    def reward_given(self, done: torch.Tensor) -> torch.Tensor | None:
+        """The predicted reward of each step given whether it ended the episode."""
+        if self.reward is None or self.terminal_reward is None:
+            return self.reward
+        return torch.where(done.bool(), self.terminal_reward, self.reward)
 
 
 class MDNRNN(Loadable, nn.Module):
     checkpoint_kind = "mdnrnn"
 
     def __init__(self, z_dim: int = 32, n_actions: int = 2, hidden: int = 256, n_gaussians: int = 5,
-                 predict_reward: bool = False):
+                 predict_reward: bool = False, terminal_reward: bool = False):
+        """``terminal_reward``: a second reward head for the step that ends the episode, so that
+        a dream episode that ends is paid what an ending is worth there (the penetration
+        mission's +1 at the target, -1 elsewhere) rather than the average over ending and not."""
         super().__init__()
+        if terminal_reward and not predict_reward:
+            raise ValueError("terminal_reward needs predict_reward")
         self.config = {"z_dim": z_dim, "n_actions": n_actions, "hidden": hidden, "n_gaussians": n_gaussians,
                        "predict_reward": predict_reward}
+        if terminal_reward:  # only when on, so that older checkpoints' configs still match
+            self.config["terminal_reward"] = True
         self.z_dim, self.n_actions, self.hidden, self.k = z_dim, n_actions, hidden, n_gaussians
-        self.predict_reward = predict_reward
+        self.predict_reward, self.terminal_reward = predict_reward, terminal_reward
         self.lstm = nn.LSTM(z_dim + n_actions, hidden, batch_first=True)
-        self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1) + 1 + int(predict_reward))
+        self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1) + 1 + int(predict_reward) + int(terminal_reward))
 
     def initial_state(self, batch: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Zero (h, c), each (B, H)."""
@@ -63,7 +79,8 @@ class MDNRNN(Loadable, nn.Module):
         logsigma = rest[..., k * zd : 2 * k * zd].unflatten(-1, (k, zd)).clamp(-7.0, 3.0)
         done_logit = rest[..., 2 * k * zd]
         reward = rest[..., 2 * k * zd + 1] if self.predict_reward else None
-        return MDNOutput(F.log_softmax(logits, -1), mu, logsigma, done_logit, reward, h)
+        terminal = rest[..., 2 * k * zd + 2] if self.terminal_reward else None
+        return MDNOutput(F.log_softmax(logits, -1), mu, logsigma, done_logit, reward, h, terminal)
 
     def forward(self, z: torch.Tensor, a: torch.Tensor, state=None) -> tuple[MDNOutput, tuple]:
         """z (B, T, Z), a (B, T) int -> per-step MDNOutput (B, T, ...), final (h, c) (B, H)."""
@@ -108,7 +125,8 @@ def mdn_loss(
 
     - ``L_G = -mean_t log sum_j pi_j N(z_{t+1} | mu_j, sigma_j)`` (nats per step, summed over Z)
     - ``L_p = -mean_t [w d log q + (1 - d) log(1 - q)]``, q = sigmoid(done_logit), w = done_pos_weight
-    - ``L_r = mean_t (r_hat - r)^2`` when the model predicts reward
+    - ``L_r = mean_t (r_hat - r)^2`` when the model predicts reward; with a terminal head,
+      ``r_hat`` is the terminal head's prediction on done steps and the reward head's elsewhere
 
     Shapes: out fields (B, T, ...); z_next (B, T, Z); done, mask, reward (B, T); mask is True
     on real steps (False on padding). ``scales`` maps "gmm", "done", "reward" to beta1..3
@@ -125,7 +143,7 @@ def mdn_loss(
     if out.reward is not None:
         if reward is None:
             raise ValueError("this MDN-RNN predicts reward: pass the target rewards")
-        terms["reward"] = ((out.reward - reward).pow(2) * m).sum() / n
+        terms["reward"] = ((out.reward_given(done) - reward).pow(2) * m).sum() / n
     scales = {k: 1.0 for k in terms} if scales is None else {k: v for k, v in scales.items() if k in terms}
     assert set(scales) == set(terms), f"loss scales {sorted(scales)} do not match loss terms {sorted(terms)}"
     terms["loss"] = sum(scales[k] * terms[k] for k in scales)

@@ -47,8 +47,9 @@ class MDNTrainConfig:
     """beta2: weight of the done BCE (default: the env's; 1, penetration 2.5)"""
     beta_reward: float = 1.0
     """weight of the reward MSE (envs whose reward varies)"""
-    done_pos_weight: float = 10.0
-    """weight of the rare done=1 class in the BCE"""
+    done_pos_weight: float | None = None
+    """weight of the rare done=1 class in the BCE (default: the env's; 10, penetration 1: its
+    dream draws shot-downs from these probabilities, so they must stay calibrated)"""
     grad_clip: float = 1.0
     """gradient-norm clip"""
     threads: int = 0
@@ -105,7 +106,7 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
         scores.append(torch.sigmoid(out.done_logit)[m].cpu().numpy())
         labels.append(b["done"][m].cpu().numpy())
         if out.reward is not None and reward_scale:
-            r_err += (out.reward - b["rewards"]).pow(2)[m].sum().item()
+            r_err += (out.reward_given(b["done"]) - b["rewards"]).pow(2)[m].sum().item()
     s, y = np.concatenate(scores), np.concatenate(labels) > 0.5
     pred = s > 0.5
     tp, fp, fn = (pred & y).sum(), (pred & ~y).sum(), (~pred & y).sum()
@@ -142,8 +143,10 @@ def train_mdnrnn(
     settings = env_settings(data.env)
     cfg.batch_size = cfg.batch_size or settings.mdn_batch_size
     cfg.beta_done = settings.mdn_beta_done if cfg.beta_done is None else cfg.beta_done
+    cfg.done_pos_weight = settings.mdn_done_pos_weight if cfg.done_pos_weight is None else cfg.done_pos_weight
     predict_reward = settings.predict_reward if predict_reward is None else predict_reward
-    model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward).to(device)
+    terminal = predict_reward and settings.terminal_reward
+    model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward, terminal).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start_mu, start_logstd = data.start_latents("train")
     dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
