@@ -142,6 +142,25 @@ def test_predicted_reward_used(tmp_path):
     np.testing.assert_allclose(rew, 0.7, rtol=1e-6)  # the model's reward, not the constant 1
 
 
+def test_terminal_reward_paid_on_ending_steps(tmp_path):
+    """With a terminal head, a step drawn as terminal pays the terminal prediction (-1 here)
+    and a step that goes on pays the step reward (0.02)."""
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
+    with torch.no_grad():
+        i = done_index(m)
+        m.head.weight[i:] = 0.0
+        m.head.bias[i] = 0.0  # p(done) = 0.5 everywhere
+        m.head.bias[i + 1] = 0.02  # step reward
+        m.head.bias[i + 2] = -1.0  # terminal reward
+    env = DreamVecEnv(save_mdn(tmp_path, m), num_envs=256)
+    env.reset(seed=0)
+    _, rew, term, trunc, _ = env.step(np.zeros(256, np.int64))
+    assert 0 < term.sum() < 256 and not trunc.any()
+    np.testing.assert_allclose(rew[term], -1.0, rtol=1e-6)
+    np.testing.assert_allclose(rew[~term], 0.02, rtol=1e-6)
+
+
 def test_truncation_at_max_episode_steps(tmp_path):
     env = DreamVecEnv(save_mdn(tmp_path, constant_done_mdn(1e-6)), num_envs=8, done_mode="threshold")
     env.reset(seed=0)

@@ -112,6 +112,25 @@ def test_mdn_loss_by_hand_and_mask():
         mdn_loss(out, z_next, done, mask, torch.zeros(1, 2), {"gmm": 1.0, "done": 1.0})
 
 
+def test_terminal_reward_head_in_loss():
+    """The terminal head is scored on done steps, the reward head on the others."""
+    out = MDNOutput(
+        logpi=torch.zeros(1, 3, 1), mu=torch.zeros(1, 3, 1, 1), logsigma=torch.zeros(1, 3, 1, 1),
+        done_logit=torch.zeros(1, 3), reward=torch.tensor([[0.5, 7.0, 0.0]]), h=torch.zeros(1, 3, 4),
+        terminal_reward=torch.tensor([[9.0, -0.5, 0.0]]),
+    )
+    done, mask = torch.tensor([[0.0, 1.0, 0.0]]), torch.tensor([[True, True, False]])
+    assert torch.equal(out.reward_given(done), torch.tensor([[0.5, -0.5, 0.0]]))
+    parts = mdn_loss(out, torch.zeros(1, 3, 1), done, mask, torch.tensor([[0.0, -1.0, 0.0]]))
+    assert parts["reward"].item() == pytest.approx((0.5**2 + 0.5**2) / 2)
+    m = MDNRNN(z_dim=3, n_actions=2, hidden=8, n_gaussians=2, predict_reward=True, terminal_reward=True)
+    o, _ = m(torch.zeros(2, 4, 3), torch.zeros(2, 4, dtype=torch.long))
+    assert o.terminal_reward.shape == o.reward.shape == (2, 4) and m.config["terminal_reward"] is True
+    assert "terminal_reward" not in MDNRNN(predict_reward=True).config  # older checkpoints' configs still match
+    with pytest.raises(ValueError, match="needs predict_reward"):
+        MDNRNN(terminal_reward=True)
+
+
 def test_step_matches_forward():
     torch.manual_seed(0)
     m = MDNRNN(z_dim=6, n_actions=3, hidden=16, n_gaussians=4, predict_reward=True)
