@@ -46,21 +46,34 @@ class MDNRNN(Loadable, nn.Module):
     checkpoint_kind = "mdnrnn"
 
     def __init__(self, z_dim: int = 32, n_actions: int = 2, hidden: int = 256, n_gaussians: int = 5,
-                 predict_reward: bool = False, terminal_reward: bool = False):
+                 predict_reward: bool = False, terminal_reward: bool = False, head_hidden: int = 0):
         """``terminal_reward``: a second reward head for the step that ends the episode, so that
         a dream episode that ends is paid what an ending is worth there (the penetration
-        mission's +1 at the target, -1 elsewhere) rather than the average over ending and not."""
+        mission's +1 at the target, -1 elsewhere) rather than the average over ending and not.
+        ``head_hidden > 0``: the done and reward heads are an MLP on h (one ReLU layer of that
+        width) instead of a linear map, for endings that are not a threshold on one feature
+        (the penetration mission's "within 50 m of the target": a distance between two
+        positions)."""
         super().__init__()
         if terminal_reward and not predict_reward:
             raise ValueError("terminal_reward needs predict_reward")
         self.config = {"z_dim": z_dim, "n_actions": n_actions, "hidden": hidden, "n_gaussians": n_gaussians,
                        "predict_reward": predict_reward}
-        if terminal_reward:  # only when on, so that older checkpoints' configs still match
+        # only when on, so that older checkpoints' configs still match
+        if terminal_reward:
             self.config["terminal_reward"] = True
+        if head_hidden:
+            self.config["head_hidden"] = head_hidden
         self.z_dim, self.n_actions, self.hidden, self.k = z_dim, n_actions, hidden, n_gaussians
         self.predict_reward, self.terminal_reward = predict_reward, terminal_reward
         self.lstm = nn.LSTM(z_dim + n_actions, hidden, batch_first=True)
-        self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1) + 1 + int(predict_reward) + int(terminal_reward))
+        n_scalar = 1 + int(predict_reward) + int(terminal_reward)  # done logit, reward, terminal reward
+        if head_hidden:
+            self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1))
+            self.scalar_head = nn.Sequential(nn.Linear(hidden, head_hidden), nn.ReLU(), nn.Linear(head_hidden, n_scalar))
+        else:
+            self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1) + n_scalar)
+            self.scalar_head = None
 
     def initial_state(self, batch: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Zero (h, c), each (B, H)."""
@@ -73,6 +86,8 @@ class MDNRNN(Loadable, nn.Module):
 
     def _heads(self, h: torch.Tensor) -> MDNOutput:
         out = self.head(h)
+        if self.scalar_head is not None:
+            out = torch.cat([out, self.scalar_head(h)], dim=-1)
         k, zd = self.k, self.z_dim
         logits, rest = out[..., :k], out[..., k:]
         mu = rest[..., : k * zd].unflatten(-1, (k, zd))

@@ -146,7 +146,8 @@ def train_mdnrnn(
     cfg.done_pos_weight = settings.mdn_done_pos_weight if cfg.done_pos_weight is None else cfg.done_pos_weight
     predict_reward = settings.predict_reward if predict_reward is None else predict_reward
     terminal = predict_reward and settings.terminal_reward
-    model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward, terminal).to(device)
+    model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward, terminal,
+                   settings.mdn_head_hidden).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start_mu, start_logstd = data.start_latents("train")
     dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
