@@ -131,9 +131,11 @@ def test_terminal_reward_head_in_loss():
         MDNRNN(terminal_reward=True)
 
 
-def test_step_matches_forward():
+@pytest.mark.parametrize("kw", [{}, {"terminal_reward": True, "head_hidden": 8}])
+def test_step_matches_forward(kw):
     torch.manual_seed(0)
-    m = MDNRNN(z_dim=6, n_actions=3, hidden=16, n_gaussians=4, predict_reward=True)
+    m = MDNRNN(z_dim=6, n_actions=3, hidden=16, n_gaussians=4, predict_reward=True, **kw)
+    assert (m.scalar_head is not None) == bool(kw) and m.config.get("head_hidden", 0) == kw.get("head_hidden", 0)
     z, a = torch.randn(2, 5, 6), torch.randint(0, 3, (2, 5))
     seq, (hn, cn) = m(z, a)
     state = m.initial_state(2)

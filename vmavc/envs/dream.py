@@ -73,6 +73,8 @@ class DreamVecEnv(VectorEnv):
         self.constant_reward = float(dream["constant_reward"])
         self.start_mu = dream["start_mu"].to(self.device)
         self.start_std = dream["start_logstd"].to(self.device).exp()
+        if not dream.get("sample_start", True):  # M was trained on latent means: start from them
+            self.start_std = torch.zeros_like(self.start_std)
         self.env_name = dream["env"]
         d = self.z_dim + self.hidden
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (d,), np.float32)

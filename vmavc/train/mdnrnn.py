@@ -41,6 +41,10 @@ class MDNTrainConfig:
     """windows per gradient step (default: the env's; 64, penetration 128)"""
     lr: float = 1e-3
     """Adam learning rate (the paper's CartPole 4.77e-5 barely learns in 40 epochs here)"""
+    sample_z: bool | None = None
+    """train on z drawn from the VAE's N(mu, std) (World Models) or on mu itself, as the agent
+    sees it in the real env (default: the env's; sampled, penetration mu: its aircraft must be
+    located within a few pixels, and the posterior's noise is wider than that)"""
     beta_gmm: float = 1.0
     """beta1: weight of the mixture NLL"""
     beta_done: float | None = None
@@ -83,11 +87,11 @@ def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
 
 @torch.no_grad()
 def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, device, baseline_sigma: np.ndarray,
-             reward_scale: bool) -> dict[str, float]:
+             reward_scale: bool, sample_z: bool = True) -> dict[str, float]:
     """Held-out metrics on whole windows of ``split``, z sampled from the VAE's N(mu, std) as
-    in training (a fixed seed, so every epoch sees the same targets)."""
+    in training (a fixed seed, so every epoch sees the same targets), or mu."""
     model.eval()
-    rng = np.random.default_rng(12345)
+    rng = np.random.default_rng(12345) if sample_z else None
     w = data.windows(split, seq_len)
     nll, base, n, scores, labels, r_err = 0.0, 0.0, 0, [], [], 0.0
     sig = torch.as_tensor(baseline_sigma, device=device)
@@ -120,14 +124,14 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
     return out
 
 
-def baseline_sigma(data: LatentEpisodes, seed: int = 0) -> np.ndarray:
-    """Per-dimension std of z_{t+1} - z_t (z sampled from N(mu, std)) over the train split:
-    the "next z = this z" baseline's only fitted parameter."""
+def baseline_sigma(data: LatentEpisodes, seed: int = 0, sample_z: bool = True) -> np.ndarray:
+    """Per-dimension std of z_{t+1} - z_t (z sampled from N(mu, std), or mu) over the train
+    split: the "next z = this z" baseline's only fitted parameter."""
     rng, diffs = np.random.default_rng(seed), []
     for e in data.episode_ids("train"):
         fs, t = int(data.frame_start[e]), int(data.lengths[e])
         mu, ls = data.mu[fs : fs + t + 1], data.logstd[fs : fs + t + 1]
-        diffs.append(np.diff(mu + np.exp(ls) * rng.standard_normal(mu.shape, np.float32), axis=0))
+        diffs.append(np.diff(mu + np.exp(ls) * rng.standard_normal(mu.shape, np.float32) if sample_z else mu, axis=0))
     return np.concatenate(diffs).std(0).clip(1e-4).astype(np.float32)
 
 
@@ -144,6 +148,7 @@ def train_mdnrnn(
     cfg.batch_size = cfg.batch_size or settings.mdn_batch_size
     cfg.beta_done = settings.mdn_beta_done if cfg.beta_done is None else cfg.beta_done
     cfg.done_pos_weight = settings.mdn_done_pos_weight if cfg.done_pos_weight is None else cfg.done_pos_weight
+    cfg.sample_z = settings.mdn_sample_z if cfg.sample_z is None else cfg.sample_z
     predict_reward = settings.predict_reward if predict_reward is None else predict_reward
     terminal = predict_reward and settings.terminal_reward
     model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward, terminal,
@@ -151,6 +156,7 @@ def train_mdnrnn(
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start_mu, start_logstd = data.start_latents("train")
     dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
+             "sample_start": cfg.sample_z,
              "constant_reward": settings.constant_reward, "max_episode_steps": settings.max_episode_steps,
              "real_env_steps": int(data.lengths.sum())}
     ck = EpochCheckpointer(ckpt_dir, "mdnrnn", "mdnrnn", dataset, fresh, extra={"dream": dream})
@@ -163,7 +169,7 @@ def train_mdnrnn(
     ck.restore(model, opt, model.config)
     if ck.start_epoch >= cfg.epochs:
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
-    sigma0 = baseline_sigma(data)
+    sigma0 = baseline_sigma(data, sample_z=cfg.sample_z)
     val_split = "test" if len(data.episode_ids("test")) else "train"
     scales = {"gmm": cfg.beta_gmm, "done": cfg.beta_done, **({"reward": cfg.beta_reward} if predict_reward else {})}
     tb = TBLogger(ckpt_dir / "tb" / "mdnrnn", tensorboard)
@@ -180,7 +186,8 @@ def train_mdnrnn(
         bar = tqdm(range(n_batches), desc=f"mdnrnn epoch {epoch + 1}/{cfg.epochs}", unit="batch",
                    disable=not progress, dynamic_ncols=True, leave=False)
         for j in bar:
-            b = _to(data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], cfg.seq_len, rng), device)
+            b = _to(data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], cfg.seq_len,
+                               rng if cfg.sample_z else None), device)
             out, _ = model(b["z"][:, :-1], b["actions"])
             parts = mdn_loss(out, b["z"][:, 1:], b["done"], b["mask"], b["rewards"] if predict_reward else None,
                              scales, cfg.done_pos_weight)
@@ -195,7 +202,7 @@ def train_mdnrnn(
             if step % 10 == 0:
                 tb.scalars(step, **{f"train/{k}": v.item() for k, v in parts.items()})
             bar.set_postfix(loss=f"{loss:.2f}", seq_s=f"{seqs / (time.perf_counter() - t0):.0f}")
-        metrics = evaluate(model, data, val_split, cfg.seq_len, device, sigma0, predict_reward)
+        metrics = evaluate(model, data, val_split, cfg.seq_len, device, sigma0, predict_reward, cfg.sample_z)
         metrics["sequences_per_s"] = seqs / (time.perf_counter() - t0)
         tb.scalars(step, **{f"val/{k}": v for k, v in metrics.items()})
         ck.end_epoch(epoch, model, opt, model.config, metrics["nll"], metrics)
