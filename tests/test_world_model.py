@@ -325,6 +325,21 @@ def test_mdn_refuses_to_skip_on_grown_data(world, tmp_path):
     assert torch.load(ck / "mdnrnn.pt", weights_only=False)["dataset"]["updated"] == read_header(ep)["updated"]
 
 
+def test_mdn_on_latent_means(world, tmp_path):
+    """sample_z=False: M learns from the latent means, and its dream starts from them."""
+    from vmavc.envs.dream import DreamVecEnv
+
+    root = copy_root(world["root"], tmp_path / "r")
+    _, _, ck = paths(root)
+    m = run_mdn(root, sample_z=False, fresh=True)
+    assert not m["skipped"] and m["config"]["sample_z"] is False
+    dream = torch.load(ck / "mdnrnn.pt", weights_only=False)["extra"]["dream"]
+    assert dream["sample_start"] is False
+    obs, _ = DreamVecEnv(ck, num_envs=16).reset(seed=0)
+    z = torch.as_tensor(obs[:, : dream["start_mu"].shape[1]])
+    assert torch.cdist(z, dream["start_mu"]).min(1).values.max() < 1e-5  # every start is one of the means
+
+
 def test_vae_colour_weight_recorded_and_resume_checked(world, tmp_path):
     root = copy_root(world["root"], tmp_path / "r")
     ep, _, ck = paths(root)
