@@ -55,7 +55,7 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     # half scripted, half random episodes, so that the data shows successes as well as failures;
     # then 3 rounds of 100 controller episodes show M the controller's own mistakes
     "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5,
-                               mdn_batch_size=128, mdn_done_pos_weight=1.0, terminal_reward=True, mdn_head_hidden=128, mdn_sample_z=False, vae_colour_weight=0.5,
+                               mdn_batch_size=128, mdn_done_pos_weight=1.0, terminal_reward=True, mdn_head_hidden=128, vae_colour_weight=0.5,
                                rounds=3, round_episodes=100, controller_width=64, ppo_total_steps=2_000_000),
 }
 

@@ -43,8 +43,9 @@ class MDNTrainConfig:
     """Adam learning rate (the paper's CartPole 4.77e-5 barely learns in 40 epochs here)"""
     sample_z: bool | None = None
     """train on z drawn from the VAE's N(mu, std) (World Models) or on mu itself, as the agent
-    sees it in the real env (default: the env's; sampled, penetration mu: its aircraft must be
-    located within a few pixels, and the posterior's noise is wider than that)"""
+    sees it in the real env (default: the env's; sampled everywhere: on the penetration
+    mission mu gave a worse model, held-out NLL no better than "next z = z", done AUC 0.80
+    against 0.875)"""
     beta_gmm: float = 1.0
     """beta1: weight of the mixture NLL"""
     beta_done: float | None = None
