@@ -15,13 +15,13 @@ import json
 import shutil
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from vmavc.checkpoint import load_checkpoint
 from vmavc.cli import StageConfig, run_stage
 from vmavc.config import env_settings
-from vmavc.data.store import read_header
+from vmavc.data.store import EpisodeStore, read_header
 from vmavc.errors import VmavcError
 
 HERE = Path(__file__).resolve().parent
@@ -95,29 +95,36 @@ def main(cfg: Config) -> dict:
         times[name] = times.get(name, 0.0) + time.perf_counter() - t0
         return out
 
-    def keep_eval(r: int) -> dict:
-        src = cfg.ckpt_dir / "eval.json"
+    def keep_eval(r: int) -> None:
         dst = cfg.ckpt_dir / f"eval_round{r}.json"
         tmp = dst.with_name(f".{dst.name}.tmp")
-        shutil.copyfile(src, tmp)
+        shutil.copyfile(cfg.ckpt_dir / "eval.json", tmp)
         tmp.replace(dst)
-        return json.loads(src.read_text())
 
     run("01_collect", **({"episodes": first} if first is not None else {}))
-    for name in STAGES[1:7]:
+    episodes = cfg.data_dir / "episodes.h5"
+    with EpisodeStore(episodes) as store:
+        rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
+    for name in STAGES[1:3] if rounds_begun else STAGES[1:7]:
         result = run(name)
-    evals = [keep_eval(0)] if rounds else []
+    if rounds and not rounds_begun:
+        keep_eval(0)
     for r in range(1, rounds + 1):
         print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps})")
         run("01_collect", episodes=first + r * k, policy=f"controller:{cfg.ckpt_dir}:{eps}")
         run("03_encode")
-        episodes = cfg.data_dir / "episodes.h5"
         trained_on = load_checkpoint(cfg.ckpt_dir / "mdnrnn_last.pt", "mdnrnn")["dataset"].get("updated")
-        run("04_train_mdnrnn", fresh=trained_on != read_header(episodes)["updated"])
+        stale = trained_on != read_header(episodes)["updated"]
+        prev = cfg.ckpt_dir / f"mdnrnn_round{r - 1}.pt"
+        if stale:  # keep the previous round's model, and fine-tune it on the grown file
+            shutil.copyfile(cfg.ckpt_dir / "mdnrnn.pt", prev)
+        run("04_train_mdnrnn", fresh=stale, init_from=prev if prev.exists() else None,
+            train=replace(load_stage("04_train_mdnrnn").Config().train, epochs=env_settings(cfg.env).mdn_round_epochs))
         for name in STAGES[4:7]:
             result = run(name)
-        evals.append(keep_eval(r))
+        keep_eval(r)
     run(STAGES[7])
+    evals = [json.loads((cfg.ckpt_dir / f"eval_round{r}.json").read_text()) for r in range(rounds + 1)] if rounds else []
     total = time.perf_counter() - t_all
     print("pipeline times: " + ", ".join(f"{key} {v:.0f}s" for key, v in times.items()) + f"; total {total:.0f}s")
     if evals:

@@ -29,6 +29,9 @@ class EnvSettings:
     mdn_beta_done: float = 1.0
     mdn_batch_size: int = 64
     mdn_done_pos_weight: float = 10.0
+    #: MDN-RNN epochs: a first training, and a round's fine-tuning of the previous round's model
+    mdn_epochs: int = 40
+    mdn_round_epochs: int = 20
     #: a separate MDN-RNN reward head for episode-ending steps (for rewards paid at the end)
     terminal_reward: bool = False
     #: width of an MLP for the MDN-RNN's done and reward heads (0 = linear heads)
@@ -53,10 +56,13 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     "mountaincar": EnvSettings("mountaincar", None, 20_000, 0.2, 0.99, True, 0.0, 200),
     "acrobot": EnvSettings("acrobot", None, 30_000, 1 / 6, 0.99, False, -1.0, 500),
     # half scripted, half random episodes, so that the data shows successes as well as failures;
-    # then 3 rounds of 100 controller episodes show M the controller's own mistakes
-    "penetration": EnvSettings("penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5,
-                               mdn_batch_size=128, mdn_done_pos_weight=1.0, terminal_reward=True, mdn_head_hidden=128, vae_colour_weight=0.5,
-                               rounds=3, round_episodes=100, controller_width=64, ppo_total_steps=2_000_000),
+    # then 2 rounds of 150 controller episodes show M the controller's own mistakes (measurements
+    # behind each choice: README, "The penetration mission")
+    "penetration": EnvSettings(
+        "penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5, mdn_batch_size=128,
+        mdn_done_pos_weight=1.0, mdn_epochs=60, terminal_reward=True, mdn_head_hidden=128, vae_colour_weight=0.5,
+        rounds=2, round_episodes=150, controller_width=64, ppo_total_steps=2_000_000,
+    ),
 }
 
 

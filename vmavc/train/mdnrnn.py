@@ -13,6 +13,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from vmavc.checkpoint import load_checkpoint
 from vmavc.config import env_settings
 from vmavc.data.latents import LatentEpisodes
 from vmavc.errors import VmavcError
@@ -35,8 +36,8 @@ class MDNTrainConfig:
     """mixture components"""
     seq_len: int = 32
     """steps per training window (the paper's mini-sequences)"""
-    epochs: int = 40
-    """passes over the training windows"""
+    epochs: int | None = None
+    """passes over the training windows (default: the env's; 40, penetration 80)"""
     batch_size: int | None = None
     """windows per gradient step (default: the env's; 64, penetration 128)"""
     lr: float = 1e-3
@@ -139,13 +140,16 @@ def baseline_sigma(data: LatentEpisodes, seed: int = 0, sample_z: bool = True) -
 def train_mdnrnn(
     episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: MDNTrainConfig, *, seed: int = 0,
     fresh: bool = False, progress: bool = True, tensorboard: bool = True, predict_reward: bool | None = None,
-    max_batches_per_epoch: int | None = None,
+    max_batches_per_epoch: int | None = None, init_from: Path | None = None,
 ) -> dict:
+    """Train (or resume) M. ``init_from``: a fresh run starts from that checkpoint's weights
+    instead of random ones (an iterative round fine-tunes the previous round's model)."""
     cfg.validate()
     device = setup_torch(cfg.threads, cfg.device, seed)
     dataset = dataset_identity(episodes_path)
     data = LatentEpisodes(latents_path, episodes_path)
     settings = env_settings(data.env)
+    cfg.epochs = settings.mdn_epochs if cfg.epochs is None else cfg.epochs
     cfg.batch_size = cfg.batch_size or settings.mdn_batch_size
     cfg.beta_done = settings.mdn_beta_done if cfg.beta_done is None else cfg.beta_done
     cfg.done_pos_weight = settings.mdn_done_pos_weight if cfg.done_pos_weight is None else cfg.done_pos_weight
@@ -170,6 +174,11 @@ def train_mdnrnn(
     ck.restore(model, opt, model.config)
     if ck.start_epoch >= cfg.epochs:
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
+    if init_from is not None and ck.start_epoch == 0:
+        init = load_checkpoint(init_from, "mdnrnn")
+        if init["config"] != model.config:
+            raise VmavcError(f"--init-from {init_from} has another architecture {init['config']}, not {model.config}")
+        model.load_state_dict(init["state_dict"])
     sigma0 = baseline_sigma(data, sample_z=cfg.sample_z)
     val_split = "test" if len(data.episode_ids("test")) else "train"
     scales = {"gmm": cfg.beta_gmm, "done": cfg.beta_done, **({"reward": cfg.beta_reward} if predict_reward else {})}
