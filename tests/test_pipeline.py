@@ -88,6 +88,15 @@ def test_iterative_rounds(tmp_path):
     assert r0["real_env_steps"] < r1["real_env_steps"] == steps
     assert json.loads((ck / "eval.json").read_text()) == r1
     assert "pipeline rounds: 0: return" in res.stdout
+    assert (ck / "mdnrnn_round0.pt").exists()  # the first model, kept before the round fine-tuned it
+    # a rerun collects nothing and retrains nothing
+    again = run_script("run_pipeline.py", "--root", tmp_path, "--preset", "smoke", "--workers", "1", "--rounds", "1",
+                       "--round-episodes", "6", timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    for msg in ("already trained", "is up to date", "controller: complete", "(0 new"):
+        assert msg in again.stdout, again.stdout
+    with h5py.File(ep) as f:
+        assert f.attrs["updated"] == updated
 
 
 @pytest.mark.parametrize("args,msg", [

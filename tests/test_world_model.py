@@ -325,6 +325,21 @@ def test_mdn_refuses_to_skip_on_grown_data(world, tmp_path):
     assert torch.load(ck / "mdnrnn.pt", weights_only=False)["dataset"]["updated"] == read_header(ep)["updated"]
 
 
+def test_mdn_init_from(world, tmp_path):
+    """A fresh run with init_from starts from those weights (checked with a negligible lr)."""
+    root = copy_root(world["root"], tmp_path / "r")
+    ep, lat, ck = paths(root)
+    init = tmp_path / "init.pt"
+    shutil.copyfile(ck / "mdnrnn.pt", init)
+    train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, lr=1e-12), seed=3, fresh=True, progress=False, tensorboard=False,
+                 max_batches_per_epoch=1, init_from=init)
+    a, b = (torch.load(x, weights_only=False)["state_dict"] for x in (init, ck / "mdnrnn.pt"))
+    assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
+    with pytest.raises(VmavcError, match="another architecture"):
+        train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, hidden=8), fresh=True, progress=False, tensorboard=False,
+                     max_batches_per_epoch=1, init_from=init)
+
+
 def test_mdn_on_latent_means(world, tmp_path):
     """sample_z=False: M learns from the latent means, and its dream starts from them."""
     from vmavc.envs.dream import DreamVecEnv
