@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream smoke bench bench-collect bench-dream experiment clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream fidelity smoke bench bench-collect bench-dream experiment clean-venv
 
 venv: .venv/.installed
 
@@ -38,6 +38,9 @@ evaluate: venv
 	$(PY) stages/07_evaluate.py $(STAGE) $(ARGS)
 dream: venv
 	$(PY) stages/visualize_dream.py $(STAGE) $(ARGS)
+
+fidelity: venv
+	$(PY) stages/dream_fidelity.py --env $(ENV) $(ARGS)
 
 # The whole pipeline for ENV, stage by stage; each stage resumes or skips finished work.
 pipeline: venv

@@ -325,6 +325,25 @@ def test_mdn_refuses_to_skip_on_grown_data(world, tmp_path):
     assert torch.load(ck / "mdnrnn.pt", weights_only=False)["dataset"]["updated"] == read_header(ep)["updated"]
 
 
+def test_dream_fidelity(world):
+    """Held-out real action sequences replayed in the dream: CartPole pays 1 a step, so the
+    dream return of an episode is the number of steps the dream kept it going (<= its length)."""
+    from vmavc.agents.fidelity import dream_fidelity, replay_in_dream
+    from vmavc.data.latents import LatentEpisodes
+
+    ep, lat, ck = paths(world["root"])
+    r = dream_fidelity(ck, ep.parent, repeats=4)
+    row = r["policies"]["random"]
+    data = LatentEpisodes(lat, ep)
+    test = np.asarray(data.episode_ids("test"))
+    assert row["episodes"] == len(test) > 0
+    assert row["real_return"] == pytest.approx(float(data.lengths[test].mean()))  # +1 a step, real
+    d = replay_in_dream(MDNRNN.load(ck / "mdnrnn.pt"), data, test, repeats=4)
+    assert np.all(d["dream_return"] >= 1) and np.all(d["dream_return"] <= data.lengths[test])
+    assert np.all((d["ended_early"] >= 0) & (d["ended_early"] <= 1))
+    assert row["dream_return"] == pytest.approx(float(d["dream_return"].mean()))
+
+
 def test_mdn_init_from(world, tmp_path):
     """A fresh run with init_from starts from those weights (checked with a negligible lr)."""
     root = copy_root(world["root"], tmp_path / "r")

@@ -347,6 +347,8 @@ class EpisodeStore:
         self.split = f["episodes/split"][:]
         self.returns = f["episodes/return"][:]
         self.seeds = f["episodes/seed"][:]
+        self.policy = f["episodes/policy"][:]  # index into self.policies
+        self.policies: list[str] = json.loads(self.attrs["policies"])
         self.env = self.attrs["env"]
         self.n_actions = int(self.attrs["n_actions"])
 

@@ -1,0 +1,83 @@
+"""Dream fidelity: does the dream pay real action sequences what the real env paid them?
+
+Each held-out real episode's own actions are replayed open-loop in the dream, ``repeats``
+times, from the latent of the episode's first frame (the dream's own start rule): z' drawn
+from the mixture, done drawn from the done head, the terminal head's reward on a drawn
+ending where M has one. The replay stops when the dream ends the episode or the real actions
+run out. Per collecting policy, the real and the dream mean return of the same action
+sequences are compared, with their correlation over episodes. A controller trained in the
+dream can only be as good as this agreement: a dream that pays a policy's real successes
+less than flying straight will teach flying straight.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vmavc.data.latents import LatentEpisodes
+from vmavc.data.store import EpisodeStore
+from vmavc.models.mdnrnn import MDNRNN, sample_next
+
+
+@torch.no_grad()
+def replay_in_dream(mdn: MDNRNN, data: LatentEpisodes, episodes: np.ndarray, repeats: int = 8,
+                    temperature: float = 1.0, seed: int = 0) -> dict[str, np.ndarray]:
+    """Dream mean return (E,) and share of replays the dream ended early (E,) for ``episodes``."""
+    dream = mdn.checkpoint["extra"]["dream"] if hasattr(mdn, "checkpoint") else {}
+    g = torch.Generator().manual_seed(seed)
+    E, R = len(episodes), repeats
+    lengths = data.lengths[episodes].astype(np.int64)
+    T = int(lengths.max())
+    acts = np.ones((E, T), np.int64)
+    for i, e in enumerate(episodes):
+        s = int(data.step_start[e])
+        acts[i, : lengths[i]] = data.actions[s : s + lengths[i]]
+    mu0 = torch.from_numpy(data.mu[data.frame_start[episodes]])
+    std0 = torch.from_numpy(data.logstd[data.frame_start[episodes]]).exp()
+    if not dream.get("sample_start", True):
+        std0 = torch.zeros_like(std0)
+    z = (mu0 + std0 * torch.randn(mu0.shape, generator=g)).repeat_interleave(R, 0)
+    a_all = torch.from_numpy(acts).repeat_interleave(R, 0)
+    live = torch.from_numpy(lengths).repeat_interleave(R, 0)
+    state = mdn.initial_state(E * R)
+    ret = torch.zeros(E * R)
+    alive = torch.ones(E * R, dtype=torch.bool)
+    ended = torch.zeros(E * R, dtype=torch.bool)
+    const = float(dream.get("constant_reward", 0.0))
+    for t in range(T):
+        alive &= t < live
+        if not alive.any():
+            break
+        out, state = mdn.step(z, a_all[:, t], state)
+        z = sample_next(out, temperature, g)
+        term = torch.rand(E * R, generator=g) < torch.sigmoid(out.done_logit)
+        r = out.reward_given(term) if out.reward is not None else torch.full((E * R,), const)
+        ret += torch.where(alive, r, torch.zeros_like(r))
+        ended |= alive & term & (t < live - 1)
+        alive &= ~term
+    return {"dream_return": ret.view(E, R).mean(1).numpy(), "ended_early": ended.view(E, R).float().mean(1).numpy()}
+
+
+def dream_fidelity(ckpt_dir: Path, data_dir: Path, split: str = "test", repeats: int = 8, max_episodes: int = 200,
+                   temperature: float = 1.0, seed: int = 0) -> dict:
+    """Real vs dream return of the held-out episodes' own actions, per collecting policy."""
+    mdn = MDNRNN.load(Path(ckpt_dir) / "mdnrnn.pt")
+    data = LatentEpisodes(Path(data_dir) / "latents.h5", Path(data_dir) / "episodes.h5")
+    with EpisodeStore(Path(data_dir) / "episodes.h5") as store:
+        policy_ids, policies, real = store.policy, store.policies, store.returns
+    ids = np.asarray(data.episode_ids(split))
+    rows = {}
+    for p, name in enumerate(policies):
+        eps = ids[policy_ids[ids] == p][:max_episodes]
+        if len(eps) == 0:
+            continue
+        d = replay_in_dream(mdn, data, eps, repeats, temperature, seed)
+        rr = real[eps]
+        corr = float(np.corrcoef(rr, d["dream_return"])[0, 1]) if len(eps) > 2 and rr.std() > 0 else float("nan")
+        rows[name] = {"episodes": int(len(eps)), "real_return": float(rr.mean()),
+                      "dream_return": float(d["dream_return"].mean()), "correlation": corr,
+                      "dream_ended_early": float(d["ended_early"].mean())}
+    return {"split": split, "repeats": repeats, "temperature": temperature, "policies": rows}
