@@ -40,7 +40,7 @@ dream: venv
 	$(PY) stages/visualize_dream.py $(STAGE) $(ARGS)
 
 fidelity: venv
-	$(PY) stages/dream_fidelity.py --env $(ENV) $(ARGS)
+	$(PY) stages/dream_fidelity.py $(STAGE) $(ARGS)
 
 # The whole pipeline for ENV, stage by stage; each stage resumes or skips finished work.
 pipeline: venv
