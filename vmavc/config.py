@@ -36,6 +36,8 @@ class EnvSettings:
     terminal_reward: bool = False
     #: width of an MLP for the MDN-RNN's done and reward heads (0 = linear heads)
     mdn_head_hidden: int = 0
+    #: the MDN-RNN's done and reward heads read z_{t+1} as well as h_t
+    mdn_heads_see_next: bool = False
     #: MDN-RNN trained on z sampled from the VAE's posterior (World Models) or on its mean
     mdn_sample_z: bool = True
     #: VAE: power of the colour-rarity weighting of the reconstruction error (0 = the paper's plain sum)
@@ -60,7 +62,8 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     # behind each choice: README, "The penetration mission")
     "penetration": EnvSettings(
         "penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5, mdn_batch_size=128,
-        mdn_done_pos_weight=1.0, mdn_epochs=60, terminal_reward=True, mdn_head_hidden=128, vae_colour_weight=0.5,
+        mdn_done_pos_weight=1.0, mdn_epochs=60, terminal_reward=True, mdn_head_hidden=128, mdn_heads_see_next=True,
+        vae_colour_weight=0.5,
         rounds=2, round_episodes=150, controller_width=64, ppo_total_steps=2_000_000,
     ),
 }

@@ -19,7 +19,7 @@ import torch
 
 from vmavc.data.latents import LatentEpisodes
 from vmavc.data.store import EpisodeStore
-from vmavc.models.mdnrnn import MDNRNN, sample_next
+from vmavc.models.mdnrnn import MDNRNN
 
 
 @torch.no_grad()
@@ -51,8 +51,7 @@ def replay_in_dream(mdn: MDNRNN, data: LatentEpisodes, episodes: np.ndarray, rep
         alive &= t < live
         if not alive.any():
             break
-        out, state = mdn.step(z, a_all[:, t], state)
-        z = sample_next(out, temperature, g)
+        out, z, state = mdn.sample_step(z, a_all[:, t], state, temperature, g)
         term = torch.rand(E * R, generator=g) < torch.sigmoid(out.done_logit)
         r = out.reward_given(term) if out.reward is not None else torch.full((E * R,), const)
         ret += torch.where(alive, r, torch.zeros_like(r))

@@ -18,7 +18,7 @@ import torch
 
 from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
-from vmavc.models.mdnrnn import MDNRNN, sample_next
+from vmavc.models.mdnrnn import MDNRNN
 from vmavc.models.vae import VAE
 
 
@@ -58,8 +58,7 @@ def compare(ckpt_dir: Path, episodes_path: Path, episode: int | None = None, tem
     z, state = mu[:1], mdn.initial_state(1)
     dream, p_done, reward = [recon[0]], [0.0], [0.0]
     for t in range(len(actions)):
-        out, state = mdn.step(z, actions[t : t + 1], state)
-        z = sample_next(out, temperature, g)
+        out, z, state = mdn.sample_step(z, actions[t : t + 1], state, temperature, g)
         dream.append(_to_u8(vae.decode(z))[0])
         p_done.append(float(torch.sigmoid(out.done_logit)[0]))
         reward.append(float(out.reward[0]) if out.reward is not None else float("nan"))
@@ -90,8 +89,7 @@ def free(ckpt_dir: Path, episodes_path: Path, policy: str = "random", steps: int
             a = controller.act(z, state[0])
         else:
             a = torch.randint(mdn.n_actions, (1,), generator=g)
-        out, state = mdn.step(z, a, state)
-        z = sample_next(out, temperature, g)
+        out, z, state = mdn.sample_step(z, a, state, temperature, g)
         frames.append(_to_u8(vae.decode(z))[0])
         p_done.append(float(torch.sigmoid(out.done_logit)[0]))
         reward.append(float(out.reward[0]) if out.reward is not None else float("nan"))

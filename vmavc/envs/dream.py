@@ -32,7 +32,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from vmavc.checkpoint import resolve_device
 from vmavc.errors import VmavcError
-from vmavc.models.mdnrnn import MDNRNN, sample_next
+from vmavc.models.mdnrnn import MDNRNN
 
 
 class DreamVecEnv(VectorEnv):
@@ -111,8 +111,7 @@ class DreamVecEnv(VectorEnv):
     @torch.no_grad()
     def step(self, actions):
         a = torch.as_tensor(actions, device=self.device).long().reshape(self.num_envs)
-        out, self.state = self.model.step(self.z, a, self.state)
-        self.z = sample_next(out, self.temperature, self.generator)
+        out, self.z, self.state = self.model.sample_step(self.z, a, self.state, self.temperature, self.generator)
         p_done = torch.sigmoid(out.done_logit)
         if self.done_mode == "sample":
             terminated = torch.rand(self.num_envs, generator=self.generator, device=self.device) < p_done

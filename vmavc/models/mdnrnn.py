@@ -30,7 +30,7 @@ class MDNOutput:
     logpi: torch.Tensor
     mu: torch.Tensor
     logsigma: torch.Tensor
-    done_logit: torch.Tensor
+    done_logit: torch.Tensor | None  # None until filled where the heads read z_{t+1}
     reward: torch.Tensor | None
     h: torch.Tensor
     terminal_reward: torch.Tensor | None = None
@@ -46,14 +46,18 @@ class MDNRNN(Loadable, nn.Module):
     checkpoint_kind = "mdnrnn"
 
     def __init__(self, z_dim: int = 32, n_actions: int = 2, hidden: int = 256, n_gaussians: int = 5,
-                 predict_reward: bool = False, terminal_reward: bool = False, head_hidden: int = 0):
+                 predict_reward: bool = False, terminal_reward: bool = False, head_hidden: int = 0,
+                 heads_see_next: bool = False):
         """``terminal_reward``: a second reward head for the step that ends the episode, so that
         a dream episode that ends is paid what an ending is worth there (the penetration
         mission's +1 at the target, -1 elsewhere) rather than the average over ending and not.
         ``head_hidden > 0``: the done and reward heads are an MLP on h (one ReLU layer of that
         width) instead of a linear map, for endings that are not a threshold on one feature
         (the penetration mission's "within 50 m of the target": a distance between two
-        positions)."""
+        positions). ``heads_see_next``: the done and reward heads also read z_{t+1} (as
+        Dreamer's read the state after the step): the frame after a step shows whether it
+        reached the target or left the map, which h_t can only guess. Then ``step`` leaves
+        them empty and :meth:`sample_step` (or :meth:`scalars` on a drawn z_{t+1}) fills them."""
         super().__init__()
         if terminal_reward and not predict_reward:
             raise ValueError("terminal_reward needs predict_reward")
@@ -64,13 +68,18 @@ class MDNRNN(Loadable, nn.Module):
             self.config["terminal_reward"] = True
         if head_hidden:
             self.config["head_hidden"] = head_hidden
+        if heads_see_next:
+            self.config["heads_see_next"] = True
+        self.heads_see_next = heads_see_next
         self.z_dim, self.n_actions, self.hidden, self.k = z_dim, n_actions, hidden, n_gaussians
         self.predict_reward, self.terminal_reward = predict_reward, terminal_reward
         self.lstm = nn.LSTM(z_dim + n_actions, hidden, batch_first=True)
         n_scalar = 1 + int(predict_reward) + int(terminal_reward)  # done logit, reward, terminal reward
-        if head_hidden:
+        d_in = hidden + (z_dim if heads_see_next else 0)
+        if head_hidden or heads_see_next:
             self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1))
-            self.scalar_head = nn.Sequential(nn.Linear(hidden, head_hidden), nn.ReLU(), nn.Linear(head_hidden, n_scalar))
+            self.scalar_head = (nn.Sequential(nn.Linear(d_in, head_hidden), nn.ReLU(), nn.Linear(head_hidden, n_scalar))
+                                if head_hidden else nn.Linear(d_in, n_scalar))
         else:
             self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1) + n_scalar)
             self.scalar_head = None
@@ -84,25 +93,50 @@ class MDNRNN(Loadable, nn.Module):
     def _inputs(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
         return torch.cat([z, F.one_hot(a.long(), self.n_actions).to(z.dtype)], dim=-1)
 
-    def _heads(self, h: torch.Tensor) -> MDNOutput:
+    def _heads(self, h: torch.Tensor, z_next: torch.Tensor | None = None) -> MDNOutput:
         out = self.head(h)
-        if self.scalar_head is not None:
-            out = torch.cat([out, self.scalar_head(h)], dim=-1)
         k, zd = self.k, self.z_dim
         logits, rest = out[..., :k], out[..., k:]
         mu = rest[..., : k * zd].unflatten(-1, (k, zd))
         logsigma = rest[..., k * zd : 2 * k * zd].unflatten(-1, (k, zd)).clamp(-7.0, 3.0)
-        done_logit = rest[..., 2 * k * zd]
-        reward = rest[..., 2 * k * zd + 1] if self.predict_reward else None
-        terminal = rest[..., 2 * k * zd + 2] if self.terminal_reward else None
-        return MDNOutput(F.log_softmax(logits, -1), mu, logsigma, done_logit, reward, h, terminal)
+        res = MDNOutput(F.log_softmax(logits, -1), mu, logsigma, None, None, h, None)
+        if self.scalar_head is None:
+            return self._fill(res, rest[..., 2 * k * zd :])
+        return self.scalars(res, z_next) if not self.heads_see_next or z_next is not None else res
 
-    def forward(self, z: torch.Tensor, a: torch.Tensor, state=None) -> tuple[MDNOutput, tuple]:
-        """z (B, T, Z), a (B, T) int -> per-step MDNOutput (B, T, ...), final (h, c) (B, H)."""
+    def _fill(self, out: MDNOutput, s: torch.Tensor) -> MDNOutput:
+        out.done_logit = s[..., 0]
+        out.reward = s[..., 1] if self.predict_reward else None
+        out.terminal_reward = s[..., 2] if self.terminal_reward else None
+        return out
+
+    def scalars(self, out: MDNOutput, z_next: torch.Tensor | None = None) -> MDNOutput:
+        """Fill ``out``'s done and reward predictions (needs z_{t+1} with ``heads_see_next``)."""
+        if self.scalar_head is None or (out.done_logit is not None and not self.heads_see_next):
+            return out
+        if self.heads_see_next:
+            if z_next is None:
+                raise ValueError("this MDN-RNN's done and reward heads read z_{t+1}: pass z_next")
+            x = torch.cat([out.h, z_next], dim=-1)
+        else:
+            x = out.h
+        return self._fill(out, self.scalar_head(x))
+
+    def forward(self, z: torch.Tensor, a: torch.Tensor, state=None, z_next: torch.Tensor | None = None
+                ) -> tuple[MDNOutput, tuple]:
+        """z (B, T, Z), a (B, T) int -> per-step MDNOutput (B, T, ...), final (h, c) (B, H).
+        ``z_next`` (B, T, Z): the latents after each step, for heads that read them."""
         if state is not None:
             state = (state[0].unsqueeze(0), state[1].unsqueeze(0))
         h, (hn, cn) = self.lstm(self._inputs(z, a), state)
-        return self._heads(h), (hn.squeeze(0), cn.squeeze(0))
+        return self._heads(h, z_next), (hn.squeeze(0), cn.squeeze(0))
+
+    def sample_step(self, z: torch.Tensor, a: torch.Tensor, state, temperature: float = 1.0,
+                    generator: torch.Generator | None = None) -> tuple[MDNOutput, torch.Tensor, tuple]:
+        """One dream step: (output with done and reward filled, drawn z_{t+1}, new state)."""
+        out, state = self.step(z, a, state)
+        z_next = sample_next(out, temperature, generator)
+        return self.scalars(out, z_next), z_next, state
 
     def step(self, z: torch.Tensor, a: torch.Tensor, state) -> tuple[MDNOutput, tuple]:
         """One step: z (B, Z), a (B,), state (h, c) each (B, H) -> MDNOutput (B, ...), new state.

@@ -99,7 +99,7 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
     sig = torch.as_tensor(baseline_sigma, device=device)
     for i in range(0, len(w), 256):
         b = _to(data.batch(w[i : i + 256], seq_len, rng), device)
-        out, _ = model(b["z"][:, :-1], b["actions"])
+        out, _ = model(b["z"][:, :-1], b["actions"], z_next=b["z"][:, 1:])
         m = b["mask"]
         z_next = b["z"][:, 1:]
         lp = gmm_log_prob(z_next, out.logpi, out.mu, out.logsigma)
@@ -157,7 +157,7 @@ def train_mdnrnn(
     predict_reward = settings.predict_reward if predict_reward is None else predict_reward
     terminal = predict_reward and settings.terminal_reward
     model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward, terminal,
-                   settings.mdn_head_hidden).to(device)
+                   settings.mdn_head_hidden, settings.mdn_heads_see_next).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start_mu, start_logstd = data.start_latents("train")
     dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
@@ -198,7 +198,7 @@ def train_mdnrnn(
         for j in bar:
             b = _to(data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], cfg.seq_len,
                                rng if cfg.sample_z else None), device)
-            out, _ = model(b["z"][:, :-1], b["actions"])
+            out, _ = model(b["z"][:, :-1], b["actions"], z_next=b["z"][:, 1:])
             parts = mdn_loss(out, b["z"][:, 1:], b["done"], b["mask"], b["rewards"] if predict_reward else None,
                              scales, cfg.done_pos_weight)
             loss = parts["loss"].item()
