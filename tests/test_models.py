@@ -131,6 +131,30 @@ def test_terminal_reward_head_in_loss():
         MDNRNN(terminal_reward=True)
 
 
+def test_heads_that_read_the_next_latent():
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=3, n_actions=2, hidden=8, n_gaussians=2, predict_reward=True, terminal_reward=True,
+               head_hidden=16, heads_see_next=True)
+    z, a = torch.randn(2, 5, 3), torch.randint(0, 2, (2, 5))
+    z_next = torch.randn(2, 5, 3)
+    seq, _ = m(z, a, z_next=z_next)
+    state = m.initial_state(2)
+    for t in range(5):
+        out, state = m.step(z[:, t], a[:, t], state)
+        assert out.done_logit is None and out.reward is None  # needs z_{t+1}
+        with pytest.raises(ValueError, match="pass z_next"):
+            m.scalars(out, None)
+        out = m.scalars(out, z_next[:, t])
+        torch.testing.assert_close(out.done_logit, seq.done_logit[:, t], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(out.terminal_reward, seq.terminal_reward[:, t], atol=1e-5, rtol=1e-5)
+    other = m.scalars(m.step(z[:, 0], a[:, 0], m.initial_state(2))[0], z_next[:, 0] + 1.0)
+    assert not torch.allclose(other.done_logit, seq.done_logit[:, 0])  # the heads do read z_{t+1}
+    out, z1, _ = m.sample_step(z[:, 0], a[:, 0], m.initial_state(2), generator=torch.Generator().manual_seed(0))
+    assert z1.shape == (2, 3) and out.done_logit.shape == (2,)
+    no_next, _ = m(z, a)
+    assert no_next.done_logit is None and no_next.logpi.shape == (2, 5, 2)
+
+
 @pytest.mark.parametrize("kw", [{}, {"terminal_reward": True, "head_hidden": 8}])
 def test_step_matches_forward(kw):
     torch.manual_seed(0)
