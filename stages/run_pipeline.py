@@ -15,7 +15,7 @@ import json
 import shutil
 import sys
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 from vmavc.checkpoint import load_checkpoint
@@ -23,6 +23,7 @@ from vmavc.cli import StageConfig, run_stage
 from vmavc.config import env_settings
 from vmavc.data.store import EpisodeStore, read_header
 from vmavc.errors import VmavcError
+from vmavc.train.mdnrnn import MDNTrainConfig
 
 HERE = Path(__file__).resolve().parent
 STAGES = ["01_collect", "02_train_vae", "03_encode", "04_train_mdnrnn", "05_train_avf", "06_train_controller",
@@ -119,7 +120,7 @@ def main(cfg: Config) -> dict:
         if stale:  # keep the previous round's model, and fine-tune it on the grown file
             shutil.copyfile(cfg.ckpt_dir / "mdnrnn.pt", prev)
         run("04_train_mdnrnn", fresh=stale, init_from=prev if prev.exists() else None,
-            train=replace(load_stage("04_train_mdnrnn").Config().train, epochs=env_settings(cfg.env).mdn_round_epochs))
+            train=MDNTrainConfig(epochs=env_settings(cfg.env).mdn_round_epochs))
         for name in STAGES[4:7]:
             result = run(name)
         keep_eval(r)

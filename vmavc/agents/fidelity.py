@@ -26,7 +26,7 @@ from vmavc.models.mdnrnn import MDNRNN
 def replay_in_dream(mdn: MDNRNN, data: LatentEpisodes, episodes: np.ndarray, repeats: int = 8,
                     temperature: float = 1.0, seed: int = 0) -> dict[str, np.ndarray]:
     """Dream mean return (E,) and share of replays the dream ended early (E,) for ``episodes``."""
-    dream = mdn.checkpoint["extra"]["dream"] if hasattr(mdn, "checkpoint") else {}
+    dream = mdn.checkpoint["extra"]["dream"]  # a loaded MDN-RNN: its start rule and constant reward
     g = torch.Generator().manual_seed(seed)
     E, R = len(episodes), repeats
     lengths = data.lengths[episodes].astype(np.int64)
@@ -46,7 +46,7 @@ def replay_in_dream(mdn: MDNRNN, data: LatentEpisodes, episodes: np.ndarray, rep
     ret = torch.zeros(E * R)
     alive = torch.ones(E * R, dtype=torch.bool)
     ended = torch.zeros(E * R, dtype=torch.bool)
-    const = float(dream.get("constant_reward", 0.0))
+    const = float(dream["constant_reward"])
     for t in range(T):
         alive &= t < live
         if not alive.any():

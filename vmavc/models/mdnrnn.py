@@ -102,7 +102,9 @@ class MDNRNN(Loadable, nn.Module):
         res = MDNOutput(F.log_softmax(logits, -1), mu, logsigma, None, None, h, None)
         if self.scalar_head is None:
             return self._fill(res, rest[..., 2 * k * zd :])
-        return self.scalars(res, z_next) if not self.heads_see_next or z_next is not None else res
+        if not self.heads_see_next:
+            return self._fill(res, self.scalar_head(h))
+        return res if z_next is None else self.scalars(res, z_next)
 
     def _fill(self, out: MDNOutput, s: torch.Tensor) -> MDNOutput:
         out.done_logit = s[..., 0]
@@ -111,16 +113,13 @@ class MDNRNN(Loadable, nn.Module):
         return out
 
     def scalars(self, out: MDNOutput, z_next: torch.Tensor | None = None) -> MDNOutput:
-        """Fill ``out``'s done and reward predictions (needs z_{t+1} with ``heads_see_next``)."""
-        if self.scalar_head is None or (out.done_logit is not None and not self.heads_see_next):
+        """Fill ``out``'s done and reward predictions from z_{t+1} where the heads read it
+        (``heads_see_next``); otherwise ``out`` already has them and is returned as is."""
+        if not self.heads_see_next:
             return out
-        if self.heads_see_next:
-            if z_next is None:
-                raise ValueError("this MDN-RNN's done and reward heads read z_{t+1}: pass z_next")
-            x = torch.cat([out.h, z_next], dim=-1)
-        else:
-            x = out.h
-        return self._fill(out, self.scalar_head(x))
+        if z_next is None:
+            raise ValueError("this MDN-RNN's done and reward heads read z_{t+1}: pass z_next")
+        return self._fill(out, self.scalar_head(torch.cat([out.h, z_next], dim=-1)))
 
     def forward(self, z: torch.Tensor, a: torch.Tensor, state=None, z_next: torch.Tensor | None = None
                 ) -> tuple[MDNOutput, tuple]:

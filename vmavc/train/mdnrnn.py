@@ -99,9 +99,9 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
     sig = torch.as_tensor(baseline_sigma, device=device)
     for i in range(0, len(w), 256):
         b = _to(data.batch(w[i : i + 256], seq_len, rng), device)
-        out, _ = model(b["z"][:, :-1], b["actions"], z_next=b["z"][:, 1:])
-        m = b["mask"]
         z_next = b["z"][:, 1:]
+        out, _ = model(b["z"][:, :-1], b["actions"], z_next=z_next)
+        m = b["mask"]
         lp = gmm_log_prob(z_next, out.logpi, out.mu, out.logsigma)
         nll -= lp[m].sum().item()
         # baseline: next z ~ N(this z, sigma^2), sigma fitted per dimension on the train split

@@ -117,15 +117,9 @@ def train_vae(
         raise VmavcError(f"{episodes_path} holds no episodes; run stages/01_collect.py")
     if cfg.colour_weight is None:
         cfg.colour_weight = env_settings(store.env).vae_colour_weight
-    weights = None
-    if cfg.colour_weight > 0:  # colour frequencies of a fixed sample of training frames
-        idx = np.flatnonzero(store.frame_mask("train"))
-        idx = np.sort(np.random.default_rng([seed, 7]).choice(idx, size=min(4096, len(idx)), replace=False))
-        weights = colour_weights(store.frames[idx], cfg.colour_weight).to(device)
     model = VAE(store.obs_shape, cfg.z_dim, cfg.channels).to(device)
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
-    extra = {"colour_weight": cfg.colour_weight, "colour_weights": None if weights is None else weights.cpu()}
-    ck = EpochCheckpointer(ckpt_dir, "vae", "vae", dataset, fresh, extra=extra)
+    ck = EpochCheckpointer(ckpt_dir, "vae", "vae", dataset, fresh, extra={"colour_weight": cfg.colour_weight})
     if ck.resumed is not None and ck.resumed["extra"].get("colour_weight", 0.0) != cfg.colour_weight:
         raise VmavcError(f"{ck.last} was trained with --colour-weight {ck.resumed['extra'].get('colour_weight', 0.0)}, "
                          f"not {cfg.colour_weight}; pass that or use --fresh to start over")
@@ -133,6 +127,12 @@ def train_vae(
     if ck.start_epoch >= cfg.epochs:
         store.close()
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
+    weights = None
+    if cfg.colour_weight > 0:  # colour frequencies of a fixed sample of training frames
+        idx = np.flatnonzero(store.frame_mask("train"))
+        idx = np.sort(np.random.default_rng([seed, 7]).choice(idx, size=min(4096, len(idx)), replace=False))
+        weights = colour_weights(store.frames[idx], cfg.colour_weight).to(device)
+    ck.extra["colour_weights"] = None if weights is None else weights.cpu()
     val = _val_frames(store, cfg.val_frames, seed)
     tb = TBLogger(ckpt_dir / "tb" / "vae", tensorboard)
     n_train = int(store.frame_mask("train").sum())
