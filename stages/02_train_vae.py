@@ -22,7 +22,7 @@ class Config(StageConfig):
 def main(cfg: Config) -> dict:
     t = cfg.train
     if cfg.preset == "smoke":
-        t.epochs, t.max_frames_per_epoch, t.val_frames, t.channels = min(t.epochs, 1), 256, 64, (8, 16, 32)
+        t.epochs, t.max_frames_per_epoch, t.val_frames, t.channels = 1, 256, 64, (8, 16, 32)
     m = train_vae(cfg.data_dir / "episodes.h5", cfg.ckpt_dir, t, seed=cfg.seed, fresh=cfg.fresh)
     if m["skipped"]:
         print(f"vae: already trained for {m['epochs']} epochs in {cfg.ckpt_dir} (use --fresh to retrain)")

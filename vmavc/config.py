@@ -40,6 +40,8 @@ class EnvSettings:
     mdn_heads_see_next: bool = False
     #: MDN-RNN trained on z sampled from the VAE's posterior (World Models) or on its mean
     mdn_sample_z: bool = True
+    #: VAE: passes over the training frames
+    vae_epochs: int = 5
     #: VAE: power of the colour-rarity weighting of the reconstruction error (0 = the paper's plain sum)
     vae_colour_weight: float = 0.0
     #: iterative training (World Models' section 5): rounds of ``round_episodes`` real episodes
@@ -62,8 +64,8 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     # behind each choice: README, "The penetration mission")
     "penetration": EnvSettings(
         "penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5, mdn_batch_size=128,
-        mdn_done_pos_weight=1.0, mdn_epochs=60, terminal_reward=True, mdn_head_hidden=128, mdn_heads_see_next=True,
-        vae_colour_weight=0.5,
+        mdn_done_pos_weight=1.0, mdn_epochs=300, mdn_round_epochs=100, terminal_reward=True, mdn_head_hidden=128, mdn_heads_see_next=True,
+        vae_colour_weight=0.5, vae_epochs=16,
         rounds=1, round_episodes=300, controller_width=64, ppo_total_steps=2_000_000,
     ),
 }

@@ -19,7 +19,7 @@ from vmavc.agents.policy import Agent
 from vmavc.data.collect import episode_seed
 from vmavc.data.store import EpisodeStore
 from vmavc.envs.dream import DreamVecEnv
-from vmavc.envs.pixels import ENV_IDS, make_pixel_env
+from vmavc.envs.pixels import ENV_IDS, get_obs_preset, make_pixel_env
 from vmavc.errors import VmavcError
 
 
@@ -74,7 +74,8 @@ def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episod
                 bar.update(1)
                 start(s)
     bar.close()
-    return {"returns": returns, "lengths": lengths, "infos": final_infos, "videos": videos, "env": env_name}
+    return {"returns": returns, "lengths": lengths, "infos": final_infos, "videos": videos, "env": env_name,
+            "action_repeat": get_obs_preset(env_name, preset).action_repeat}
 
 
 @torch.no_grad()
@@ -137,7 +138,7 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int
         "env": real["env"], "env_id": ENV_IDS[real["env"]], "episodes": episodes,
         "mean_return": float(r.mean()), "std_return": float(r.std()), "returns": real["returns"],
         "mean_length": float(np.mean(real["lengths"])), "lengths": real["lengths"],
-        "real_env_steps": real_steps, "seed": seed,
+        "real_env_steps": real_steps, "seed": seed, "action_repeat": real["action_repeat"],
         "checkpoints": {n: str((ckpt_dir / n).resolve()) for n in ("vae.pt", "mdnrnn.pt", "controller.pt")},
         "dataset": {"path": str(Path(episodes_path).resolve()), "updated": header["updated"],
                     "policies": json.loads(header["policies"])},
@@ -151,8 +152,10 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int
     if real["env"] == "penetration":
         from vmavc.envs.penetration import evaluate_reference
 
-        # the same seeded episodes' scale: the random floor and the scripted (true-state) reference
-        report["references"] = {p: evaluate_reference(p, episodes, seed) for p in ("random", "scripted")}
+        # on the same scale: the random floor and the scripted (true-state) reference, both
+        # deciding as often as the agent does
+        report["references"] = {p: evaluate_reference(p, episodes, seed, real["action_repeat"])
+                                for p in ("random", "scripted")}
     out = ckpt_dir / "eval.json"
     tmp = out.with_name(".eval.json.tmp")
     tmp.write_text(json.dumps(report, indent=2))

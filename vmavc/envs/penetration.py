@@ -672,10 +672,12 @@ def scripted_policy(info: dict) -> int:
     return best_a
 
 
-def evaluate_reference(policy: str, episodes: int = 100, seed: int = 0) -> dict:
+def evaluate_reference(policy: str, episodes: int = 100, seed: int = 0, action_repeat: int = 1) -> dict:
     """Run ``policy`` ("random" or "scripted") for ``episodes`` real episodes of
     ``vmavc/Penetration-v0`` with reset seeds ``seed, seed + 1, ...`` (the random policy's
-    actions come from ``numpy.random.default_rng(seed)``).
+    actions come from ``numpy.random.default_rng(seed)``). With ``action_repeat`` k > 1 the
+    policy decides every k env steps and its action is held in between (an agent's decision
+    rate; the episode still ends on the env step where it ends).
 
     Returns rates ``success``, ``shot_down``, ``fuel_empty``, ``off_map``, ``truncated``
     (fractions of episodes), ``mean_return``, ``mean_length`` and ``episodes``.
@@ -684,6 +686,8 @@ def evaluate_reference(policy: str, episodes: int = 100, seed: int = 0) -> dict:
         raise VmavcError(f"policy={policy!r} is unknown; use 'random' or 'scripted'")
     if episodes < 1:
         raise VmavcError(f"episodes={episodes} must be at least 1")
+    if not (isinstance(action_repeat, int) and action_repeat >= 1):
+        raise VmavcError(f"action_repeat={action_repeat!r} must be a positive integer")
     register_envs()
     env = gym.make(ENV_ID)
     rng = np.random.default_rng(seed)
@@ -693,7 +697,8 @@ def evaluate_reference(policy: str, episodes: int = 100, seed: int = 0) -> dict:
         _, info = env.reset(seed=seed + ep)
         total, length, done = 0.0, 0, False
         while not done:
-            action = int(rng.integers(3)) if policy == "random" else scripted_policy(info)
+            if length % action_repeat == 0:
+                action = int(rng.integers(3)) if policy == "random" else scripted_policy(info)
             _, reward, terminated, truncated, info = env.step(action)
             total += reward
             length += 1

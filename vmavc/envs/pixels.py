@@ -54,6 +54,9 @@ class ObsPreset:
         ``strip_rows`` high below it. ``"native"``: the env's own observation is already
         the frame (the penetration mission); shrink only if ``size`` differs.
     size: (H, W) of the observation.
+    action_repeat: the agent acts every ``action_repeat`` env steps; its action is repeated
+        that many times and the rewards summed (gymnasium's ``RepeatAction``; the episode may
+        end on any inner step). 1 = every step.
     """
 
     name: str
@@ -63,6 +66,7 @@ class ObsPreset:
     cols: tuple[int, int] | None = None
     window_width: int = 320
     strip_rows: int = 0
+    action_repeat: int = 1
     description: str = ""
 
     def with_size(self, size: tuple[int, int] | None) -> ObsPreset:
@@ -96,7 +100,11 @@ OBS_PRESETS: dict[str, dict[str, ObsPreset]] = {
         "full64": ObsPreset("full64", "resize", (64, 64), description="whole frame at 64x64"),
     },
     "penetration": {
-        "native": ObsPreset("native", "native", (64, 64), description="the env's own 64x64 frame"),
+        "act4": ObsPreset(
+            "act4", "native", (64, 64), action_repeat=4,
+            description="the env's own 64x64 frame, one decision every 4 env steps (action repeated)",
+        ),
+        "native": ObsPreset("native", "native", (64, 64), description="the env's own 64x64 frame, every step"),
     },
 }
 
@@ -104,7 +112,7 @@ DEFAULT_OBS: dict[str, str] = {
     "cartpole": "strip",
     "mountaincar": "paper",
     "acrobot": "paper",
-    "penetration": "native",
+    "penetration": "act4",
 }
 
 _MIN_SIDE, _MAX_SIDE = 8, 512
@@ -130,6 +138,8 @@ def get_obs_preset(env: str, obs: str | None = None, size: tuple[int, int] | Non
         raise VmavcError(
             f"impossible observation size {h}x{w}: each side must be between {_MIN_SIDE} and {_MAX_SIDE} pixels"
         )
+    if not (isinstance(preset.action_repeat, int) and preset.action_repeat >= 1):
+        raise VmavcError(f"preset {preset.name!r}: action_repeat must be a positive integer, got {preset.action_repeat!r}")
     if preset.kind == "follow_strip" and h - preset.strip_rows < _MIN_SIDE:
         raise VmavcError(f"observation height {h} leaves no room above the {preset.strip_rows}-row track strip")
     return preset
@@ -238,6 +248,11 @@ def make_pixel_env(
 
     >>> e = make_pixel_env("cartpole")          # 48x80 'strip' view of CartPole-v0
     >>> e = make_pixel_env("acrobot", "full64")  # the whole frame at 64x64
+    >>> e = make_pixel_env("penetration")       # 64x64 frames, a decision every 4 env steps
+
+    A preset with ``action_repeat`` k > 1 wraps the env in gymnasium's ``RepeatAction``: one
+    ``step`` plays k env steps (fewer when the episode ends), returns the summed reward and
+    the last frame; the time limit still counts env steps.
     """
     preset = get_obs_preset(env, obs, size)
     if env == "penetration":
@@ -245,9 +260,18 @@ def make_pixel_env(
 
         base = gym.make(ENV_IDS[env], obs_size=preset.size, **make_kwargs)
         base.unwrapped.obs_preset = preset
-        return base
-    with warnings.catch_warnings():
-        # The paper's CartPole-v0 (200-step limit) is what we reproduce; gymnasium nags about v1.
-        warnings.filterwarnings("ignore", message=".*CartPole-v0 is out of date.*")
-        base = gym.make(ENV_IDS[env], render_mode="rgb_array", **make_kwargs)
-    return PixelObservation(base, preset)
+        wrapped = base
+    else:
+        with warnings.catch_warnings():
+            # The paper's CartPole-v0 (200-step limit) is what we reproduce; gymnasium nags about v1.
+            warnings.filterwarnings("ignore", message=".*CartPole-v0 is out of date.*")
+            base = gym.make(ENV_IDS[env], render_mode="rgb_array", **make_kwargs)
+        wrapped = PixelObservation(base, preset)
+    if preset.action_repeat > 1:
+        wrapped = gym.wrappers.RepeatAction(wrapped, preset.action_repeat)
+    return wrapped
+
+
+def agent_steps(env_steps: int, action_repeat: int) -> int:
+    """Decisions an agent with ``action_repeat`` gets in an ``env_steps``-step episode limit."""
+    return -(-int(env_steps) // int(action_repeat))

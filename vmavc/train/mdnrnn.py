@@ -16,6 +16,7 @@ from tqdm import tqdm
 from vmavc.checkpoint import load_checkpoint
 from vmavc.config import env_settings
 from vmavc.data.latents import LatentEpisodes
+from vmavc.envs.pixels import agent_steps, get_obs_preset
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, mdn_loss
 from vmavc.train.common import (
@@ -160,9 +161,11 @@ def train_mdnrnn(
                    settings.mdn_head_hidden, settings.mdn_heads_see_next).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start_mu, start_logstd = data.start_latents("train")
+    # the dream's step is the agent's: a preset with action repeat k caps it at limit / k decisions
+    repeat = get_obs_preset(data.env, dataset["obs_preset"]).action_repeat
     dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
              "sample_start": cfg.sample_z,
-             "constant_reward": settings.constant_reward, "max_episode_steps": settings.max_episode_steps,
+             "constant_reward": settings.constant_reward, "max_episode_steps": agent_steps(settings.max_episode_steps, repeat), "action_repeat": repeat,
              "real_env_steps": int(data.lengths.sum())}
     ck = EpochCheckpointer(ckpt_dir, "mdnrnn", "mdnrnn", dataset, fresh, extra={"dream": dream})
     if ck.resumed is not None and ck.resumed["dataset"].get("updated") != dataset["updated"]:

@@ -12,7 +12,7 @@ import torch
 from tqdm import tqdm
 
 from vmavc.config import env_settings
-from vmavc.data.store import EpisodeStore
+from vmavc.data.store import EpisodeStore, read_header
 from vmavc.errors import VmavcError
 from vmavc.models.vae import VAE, colour_bins, colour_weights, vae_loss
 from vmavc.train.common import (
@@ -31,8 +31,8 @@ class VAETrainConfig:
     """latent size"""
     channels: tuple[int, ...] = (16, 32, 64, 128)
     """conv channels, one stride-2 layer each (fewer if the frame is small)"""
-    epochs: int = 5
-    """passes over the training frames"""
+    epochs: int | None = None
+    """passes over the training frames (default: the env's; 5, penetration 16)"""
     batch_size: int = 64
     """frames per gradient step"""
     lr: float = 1e-3
@@ -109,6 +109,8 @@ def train_vae(
 ) -> dict:
     """Train (or resume training) the VAE; returns the final metrics. Writes ``vae.pt`` (best),
     ``vae_last.pt`` (resume point), ``vae_recon.png`` and TensorBoard logs under ``ckpt_dir``."""
+    if cfg.epochs is None:
+        cfg.epochs = env_settings(read_header(episodes_path)["env"]).vae_epochs
     cfg.validate()
     device = setup_torch(cfg.threads, cfg.device, seed)
     dataset = dataset_identity(episodes_path)
