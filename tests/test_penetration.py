@@ -371,3 +371,17 @@ def test_scripted_beats_random():
     assert random["success"] <= 0.2
     assert scripted["mean_return"] > random["mean_return"] + 1.0
     assert 70 <= scripted["mean_length"] <= 150
+
+
+def test_reference_at_the_agents_decision_rate(monkeypatch):
+    """With action_repeat k the reference decides on env steps 0, k, 2k, ... only (its action
+    held in between) and still succeeds; lengths stay in env steps."""
+    calls = []
+    real = pen.scripted_policy
+    monkeypatch.setattr(pen, "scripted_policy", lambda info: calls.append(info["fuel"]) or real(info))
+    res = pen.evaluate_reference("scripted", episodes=5, seed=100, action_repeat=4)
+    assert res["success"] == 1.0 and 70 <= res["mean_length"] <= 150
+    # one decision per 4 env steps: ceil(length / 4) calls per episode
+    assert len(calls) == pytest.approx(5 * res["mean_length"] / 4, abs=5)
+    with pytest.raises(VmavcError, match="action_repeat"):
+        pen.evaluate_reference("scripted", episodes=1, action_repeat=0)

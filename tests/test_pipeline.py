@@ -27,6 +27,7 @@ def test_smoke_pipeline_end_to_end_and_rerun(smoke_root):
     report = json.loads((ck / "eval.json").read_text())
     assert EVAL_KEYS <= set(report)
     assert report["env"] == "cartpole" and report["episodes"] == len(report["returns"]) == 3
+    assert report["action_repeat"] == 1  # CartPole acts on every step
     with h5py.File(tmp_path / "data" / "cartpole" / "episodes.h5") as f:
         assert report["real_env_steps"] == int(f["episodes/length"][:].sum())
     for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):

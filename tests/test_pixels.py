@@ -4,6 +4,7 @@ from gymnasium.utils.env_checker import check_env
 
 from vmavc import VmavcError
 from vmavc.envs import OBS_PRESETS, get_obs_preset, make_pixel_env
+from vmavc.envs.pixels import ObsPreset, agent_steps
 
 CASES = [(env, obs) for env, presets in OBS_PRESETS.items() if env != "penetration" for obs in presets]
 
@@ -66,3 +67,37 @@ def test_cartpole_follow_crop_at_track_edge():
 def test_bad_input(kwargs, match):
     with pytest.raises(VmavcError, match=match):
         make_pixel_env(**kwargs)
+
+
+def test_penetration_default_view_repeats_the_action():
+    """The penetration mission's default view ('act4') decides every 4 env steps: one step is
+    four steps of the bare env with the same action (frame, summed reward, state), and it
+    stops on the inner step where the episode ends."""
+    assert get_obs_preset("penetration").action_repeat == 4
+    assert get_obs_preset("penetration", "native").action_repeat == 1
+    agent, bare = make_pixel_env("penetration"), make_pixel_env("penetration", "native")
+    check_env(agent, skip_render_check=True)
+    agent.reset(seed=5)
+    bare.reset(seed=5)
+    for a in (0, 1, 2, 1):
+        o1, r1, t1, _, i1 = agent.step(a)
+        r2 = 0.0
+        for _ in range(4):
+            o2, r, t2, _, i2 = bare.step(a)
+            r2 += r
+        assert np.array_equal(o1, o2) and r1 == pytest.approx(r2) and not t1 and not t2
+        assert (i1["x"], i1["y"], i1["heading"], i1["fuel"]) == (i2["x"], i2["y"], i2["heading"], i2["fuel"])
+    agent.unwrapped._set_state(x=995.0, y=500.0, heading=0.0, target=(900.0, 150.0), sites=[])
+    _, r, term, _, info = agent.step(1)
+    assert term and info["outcome"] == "off_map" and info["x"] == pytest.approx(1005.0)
+    assert r == pytest.approx(-1.0 - 0.5 * 0.004 + 1e-3 * (np.hypot(95, 350) - np.hypot(105, 350)))
+
+
+def test_agent_steps():
+    assert [agent_steps(400, 4), agent_steps(401, 4), agent_steps(400, 1), agent_steps(3, 4)] == [100, 101, 400, 1]
+
+
+def test_bad_action_repeat(monkeypatch):
+    monkeypatch.setitem(OBS_PRESETS["penetration"], "bad", ObsPreset("bad", "native", (64, 64), action_repeat=0))
+    with pytest.raises(VmavcError, match="action_repeat must be a positive integer"):
+        make_pixel_env("penetration", "bad")

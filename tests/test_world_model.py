@@ -508,3 +508,20 @@ def test_roc_auc_matches_pairwise_count():
         if y.all() or not y.any():
             continue
         assert roc_auc(s, y) == pytest.approx(_auc_by_pairs(s, y))
+
+
+def test_penetration_dream_steps_are_decisions(tmp_path):
+    """On the penetration mission's default view (a decision every 4 env steps) the store
+    holds one frame per decision and the dream's episode cap is 400 / 4 decisions."""
+    from vmavc.data.collect import collect
+
+    ep, lat, ck = tmp_path / "episodes.h5", tmp_path / "latents.h5", tmp_path / "ck"
+    collect("penetration", ep, episodes=5, seed=0, progress=False)
+    with vmavc.data.store.EpisodeStore(ep) as store:
+        assert store.attrs["obs_preset"] == "act4"
+        assert store.n_steps < 5 * 400 / 4  # far fewer than one frame per env step
+    train_vae(ep, ck, vae_cfg(), seed=0, progress=False, tensorboard=False)
+    encode_episodes(ep, VAE.load(ck / "vae.pt"), ck / "vae.pt", lat, progress=False)
+    train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1), seed=0, progress=False, tensorboard=False, max_batches_per_epoch=1)
+    dream = load_checkpoint(ck / "mdnrnn.pt", "mdnrnn")["extra"]["dream"]
+    assert dream["action_repeat"] == 4 and dream["max_episode_steps"] == 100

@@ -68,6 +68,9 @@ COLOR_TARGET = (60, 200, 80)
 COLOR_AIRCRAFT = (255, 255, 255)
 COLOR_FUEL = (240, 200, 40)
 COLOR_FUEL_EMPTY = (72, 72, 72)
+COLOR_OFF_MAP = (110, 110, 110)  # egocentric view only: outside the map
+EGO_VIEW = 1600.0  # metres across the egocentric view
+EGO_BEHIND = 0.25  # share of it behind the aircraft
 # aircraft triangle in metres around its position: nose ahead, two tail corners behind
 AIRCRAFT_NOSE, AIRCRAFT_TAIL, AIRCRAFT_HALF_WIDTH = 70.0, 25.0, 26.0
 FUEL_BAR_FRACTION = 1.0 / 32.0  # gauge height as a fraction of the frame height (>= 2 px)
@@ -544,6 +547,55 @@ class PenetrationEnv(gym.Env):
         ]
         pygame.draw.polygon(surf, COLOR_AIRCRAFT, [world_to_pixel(px, py, size) for px, py in pts_m])
         return surf
+
+    def draw_egocentric(self, size: tuple[int, int], view: float = EGO_VIEW, behind: float = EGO_BEHIND) -> np.ndarray:
+        """The aircraft's own view as a new uint8 array ``(H, W, 3)``: a ``view`` x ``view`` m
+        window that moves and turns with the aircraft, heading up, the aircraft fixed at the
+        horizontal centre and ``behind`` of the height from the bottom (default: 1,200 m ahead,
+        400 m behind, 800 m to either side; 25 m per pixel at 64x64). Outside the map is
+        grey (COLOR_OFF_MAP); sites, target and fuel gauge as in the top-down frame.
+
+        Not the env's observation (that is the top-down frame of the spec); an agent's sensor
+        for observation presets (``vmavc.envs.pixels``, kind ``"ego"``). Pixel of a map
+        position: :meth:`ego_pixel`.
+        """
+        pygame = _import_pygame()
+        h, w = size
+        key = ("ego", h, w)
+        surf = self._surfaces.get(key)
+        if surf is None:
+            surf = self._surfaces[key] = pygame.Surface((w, h))
+        scale = w / view
+        surf.fill(COLOR_OFF_MAP)
+        corners = [(0.0, 0.0), (MAP_SIZE, 0.0), (MAP_SIZE, MAP_SIZE), (0.0, MAP_SIZE)]
+        pygame.draw.polygon(surf, COLOR_BACKGROUND, [self.ego_pixel(x, y, size, view, behind) for x, y in corners])
+        for x, y, r_r, _ in self.sites:
+            pygame.draw.circle(surf, COLOR_RADAR, self.ego_pixel(x, y, size, view, behind), r_r * scale)
+        for x, y, _, r_e in self.sites:
+            pygame.draw.circle(surf, COLOR_ENGAGE, self.ego_pixel(x, y, size, view, behind), r_e * scale)
+        pygame.draw.circle(surf, COLOR_TARGET, self.ego_pixel(*self.target, size, view, behind), TARGET_RADIUS * scale)
+        bar_h = max(2, round(h * FUEL_BAR_FRACTION))
+        surf.fill(COLOR_FUEL_EMPTY, pygame.Rect(0, 0, w, bar_h))
+        fuel_w = round(w * min(max(self.fuel, 0.0), 1.0))
+        if fuel_w > 0:
+            surf.fill(COLOR_FUEL, pygame.Rect(0, 0, fuel_w, bar_h))
+        cx, cy = w / 2.0, h * (1.0 - behind)  # the aircraft, nose up
+        pygame.draw.polygon(surf, COLOR_AIRCRAFT, [
+            (cx, cy - AIRCRAFT_NOSE * scale),
+            (cx - AIRCRAFT_HALF_WIDTH * scale, cy + AIRCRAFT_TAIL * scale),
+            (cx + AIRCRAFT_HALF_WIDTH * scale, cy + AIRCRAFT_TAIL * scale),
+        ])
+        return np.ascontiguousarray(np.transpose(pygame.surfarray.array3d(surf), (1, 0, 2)))
+
+    def ego_pixel(self, x: float, y: float, size: tuple[int, int], view: float = EGO_VIEW,
+                  behind: float = EGO_BEHIND) -> tuple[float, float]:
+        """Map position (m) -> continuous ``(col, row)`` in :meth:`draw_egocentric`'s frame."""
+        h, w = size
+        hd = math.radians(self.heading)
+        dx, dy = x - self.x, y - self.y
+        ahead = dx * math.cos(hd) + dy * math.sin(hd)
+        left = -dx * math.sin(hd) + dy * math.cos(hd)
+        return w / 2.0 - left * w / view, h * (1.0 - behind) - ahead * h / view
 
     def _draw(self, size: tuple[int, int]) -> np.ndarray:
         """The frame as a new uint8 array ``(H, W, 3)``."""

@@ -52,7 +52,9 @@ class ObsPreset:
         (CartPole only), rows ``rows``, shrunk to ``size``. ``"follow_strip"``: ``follow`` for
         the top ``size[0] - strip_rows`` rows, plus a full-width strip of the track
         ``strip_rows`` high below it. ``"native"``: the env's own observation is already
-        the frame (the penetration mission); shrink only if ``size`` differs.
+        the frame (the penetration mission); shrink only if ``size`` differs. ``"ego"``
+        (the penetration mission): the aircraft's own view, heading up, drawn at ``size`` by
+        ``PenetrationEnv.draw_egocentric`` instead of the top-down frame.
     size: (H, W) of the observation.
     action_repeat: the agent acts every ``action_repeat`` env steps; its action is repeated
         that many times and the rewards summed (gymnasium's ``RepeatAction``; the episode may
@@ -100,6 +102,10 @@ OBS_PRESETS: dict[str, dict[str, ObsPreset]] = {
         "full64": ObsPreset("full64", "resize", (64, 64), description="whole frame at 64x64"),
     },
     "penetration": {
+        "ego4": ObsPreset(
+            "ego4", "ego", (64, 64), action_repeat=4,
+            description="the aircraft's own heading-up 1600 m view at 64x64, one decision every 4 env steps",
+        ),
         "act4": ObsPreset(
             "act4", "native", (64, 64), action_repeat=4,
             description="the env's own 64x64 frame, one decision every 4 env steps (action repeated)",
@@ -112,7 +118,7 @@ DEFAULT_OBS: dict[str, str] = {
     "cartpole": "strip",
     "mountaincar": "paper",
     "acrobot": "paper",
-    "penetration": "act4",
+    "penetration": "ego4",
 }
 
 _MIN_SIDE, _MAX_SIDE = 8, 512
@@ -238,6 +244,20 @@ class PixelObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         raise VmavcError(f"unknown preset kind {p.kind!r}")
 
 
+class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
+    """Observation = the penetration mission aircraft's own heading-up view
+    (``PenetrationEnv.draw_egocentric`` at ``preset.size``) instead of the top-down frame."""
+
+    def __init__(self, env: gym.Env, preset: ObsPreset):
+        gym.utils.RecordConstructorArgs.__init__(self, preset=preset)
+        gym.ObservationWrapper.__init__(self, env)
+        self.preset = preset
+        self.observation_space = gym.spaces.Box(0, 255, (*preset.size, 3), np.uint8)
+
+    def observation(self, observation):
+        return self.env.unwrapped.draw_egocentric(self.preset.size)
+
+
 def make_pixel_env(
     env: str,
     obs: str | None = None,
@@ -258,9 +278,13 @@ def make_pixel_env(
     if env == "penetration":
         import vmavc.envs  # noqa: F401  (registers the env)
 
-        base = gym.make(ENV_IDS[env], obs_size=preset.size, **make_kwargs)
+        if preset.kind == "ego":  # the top-down frame is not shown: draw it at the smallest size
+            base = gym.make(ENV_IDS[env], obs_size=(16, 16), **make_kwargs)
+            wrapped = EgocentricObservation(base, preset)
+        else:
+            base = gym.make(ENV_IDS[env], obs_size=preset.size, **make_kwargs)
+            wrapped = base
         base.unwrapped.obs_preset = preset
-        wrapped = base
     else:
         with warnings.catch_warnings():
             # The paper's CartPole-v0 (200-step limit) is what we reproduce; gymnasium nags about v1.
