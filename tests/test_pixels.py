@@ -69,13 +69,13 @@ def test_bad_input(kwargs, match):
         make_pixel_env(**kwargs)
 
 
-def test_penetration_default_view_repeats_the_action():
-    """The penetration mission's default view ('act4') decides every 4 env steps: one step is
-    four steps of the bare env with the same action (frame, summed reward, state), and it
-    stops on the inner step where the episode ends."""
-    assert get_obs_preset("penetration").action_repeat == 4
+def test_penetration_action_repeat():
+    """'act4' decides every 4 env steps: one step is four steps of the bare env ('native')
+    with the same action (frame, summed reward, state), and it stops on the inner step where
+    the episode ends. The default view ('ego4') decides every 4 steps too."""
+    assert get_obs_preset("penetration").name == "ego4" and get_obs_preset("penetration").action_repeat == 4
     assert get_obs_preset("penetration", "native").action_repeat == 1
-    agent, bare = make_pixel_env("penetration"), make_pixel_env("penetration", "native")
+    agent, bare = make_pixel_env("penetration", "act4"), make_pixel_env("penetration", "native")
     check_env(agent, skip_render_check=True)
     agent.reset(seed=5)
     bare.reset(seed=5)
@@ -101,3 +101,45 @@ def test_bad_action_repeat(monkeypatch):
     monkeypatch.setitem(OBS_PRESETS["penetration"], "bad", ObsPreset("bad", "native", (64, 64), action_repeat=0))
     with pytest.raises(VmavcError, match="action_repeat must be a positive integer"):
         make_pixel_env("penetration", "bad")
+
+
+def test_penetration_egocentric_view():
+    """'ego4': the aircraft's own heading-up view; each thing is drawn where ``ego_pixel``
+    says, the aircraft fixed at the centre column, 4/5 of the way down (18.75 m per pixel)."""
+    from vmavc.envs import penetration as pen
+
+    e = make_pixel_env("penetration")
+    check_env(e, skip_render_check=True)
+    o, _ = e.reset(seed=0)
+    assert o.shape == (64, 64, 3) and e.observation_space.contains(o)
+    env = e.unwrapped
+    m = 1200 / 64  # metres per pixel
+    # heading north; target 300 m straight ahead; one site 300 m to the right (east)
+    env._set_state(x=500.0, y=150.0, heading=90.0, target=(500.0, 450.0), sites=[(800.0, 150.0, 180.0, 120.0)])
+    o = env.draw_egocentric((64, 64))
+    assert tuple(o[50, 32]) == pen.COLOR_AIRCRAFT  # the aircraft's pixel is (32, 51.2)
+    col, row = env.ego_pixel(500.0, 450.0, (64, 64))
+    assert (col, row) == pytest.approx((32.0, 51.2 - 300 / m))
+    assert tuple(o[int(row), int(col)]) == pen.COLOR_TARGET
+    col, row = env.ego_pixel(800.0, 150.0, (64, 64))
+    assert (col, row) == pytest.approx((32.0 + 300 / m, 51.2))  # east is to the right when flying north
+    assert tuple(o[int(row), int(col)]) == pen.COLOR_ENGAGE
+    assert tuple(o[51, 56]) == pen.COLOR_RADAR  # 8 px from the site: between 120 and 180 m
+    assert tuple(o[40, 61]) == pen.COLOR_OFF_MAP  # 550 m east of the aircraft is beyond x = 1000
+    assert tuple(o[62, 20]) == pen.COLOR_OFF_MAP  # 200 m behind it is south of y = 0
+    col, row = env.ego_pixel(500.0, 450.0, (64, 64))
+    green = np.argwhere((o == pen.COLOR_TARGET).all(-1)) + 0.5
+    assert len(green) >= 9 and (np.hypot(green[:, 0] - row, green[:, 1] - col) < 50 / m + 1).all()  # no pip
+    # turning the aircraft turns the view: heading east, the target (north) is on the left
+    env._set_state(heading=0.0)
+    col, row = env.ego_pixel(500.0, 450.0, (64, 64))
+    assert (col, row) == pytest.approx((32.0 - 300 / m, 51.2))
+    assert tuple(env.draw_egocentric((64, 64))[int(row), int(col)]) == pen.COLOR_TARGET
+    # a target out of view (800 m behind) is a 3x3 pip on the bottom edge, straight below
+    env._set_state(x=500.0, y=900.0, heading=90.0, target=(500.0, 100.0), sites=[])
+    green = np.argwhere((env.draw_egocentric((64, 64)) == pen.COLOR_TARGET).all(-1))
+    assert len(green) == 9 and set(green[:, 0]) == {61, 62, 63} and set(green[:, 1]) <= {30, 31, 32, 33}
+    # the agent's step returns this view of the state after the (repeated) action
+    e.reset(seed=1)
+    o, *_ = e.step(1)
+    assert np.array_equal(o, env.draw_egocentric((64, 64)))

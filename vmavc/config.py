@@ -64,9 +64,9 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     # behind each choice: README, "The penetration mission")
     "penetration": EnvSettings(
         "penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5, mdn_batch_size=128,
-        mdn_done_pos_weight=1.0, mdn_epochs=150, mdn_round_epochs=60, terminal_reward=True, mdn_head_hidden=128, mdn_heads_see_next=True,
-        vae_colour_weight=0.5, vae_epochs=16,
-        rounds=1, round_episodes=300, controller_width=64, ppo_total_steps=2_000_000,
+        mdn_done_pos_weight=1.0, mdn_epochs=200, mdn_round_epochs=60, terminal_reward=True, mdn_head_hidden=128, mdn_heads_see_next=True,
+        vae_colour_weight=0.5, vae_epochs=20,
+        rounds=2, round_episodes=150, controller_width=64, ppo_total_steps=2_000_000,
     ),
 }
 

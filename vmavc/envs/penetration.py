@@ -69,8 +69,9 @@ COLOR_AIRCRAFT = (255, 255, 255)
 COLOR_FUEL = (240, 200, 40)
 COLOR_FUEL_EMPTY = (72, 72, 72)
 COLOR_OFF_MAP = (110, 110, 110)  # egocentric view only: outside the map
-EGO_VIEW = 1600.0  # metres across the egocentric view
-EGO_BEHIND = 0.25  # share of it behind the aircraft
+EGO_VIEW = 1200.0  # metres across the egocentric view
+EGO_BEHIND = 0.2  # share of it behind the aircraft
+EGO_PIP = 3  # pixels: side of the square marking the bearing of a target out of view
 # aircraft triangle in metres around its position: nose ahead, two tail corners behind
 AIRCRAFT_NOSE, AIRCRAFT_TAIL, AIRCRAFT_HALF_WIDTH = 70.0, 25.0, 26.0
 FUEL_BAR_FRACTION = 1.0 / 32.0  # gauge height as a fraction of the frame height (>= 2 px)
@@ -551,8 +552,8 @@ class PenetrationEnv(gym.Env):
     def draw_egocentric(self, size: tuple[int, int], view: float = EGO_VIEW, behind: float = EGO_BEHIND) -> np.ndarray:
         """The aircraft's own view as a new uint8 array ``(H, W, 3)``: a ``view`` x ``view`` m
         window that moves and turns with the aircraft, heading up, the aircraft fixed at the
-        horizontal centre and ``behind`` of the height from the bottom (default: 1,200 m ahead,
-        400 m behind, 800 m to either side; 25 m per pixel at 64x64). Outside the map is
+        horizontal centre and ``behind`` of the height from the bottom (default: 800 m ahead,
+        200 m behind, 500 m to either side; 15.6 m per pixel at 64x64, as the top-down frame). Outside the map is
         grey (COLOR_OFF_MAP); sites, target and fuel gauge as in the top-down frame.
 
         Not the env's observation (that is the top-down frame of the spec); an agent's sensor
@@ -573,13 +574,25 @@ class PenetrationEnv(gym.Env):
             pygame.draw.circle(surf, COLOR_RADAR, self.ego_pixel(x, y, size, view, behind), r_r * scale)
         for x, y, _, r_e in self.sites:
             pygame.draw.circle(surf, COLOR_ENGAGE, self.ego_pixel(x, y, size, view, behind), r_e * scale)
-        pygame.draw.circle(surf, COLOR_TARGET, self.ego_pixel(*self.target, size, view, behind), TARGET_RADIUS * scale)
+        tc, tr = self.ego_pixel(*self.target, size, view, behind)
+        pygame.draw.circle(surf, COLOR_TARGET, (tc, tr), TARGET_RADIUS * scale)
         bar_h = max(2, round(h * FUEL_BAR_FRACTION))
+        cx, cy = w / 2.0, h * (1.0 - behind)  # the aircraft's pixel
+        lo_c, hi_c, lo_r, hi_r = 0.0, w - EGO_PIP, float(bar_h), h - EGO_PIP  # pip corner range
+        r_t = TARGET_RADIUS * scale
+        if not (-r_t < tc < w + r_t and bar_h - r_t < tr < h + r_t):  # no part of the disc is in view
+            dc, dr = tc - cx, tr - cy
+            f = min(
+                ((lo_c + EGO_PIP / 2 - cx) / dc if dc < 0 else (hi_c + EGO_PIP / 2 - cx) / dc) if dc else math.inf,
+                ((lo_r + EGO_PIP / 2 - cy) / dr if dr < 0 else (hi_r + EGO_PIP / 2 - cy) / dr) if dr else math.inf,
+            )
+            pc = min(max(cx + f * dc - EGO_PIP / 2, lo_c), hi_c)
+            pr = min(max(cy + f * dr - EGO_PIP / 2, lo_r), hi_r)
+            surf.fill(COLOR_TARGET, pygame.Rect(round(pc), round(pr), EGO_PIP, EGO_PIP))
         surf.fill(COLOR_FUEL_EMPTY, pygame.Rect(0, 0, w, bar_h))
         fuel_w = round(w * min(max(self.fuel, 0.0), 1.0))
         if fuel_w > 0:
             surf.fill(COLOR_FUEL, pygame.Rect(0, 0, fuel_w, bar_h))
-        cx, cy = w / 2.0, h * (1.0 - behind)  # the aircraft, nose up
         pygame.draw.polygon(surf, COLOR_AIRCRAFT, [
             (cx, cy - AIRCRAFT_NOSE * scale),
             (cx - AIRCRAFT_HALF_WIDTH * scale, cy + AIRCRAFT_TAIL * scale),

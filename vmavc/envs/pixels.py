@@ -104,7 +104,7 @@ OBS_PRESETS: dict[str, dict[str, ObsPreset]] = {
     "penetration": {
         "ego4": ObsPreset(
             "ego4", "ego", (64, 64), action_repeat=4,
-            description="the aircraft's own heading-up 1600 m view at 64x64, one decision every 4 env steps",
+            description="the aircraft's own heading-up 1200 m view at 64x64, one decision every 4 env steps",
         ),
         "act4": ObsPreset(
             "act4", "native", (64, 64), action_repeat=4,
