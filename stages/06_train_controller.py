@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from vmavc.agents.ppo import PPOConfig, train_controller
 from vmavc.cli import StageConfig, run_stage
@@ -16,13 +17,15 @@ class Config(StageConfig):
     ppo: PPOConfig = field(default_factory=PPOConfig)
     fresh: bool = False
     """retrain even if the controller is complete"""
+    init_from: Path | None = None
+    """start from this controller checkpoint's weights (iterative rounds)"""
 
 
 def main(cfg: Config) -> dict:
     p = cfg.ppo
     if cfg.preset == "smoke":
         p.num_envs, p.num_steps, p.total_steps = 32, 16, 32 * 16 * 2
-    m = train_controller(cfg.ckpt_dir, p, seed=cfg.seed, fresh=cfg.fresh)
+    m = train_controller(cfg.ckpt_dir, p, seed=cfg.seed, fresh=cfg.fresh, init_from=cfg.init_from)
     if m["skipped"]:
         print(f"controller: complete in {cfg.ckpt_dir} (use --fresh to retrain)")
     else:

@@ -1,7 +1,8 @@
 """Run every stage in order for one env: collect, train VAE, encode, train MDN-RNN,
 pre-train AVF, train the controller in the dream, evaluate, write the dream video; then,
 where the env asks for it (``--rounds``), iterative rounds: collect real episodes with the
-latest controller, re-encode, retrain M, AVF and C, evaluate (``eval_round<r>.json``).
+latest controller, re-encode, fine-tune M, retrain the AVF, go on training C from the
+previous round's controller, evaluate (``eval_round<r>.json``).
 
 Each stage is the stage script's own ``main(cfg)``; each skips work whose output is already
 complete and valid, so a rerun after an interruption picks up where it stopped.
@@ -23,6 +24,7 @@ from vmavc.cli import StageConfig, run_stage
 from vmavc.config import env_settings
 from vmavc.data.store import EpisodeStore, read_header
 from vmavc.errors import VmavcError
+from vmavc.agents.ppo import PPOConfig
 from vmavc.train.mdnrnn import MDNTrainConfig
 
 HERE = Path(__file__).resolve().parent
@@ -44,7 +46,7 @@ class Config(StageConfig):
     """collector worker processes"""
     rounds: int | None = None
     """iterative rounds after the first controller: collect with it, retrain M, AVF and C
-    (default: the env's; penetration 3, the others 0)"""
+    (default: the env's; penetration 5, the others 0)"""
     round_episodes: int | None = None
     """real episodes per round (default: the env's; penetration 100); the first collection is
     shortened by rounds * round_episodes so that the total stays the env's budget"""
@@ -121,8 +123,14 @@ def main(cfg: Config) -> dict:
             shutil.copyfile(cfg.ckpt_dir / "mdnrnn.pt", prev)
         run("04_train_mdnrnn", fresh=stale, init_from=prev if prev.exists() else None,
             train=MDNTrainConfig(epochs=env_settings(cfg.env).mdn_round_epochs))
-        for name in STAGES[4:7]:
-            result = run(name)
+        run(STAGES[4])
+        prev_c = cfg.ckpt_dir / f"controller_round{r - 1}.pt"
+        if not prev_c.exists():  # keep the previous round's controller; this round's goes on from it
+            tmp = prev_c.with_name(f".{prev_c.name}.tmp")
+            shutil.copyfile(cfg.ckpt_dir / "controller.pt", tmp)
+            tmp.replace(prev_c)
+        run("06_train_controller", init_from=prev_c, ppo=PPOConfig(total_steps=env_settings(cfg.env).ppo_round_steps))
+        result = run("07_evaluate")
         keep_eval(r)
     run(STAGES[7])
     evals = [json.loads((cfg.ckpt_dir / f"eval_round{r}.json").read_text()) for r in range(rounds + 1)] if rounds else []

@@ -329,3 +329,32 @@ def test_ppo_learns_safe_action_in_dream(tmp_path, critic):
     assert torch.cat(probs).mean() > 0.9
     # a finished run on the same MDN-RNN is skipped
     assert train_controller(d, cfg, seed=0, progress=False, tensorboard=False)["skipped"] is True
+
+
+def test_ppo_init_from_goes_on_from_a_controller(tmp_path):
+    """--init-from: a round's controller starts from the previous one's weights (one short
+    update keeps its safe policy; from random weights one update is still near random), and
+    another architecture is refused."""
+    import shutil
+
+    from vmavc.agents.ppo import PPOConfig, train_controller
+    from vmavc.models.controller import Controller
+
+    d = save_mdn(tmp_path, action_done_mdn())
+    cfg = dict(window=4, num_envs=64, num_steps=16, lr=5e-3, threads=1, device="cpu", controller_width=0)
+    train_controller(d, PPOConfig(total_steps=32768, **cfg), seed=0, progress=False, tensorboard=False, fresh=True)
+    shutil.copyfile(d / "controller.pt", tmp_path / "prev.pt")
+
+    def safe_prob_after_one_update(init_from):
+        train_controller(d, PPOConfig(total_steps=1024, **{**cfg, "lr": 1e-5}), seed=1, progress=False,
+                         tensorboard=False, fresh=True, init_from=init_from)
+        ctrl = Controller.load(d / "controller.pt")
+        obs, _ = DreamVecEnv(d, num_envs=256, as_tensors=True, seed=5).reset(seed=5)
+        with torch.no_grad():
+            return float(torch.softmax(ctrl(obs[:, :Z], obs[:, Z:]), -1)[:, 0].mean())
+
+    assert safe_prob_after_one_update(tmp_path / "prev.pt") > 0.9
+    assert abs(safe_prob_after_one_update(None) - 0.5) < 0.05  # a fresh controller starts uniform
+    with pytest.raises(VmavcError, match="another controller"):
+        train_controller(d, PPOConfig(total_steps=1024, **{**cfg, "controller_width": 8}), seed=0, progress=False,
+                         tensorboard=False, fresh=True, init_from=tmp_path / "prev.pt")

@@ -90,6 +90,9 @@ def test_iterative_rounds(tmp_path):
     assert json.loads((ck / "eval.json").read_text()) == r1
     assert "pipeline rounds: 0: return" in res.stdout
     assert (ck / "mdnrnn_round0.pt").exists()  # the first model, kept before the round fine-tuned it
+    # the first controller, kept: the round's controller went on from it
+    first_c = torch.load(ck / "controller_round0.pt", weights_only=False)
+    assert first_c["dataset"]["mdnrnn_sha256"] != torch.load(ck / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"]
     # a rerun collects nothing and retrains nothing
     again = run_script("run_pipeline.py", "--root", tmp_path, "--preset", "smoke", "--workers", "1", "--rounds", "1",
                        "--round-episodes", "6", timeout=300)

@@ -53,6 +53,8 @@ class EnvSettings:
     #: PPO defaults: controller hidden width (0 = the paper's single linear layer), dream steps
     controller_width: int = 0
     ppo_total_steps: int = 1_000_000
+    #: dream steps of a round's controller, which goes on from the previous round's (None = ppo_total_steps)
+    ppo_round_steps: int | None = None
 
 
 ENV_SETTINGS: dict[str, EnvSettings] = {
@@ -66,7 +68,7 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
         "penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5, mdn_batch_size=128,
         mdn_done_pos_weight=1.0, mdn_epochs=200, mdn_round_epochs=60, terminal_reward=True, mdn_head_hidden=128, mdn_heads_see_next=True,
         vae_colour_weight=0.5, vae_epochs=20,
-        rounds=2, round_episodes=150, controller_width=64, ppo_total_steps=2_000_000,
+        rounds=5, round_episodes=100, controller_width=64, ppo_total_steps=2_000_000, ppo_round_steps=1_000_000,
     ),
 }
 

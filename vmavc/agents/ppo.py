@@ -145,8 +145,10 @@ def make_critic(kind: str, z_dim: int, hidden: int, window: int) -> nn.Module:
 
 
 def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress: bool = True,
-                     tensorboard: bool = True, fresh: bool = False) -> dict:
-    """PPO in the dream; writes ``controller.pt`` and the trained critic (``critic.pt``)."""
+                     tensorboard: bool = True, fresh: bool = False, init_from: Path | None = None) -> dict:
+    """PPO in the dream; writes ``controller.pt`` and the trained critic (``critic.pt``).
+    ``init_from``: start the actor from that controller checkpoint's weights instead of random
+    ones (an iterative round goes on from the previous round's controller)."""
     cfg.validate()
     device = setup_torch(cfg.threads, cfg.device, seed)
     mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", map_location=device)
@@ -165,6 +167,11 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = cfg.window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)
+    if init_from is not None:
+        init = load_checkpoint(init_from, "controller")
+        if init["config"] != actor.config:
+            raise VmavcError(f"--init-from {init_from} is another controller {init['config']}, not {actor.config}")
+        actor.load_state_dict(init["state_dict"])
     critic = make_critic(cfg.critic, Z, H, window).to(device)
     pre = ckpt_dir / "avf.pt"
     if cfg.critic == "avf" and pre.exists():

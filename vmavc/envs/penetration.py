@@ -221,6 +221,10 @@ class PenetrationEnv(gym.Env):
     The true state is never part of the observation; it is in ``info`` (below) for tests
     and plots only.
 
+    :meth:`draw_egocentric` draws the aircraft's own heading-up view of the same state (the
+    sensor of vmavc's default agent view, preset ``ego4``); it is not part of this
+    observation and changes nothing of the env.
+
     ## Rewards
 
     Every step: ``r_t = -lambda * fuel_burned_t + alpha * (dist_{t-1} - dist_t)``, where
