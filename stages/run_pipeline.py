@@ -1,5 +1,6 @@
 """Run every stage in order for one env: collect, train VAE, encode, train MDN-RNN,
-pre-train AVF, train the controller in the dream, evaluate, write the dream video; then,
+pre-train AVF, train the controller in the dream, evaluate, write the dream video (and, for
+the penetration mission, the agent's real routes: ``routes.png``); then,
 where the env asks for it (``--rounds``), iterative rounds: collect real episodes with the
 latest controller, re-encode, fine-tune M, retrain the AVF, go on training C from the
 previous round's controller, evaluate (``eval_round<r>.json``).
@@ -19,12 +20,12 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from vmavc.agents.ppo import PPOConfig
 from vmavc.checkpoint import load_checkpoint
 from vmavc.cli import StageConfig, run_stage
 from vmavc.config import env_settings
 from vmavc.data.store import EpisodeStore, read_header
 from vmavc.errors import VmavcError
-from vmavc.agents.ppo import PPOConfig
 from vmavc.train.mdnrnn import MDNTrainConfig
 
 HERE = Path(__file__).resolve().parent
@@ -133,6 +134,8 @@ def main(cfg: Config) -> dict:
         result = run("07_evaluate")
         keep_eval(r)
     run(STAGES[7])
+    if cfg.env == "penetration":
+        run("penetration_routes")
     evals = [json.loads((cfg.ckpt_dir / f"eval_round{r}.json").read_text()) for r in range(rounds + 1)] if rounds else []
     total = time.perf_counter() - t_all
     print("pipeline times: " + ", ".join(f"{key} {v:.0f}s" for key, v in times.items()) + f"; total {total:.0f}s")

@@ -525,3 +525,20 @@ def test_penetration_dream_steps_are_decisions(tmp_path):
     train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1), seed=0, progress=False, tensorboard=False, max_batches_per_epoch=1)
     dream = load_checkpoint(ck / "mdnrnn.pt", "mdnrnn")["extra"]["dream"]
     assert dream["action_repeat"] == 4 and dream["max_episode_steps"] == 100
+    # a (barely trained) controller's real routes over the true maps, as the evaluation flies them
+    from vmavc.agents.ppo import PPOConfig, train_controller
+    from vmavc.agents.routes import fly_routes, routes_figure
+
+    train_controller(ck, PPOConfig(num_envs=16, num_steps=8, total_steps=128, window=4, threads=1, device="cpu"),
+                     progress=False, tensorboard=False)
+    routes = fly_routes(ck, episodes=2, seed=1000)
+    env = vmavc.envs.make_pixel_env("penetration")
+    for i, r in enumerate(routes):
+        _, info = env.reset(seed=vmavc.data.collect.episode_seed(1000, i))
+        assert (r["x"][0], r["y"][0], r["target"]) == (info["x"], info["y"], info["target"])
+        assert len(r["x"]) == len(r["actions"]) + 1 and r["outcome"] in ("success", "shot_down", "fuel_empty", "off_map")
+        steps = np.hypot(np.diff(r["x"]), np.diff(r["y"]))
+        assert (steps[:-1] > 25).all() and (steps <= 40 + 1e-6).all()  # a decision flies 4 x 10 m (turns cut chords)
+    assert routes_figure(routes, tmp_path / "routes.png").stat().st_size > 5000
+    with pytest.raises(VmavcError, match="episodes"):
+        fly_routes(ck, episodes=0)

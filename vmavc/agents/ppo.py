@@ -43,7 +43,7 @@ class PPOConfig:
     num_steps: int = 32
     """dream steps per environment per update"""
     total_steps: int | None = None
-    """dream steps in all (default: the env's; 1M, penetration 2M)"""
+    """dream steps in all (default: the env's; 1M, penetration 2M and 1M in a round)"""
     temperature: float = 1.0
     """tau of the dream (>1: noisier, harder to exploit)"""
     done_mode: str = "sample"

@@ -38,7 +38,7 @@ class MDNTrainConfig:
     seq_len: int = 32
     """steps per training window (the paper's mini-sequences)"""
     epochs: int | None = None
-    """passes over the training windows (default: the env's; 40, penetration 80)"""
+    """passes over the training windows (default: the env's; 40, penetration 200 and 60 in a round)"""
     batch_size: int | None = None
     """windows per gradient step (default: the env's; 64, penetration 128)"""
     lr: float = 1e-3
@@ -165,7 +165,8 @@ def train_mdnrnn(
     repeat = get_obs_preset(data.env, dataset["obs_preset"]).action_repeat
     dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
              "sample_start": cfg.sample_z,
-             "constant_reward": settings.constant_reward, "max_episode_steps": agent_steps(settings.max_episode_steps, repeat), "action_repeat": repeat,
+             "constant_reward": settings.constant_reward,
+             "max_episode_steps": agent_steps(settings.max_episode_steps, repeat), "action_repeat": repeat,
              "real_env_steps": int(data.lengths.sum())}
     ck = EpochCheckpointer(ckpt_dir, "mdnrnn", "mdnrnn", dataset, fresh, extra={"dream": dream})
     if ck.resumed is not None and ck.resumed["dataset"].get("updated") != dataset["updated"]:
