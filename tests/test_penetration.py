@@ -383,5 +383,6 @@ def test_reference_at_the_agents_decision_rate(monkeypatch):
     assert res["success"] == 1.0 and 70 <= res["mean_length"] <= 150
     # one decision per 4 env steps: ceil(length / 4) calls per episode
     assert len(calls) == pytest.approx(5 * res["mean_length"] / 4, abs=5)
+    assert len(calls) == 5 * res["mean_decisions"]
     with pytest.raises(VmavcError, match="action_repeat"):
         pen.evaluate_reference("scripted", episodes=1, action_repeat=0)

@@ -749,7 +749,9 @@ def evaluate_reference(policy: str, episodes: int = 100, seed: int = 0, action_r
     rate; the episode still ends on the env step where it ends).
 
     Returns rates ``success``, ``shot_down``, ``fuel_empty``, ``off_map``, ``truncated``
-    (fractions of episodes), ``mean_return``, ``mean_length`` and ``episodes``.
+    (fractions of episodes), ``mean_return``, ``mean_length`` (env steps), ``mean_decisions``
+    (the policy's decisions: env steps / ``action_repeat``, rounded up; an agent's
+    ``eval.json`` ``mean_length`` counts these) and ``episodes``.
     """
     if policy not in ("random", "scripted"):
         raise VmavcError(f"policy={policy!r} is unknown; use 'random' or 'scripted'")
@@ -777,7 +779,8 @@ def evaluate_reference(policy: str, episodes: int = 100, seed: int = 0, action_r
         lengths.append(length)
     env.close()
     out: dict[str, float] = {k: v / episodes for k, v in counts.items()}
-    out.update(mean_return=float(np.mean(returns)), mean_length=float(np.mean(lengths)), episodes=episodes)
+    out.update(mean_return=float(np.mean(returns)), mean_length=float(np.mean(lengths)),
+               mean_decisions=float(np.mean([-(-n // action_repeat) for n in lengths])), episodes=episodes)
     return out
 
 

@@ -275,25 +275,25 @@ def make_pixel_env(
     the last frame; the time limit still counts env steps.
     """
     preset = get_obs_preset(env, obs, size)
+
+    def repeated(e: gym.Env) -> gym.Env:  # inside the view: the frame is drawn once per decision
+        return gym.wrappers.RepeatAction(e, preset.action_repeat) if preset.action_repeat > 1 else e
+
     if env == "penetration":
         import vmavc.envs  # noqa: F401  (registers the env)
 
         if preset.kind == "ego":  # the top-down frame is not shown: draw it at the smallest size
             base = gym.make(ENV_IDS[env], obs_size=(16, 16), **make_kwargs)
-            wrapped = EgocentricObservation(base, preset)
-        else:
-            base = gym.make(ENV_IDS[env], obs_size=preset.size, **make_kwargs)
-            wrapped = base
+            base.unwrapped.obs_preset = preset
+            return EgocentricObservation(repeated(base), preset)
+        base = gym.make(ENV_IDS[env], obs_size=preset.size, **make_kwargs)
         base.unwrapped.obs_preset = preset
-    else:
-        with warnings.catch_warnings():
-            # The paper's CartPole-v0 (200-step limit) is what we reproduce; gymnasium nags about v1.
-            warnings.filterwarnings("ignore", message=".*CartPole-v0 is out of date.*")
-            base = gym.make(ENV_IDS[env], render_mode="rgb_array", **make_kwargs)
-        wrapped = PixelObservation(base, preset)
-    if preset.action_repeat > 1:
-        wrapped = gym.wrappers.RepeatAction(wrapped, preset.action_repeat)
-    return wrapped
+        return repeated(base)
+    with warnings.catch_warnings():
+        # The paper's CartPole-v0 (200-step limit) is what we reproduce; gymnasium nags about v1.
+        warnings.filterwarnings("ignore", message=".*CartPole-v0 is out of date.*")
+        base = gym.make(ENV_IDS[env], render_mode="rgb_array", **make_kwargs)
+    return PixelObservation(repeated(base), preset)
 
 
 def agent_steps(env_steps: int, action_repeat: int) -> int:
