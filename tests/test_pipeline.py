@@ -113,3 +113,21 @@ def test_bad_rounds(tmp_path, args, msg):
     res = run_script("run_pipeline.py", "--root", tmp_path, *args)
     assert res.returncode == 2 and msg in res.stderr, res.stderr[-2000:]
     assert not (tmp_path / "data").exists()
+
+
+def test_penetration_smoke_pipeline(tmp_path):
+    """The penetration mission end to end on smoke settings: its agent decides every 4 env
+    steps, its evaluation adds the outcome rates and the references at that rate, each round's
+    controller is kept, and the routes figure is drawn."""
+    res = run_script("run_pipeline.py", "--env", "penetration", "--root", tmp_path, "--preset", "smoke",
+                     "--workers", "1", "--rounds", "2", timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ck = tmp_path / "checkpoints" / "penetration"
+    report = json.loads((ck / "eval.json").read_text())
+    assert report["action_repeat"] == 4 and report["env_id"] == "vmavc/Penetration-v0"
+    assert {"success_rate", "shot_down_rate", "fuel_out_rate"} <= set(report)
+    assert all(1 <= n <= 100 for n in report["lengths"])  # decisions: at most 400 env steps / 4
+    scripted = report["references"]["scripted"]
+    assert scripted["mean_decisions"] == pytest.approx(scripted["mean_length"] / 4, abs=1)
+    assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
+    assert (ck / "routes.png").stat().st_size > 5000 and "routes:" in res.stdout
