@@ -99,11 +99,13 @@ def main(cfg: Config) -> dict:
         times[name] = times.get(name, 0.0) + time.perf_counter() - t0
         return out
 
-    def keep_eval(r: int) -> None:
-        dst = cfg.ckpt_dir / f"eval_round{r}.json"
-        tmp = dst.with_name(f".{dst.name}.tmp")
-        shutil.copyfile(cfg.ckpt_dir / "eval.json", tmp)
-        tmp.replace(dst)
+    def keep(src: str, dst: str) -> Path:
+        """Copy checkpoints/<env>/src to dst atomically (a round's model or evaluation, kept)."""
+        out = cfg.ckpt_dir / dst
+        tmp = out.with_name(f".{out.name}.tmp")
+        shutil.copyfile(cfg.ckpt_dir / src, tmp)
+        tmp.replace(out)
+        return out
 
     run("01_collect", **({"episodes": first} if first is not None else {}))
     episodes = cfg.data_dir / "episodes.h5"
@@ -112,7 +114,7 @@ def main(cfg: Config) -> dict:
     for name in STAGES[1:3] if rounds_begun else STAGES[1:7]:
         result = run(name)
     if rounds and not rounds_begun:
-        keep_eval(0)
+        keep("eval.json", "eval_round0.json")
     for r in range(1, rounds + 1):
         print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps})")
         run("01_collect", episodes=first + r * k, policy=f"controller:{cfg.ckpt_dir}:{eps}")
@@ -121,18 +123,16 @@ def main(cfg: Config) -> dict:
         stale = trained_on != read_header(episodes)["updated"]
         prev = cfg.ckpt_dir / f"mdnrnn_round{r - 1}.pt"
         if stale:  # keep the previous round's model, and fine-tune it on the grown file
-            shutil.copyfile(cfg.ckpt_dir / "mdnrnn.pt", prev)
+            keep("mdnrnn.pt", prev.name)
         run("04_train_mdnrnn", fresh=stale, init_from=prev if prev.exists() else None,
             train=MDNTrainConfig(epochs=env_settings(cfg.env).mdn_round_epochs))
         run(STAGES[4])
         prev_c = cfg.ckpt_dir / f"controller_round{r - 1}.pt"
         if not prev_c.exists():  # keep the previous round's controller; this round's goes on from it
-            tmp = prev_c.with_name(f".{prev_c.name}.tmp")
-            shutil.copyfile(cfg.ckpt_dir / "controller.pt", tmp)
-            tmp.replace(prev_c)
+            keep("controller.pt", prev_c.name)
         run("06_train_controller", init_from=prev_c, ppo=PPOConfig(total_steps=env_settings(cfg.env).ppo_round_steps))
         result = run("07_evaluate")
-        keep_eval(r)
+        keep("eval.json", f"eval_round{r}.json")
     run(STAGES[7])
     if cfg.env == "penetration":
         run("penetration_routes")

@@ -522,10 +522,8 @@ class PenetrationEnv(gym.Env):
     def _draw_surface(self, size: tuple[int, int]):
         """Draw the frame on a cached off-screen surface of ``size = (H, W)``; return it."""
         pygame = _import_pygame()
-        h, w = size
-        surf = self._surfaces.get(size)
-        if surf is None:
-            surf = self._surfaces[size] = pygame.Surface((w, h))
+        w = size[1]
+        surf = self._surface(size, size)
         sx = w / MAP_SIZE  # pixels per metre (circles use the width's scale)
         surf.fill(COLOR_BACKGROUND)
         for x, y, r_r, _ in self.sites:
@@ -533,12 +531,7 @@ class PenetrationEnv(gym.Env):
         for x, y, _, r_e in self.sites:
             pygame.draw.circle(surf, COLOR_ENGAGE, world_to_pixel(x, y, size), r_e * sx)
         pygame.draw.circle(surf, COLOR_TARGET, world_to_pixel(*self.target, size), TARGET_RADIUS * sx)
-
-        bar_h = max(2, round(h * FUEL_BAR_FRACTION))
-        surf.fill(COLOR_FUEL_EMPTY, pygame.Rect(0, 0, w, bar_h))
-        fuel_w = round(w * min(max(self.fuel, 0.0), 1.0))
-        if fuel_w > 0:
-            surf.fill(COLOR_FUEL, pygame.Rect(0, 0, fuel_w, bar_h))
+        self._draw_fuel(surf, size)
 
         h_rad = math.radians(self.heading)
         fx, fy = math.cos(h_rad), math.sin(h_rad)  # forward, map frame
@@ -553,12 +546,39 @@ class PenetrationEnv(gym.Env):
         pygame.draw.polygon(surf, COLOR_AIRCRAFT, [world_to_pixel(px, py, size) for px, py in pts_m])
         return surf
 
+    def _surface(self, key, size: tuple[int, int]):
+        """The cached off-screen surface ``key`` of ``size = (H, W)``."""
+        surf = self._surfaces.get(key)
+        if surf is None:
+            pygame = _import_pygame()
+            surf = self._surfaces[key] = pygame.Surface((size[1], size[0]))
+        return surf
+
+    def _draw_fuel(self, surf, size: tuple[int, int]) -> int:
+        """The fuel gauge along the top rows; returns its height in pixels."""
+        h, w = size
+        bar_h = max(2, round(h * FUEL_BAR_FRACTION))
+        surf.fill(COLOR_FUEL_EMPTY, (0, 0, w, bar_h))
+        fuel_w = round(w * min(max(self.fuel, 0.0), 1.0))
+        if fuel_w > 0:
+            surf.fill(COLOR_FUEL, (0, 0, fuel_w, bar_h))
+        return bar_h
+
+    @staticmethod
+    def _array(surf) -> np.ndarray:
+        """A surface as a new uint8 array ``(H, W, 3)``."""
+        pygame = _import_pygame()
+        return np.ascontiguousarray(np.transpose(pygame.surfarray.array3d(surf), (1, 0, 2)))
+
     def draw_egocentric(self, size: tuple[int, int], view: float = EGO_VIEW, behind: float = EGO_BEHIND) -> np.ndarray:
         """The aircraft's own view as a new uint8 array ``(H, W, 3)``: a ``view`` x ``view`` m
         window that moves and turns with the aircraft, heading up, the aircraft fixed at the
-        horizontal centre and ``behind`` of the height from the bottom (default: 800 m ahead,
-        200 m behind, 500 m to either side; 15.6 m per pixel at 64x64, as the top-down frame). Outside the map is
-        grey (COLOR_OFF_MAP); sites, target and fuel gauge as in the top-down frame.
+        horizontal centre and ``behind`` of the height from the bottom (default: 960 m ahead,
+        240 m behind, 600 m to either side; 18.75 m per pixel at 64x64). Outside the map is
+        grey (COLOR_OFF_MAP); sites, target and fuel gauge as in the top-down frame. A target
+        out of view is marked on the frame's edge by an EGO_PIP-pixel green square where the
+        line from the aircraft to it leaves the frame (a bearing pointer, as head-up displays
+        have).
 
         Not the env's observation (that is the top-down frame of the spec); an agent's sensor
         for observation presets (``vmavc.envs.pixels``, kind ``"ego"``). Pixel of a map
@@ -566,10 +586,7 @@ class PenetrationEnv(gym.Env):
         """
         pygame = _import_pygame()
         h, w = size
-        key = ("ego", h, w)
-        surf = self._surfaces.get(key)
-        if surf is None:
-            surf = self._surfaces[key] = pygame.Surface((w, h))
+        surf = self._surface(("ego", h, w), size)
         scale = w / view
         surf.fill(COLOR_OFF_MAP)
         corners = [(0.0, 0.0), (MAP_SIZE, 0.0), (MAP_SIZE, MAP_SIZE), (0.0, MAP_SIZE)]
@@ -580,7 +597,7 @@ class PenetrationEnv(gym.Env):
             pygame.draw.circle(surf, COLOR_ENGAGE, self.ego_pixel(x, y, size, view, behind), r_e * scale)
         tc, tr = self.ego_pixel(*self.target, size, view, behind)
         pygame.draw.circle(surf, COLOR_TARGET, (tc, tr), TARGET_RADIUS * scale)
-        bar_h = max(2, round(h * FUEL_BAR_FRACTION))
+        bar_h = self._draw_fuel(surf, size)
         cx, cy = w / 2.0, h * (1.0 - behind)  # the aircraft's pixel
         lo_c, hi_c, lo_r, hi_r = 0.0, w - EGO_PIP, float(bar_h), h - EGO_PIP  # pip corner range
         r_t = TARGET_RADIUS * scale
@@ -593,16 +610,12 @@ class PenetrationEnv(gym.Env):
             pc = min(max(cx + f * dc - EGO_PIP / 2, lo_c), hi_c)
             pr = min(max(cy + f * dr - EGO_PIP / 2, lo_r), hi_r)
             surf.fill(COLOR_TARGET, pygame.Rect(round(pc), round(pr), EGO_PIP, EGO_PIP))
-        surf.fill(COLOR_FUEL_EMPTY, pygame.Rect(0, 0, w, bar_h))
-        fuel_w = round(w * min(max(self.fuel, 0.0), 1.0))
-        if fuel_w > 0:
-            surf.fill(COLOR_FUEL, pygame.Rect(0, 0, fuel_w, bar_h))
         pygame.draw.polygon(surf, COLOR_AIRCRAFT, [
             (cx, cy - AIRCRAFT_NOSE * scale),
             (cx - AIRCRAFT_HALF_WIDTH * scale, cy + AIRCRAFT_TAIL * scale),
             (cx + AIRCRAFT_HALF_WIDTH * scale, cy + AIRCRAFT_TAIL * scale),
         ])
-        return np.ascontiguousarray(np.transpose(pygame.surfarray.array3d(surf), (1, 0, 2)))
+        return self._array(surf)
 
     def ego_pixel(self, x: float, y: float, size: tuple[int, int], view: float = EGO_VIEW,
                   behind: float = EGO_BEHIND) -> tuple[float, float]:
@@ -616,9 +629,7 @@ class PenetrationEnv(gym.Env):
 
     def _draw(self, size: tuple[int, int]) -> np.ndarray:
         """The frame as a new uint8 array ``(H, W, 3)``."""
-        pygame = _import_pygame()
-        surf = self._draw_surface(size)
-        return np.ascontiguousarray(np.transpose(pygame.surfarray.array3d(surf), (1, 0, 2)))
+        return self._array(self._draw_surface(size))
 
 
 def _wrap_deg(a: float) -> float:

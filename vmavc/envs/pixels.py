@@ -282,13 +282,10 @@ def make_pixel_env(
     if env == "penetration":
         import vmavc.envs  # noqa: F401  (registers the env)
 
-        if preset.kind == "ego":  # the top-down frame is not shown: draw it at the smallest size
-            base = gym.make(ENV_IDS[env], obs_size=(16, 16), **make_kwargs)
-            base.unwrapped.obs_preset = preset
-            return EgocentricObservation(repeated(base), preset)
-        base = gym.make(ENV_IDS[env], obs_size=preset.size, **make_kwargs)
+        ego = preset.kind == "ego"  # then the top-down frame is not shown: draw it at the smallest size
+        base = gym.make(ENV_IDS[env], obs_size=(16, 16) if ego else preset.size, **make_kwargs)
         base.unwrapped.obs_preset = preset
-        return repeated(base)
+        return EgocentricObservation(repeated(base), preset) if ego else repeated(base)
     with warnings.catch_warnings():
         # The paper's CartPole-v0 (200-step limit) is what we reproduce; gymnasium nags about v1.
         warnings.filterwarnings("ignore", message=".*CartPole-v0 is out of date.*")
