@@ -17,6 +17,7 @@ from pathlib import Path
 import run_pipeline  # noqa: E402  (stages/ is on sys.path when this script runs)
 
 from vmavc.cli import REPO_ROOT, run_stage
+from vmavc.errors import VmavcError
 
 
 @dataclass
@@ -31,6 +32,10 @@ class Config:
     """collector worker processes"""
     preset: str = "default"
     """'smoke' for a quick check of the script itself"""
+    obs: str | None = None
+    """observation preset (default: the env's)"""
+    keep_other_seeds: bool = False
+    """keep experiment.json's rows of seeds not run now (one experiment run in several calls)"""
 
 
 def main(cfg: Config) -> dict:
@@ -38,18 +43,24 @@ def main(cfg: Config) -> dict:
     for seed in cfg.seeds:
         root = cfg.runs / cfg.env / f"seed{seed}"
         r = run_pipeline.main(run_pipeline.Config(env=cfg.env, root=root, seed=seed, preset=cfg.preset,
-                                                  workers=cfg.workers))
+                                                  workers=cfg.workers, obs=cfg.obs))
         ev = r["eval"]
-        rows.append({"seed": seed, "mean_return": ev["mean_return"], "std_return": ev["std_return"],
+        rows.append({"seed": seed, "obs_preset": r["obs_preset"], "mean_return": ev["mean_return"], "std_return": ev["std_return"],
                      "min_return": min(ev["returns"]), "episodes": ev["episodes"],
                      "real_env_steps": ev["real_env_steps"], "dream_mean_return": ev["dream_mean_return"],
                      "pipeline_seconds": r["total_seconds"], "stage_seconds": r["times"],
                      "eval_json": str(root / "checkpoints" / cfg.env / "eval.json"),
                      **{k: ev[k] for k in ("success_rate", "shot_down_rate", "fuel_out_rate", "references") if k in ev},
                      "rounds": [{k: e.get(k) for k in ("mean_return", "success_rate", "real_env_steps")} for e in r["rounds"]]})
+    out = cfg.runs / cfg.env / "experiment.json"
+    if cfg.keep_other_seeds and out.exists():
+        old = [r for r in json.loads(out.read_text())["rows"] if r["seed"] not in cfg.seeds]
+        presets = {r.get("obs_preset") for r in old + rows}
+        if len(presets) > 1:
+            raise VmavcError(f"--keep-other-seeds: {out} holds runs of other observation presets ({sorted(map(str, presets))})")
+        rows = sorted(old + rows, key=lambda r: r["seed"])
     report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
               "rows": rows}
-    out = cfg.runs / cfg.env / "experiment.json"
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(report, indent=2))
     rates = "success_rate" in rows[0] if rows else False

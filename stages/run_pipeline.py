@@ -53,6 +53,9 @@ class Config(StageConfig):
     shortened by rounds * round_episodes so that the total stays the env's budget"""
     round_epsilon: float | None = None
     """share of uniform-random actions of the round's controller (default: the env's, 0.2)"""
+    obs: str | None = None
+    """observation preset of the collected episodes (default: the env's; see vmavc.envs.pixels);
+    the later stages read it from the episode file"""
 
 
 def plan_rounds(cfg: Config, smoke_episodes: int) -> tuple[int, int, float, int | None]:
@@ -92,6 +95,8 @@ def main(cfg: Config) -> dict:
         stage_cfg = mod.Config(env=cfg.env, root=cfg.root, preset=cfg.preset, seed=cfg.seed)
         if hasattr(stage_cfg, "workers"):
             stage_cfg.workers = cfg.workers
+        if name == "01_collect" and cfg.obs is not None:
+            stage_cfg.obs = cfg.obs
         for key, v in overrides.items():
             setattr(stage_cfg, key, v)
         t0 = time.perf_counter()
@@ -111,6 +116,7 @@ def main(cfg: Config) -> dict:
     episodes = cfg.data_dir / "episodes.h5"
     with EpisodeStore(episodes) as store:
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
+        obs_preset = str(read_header(episodes)["obs_preset"])
     for name in STAGES[1:3] if rounds_begun else STAGES[1:7]:
         result = run(name)
     if rounds and not rounds_begun:
@@ -143,7 +149,7 @@ def main(cfg: Config) -> dict:
         print("pipeline rounds: " + "; ".join(
             f"{i}: return {e['mean_return']:.2f}" + (f", success {e['success_rate']:.2f}" if "success_rate" in e else "")
             for i, e in enumerate(evals)))
-    return {"times": times, "total_seconds": total, "eval": result, "rounds": evals}
+    return {"times": times, "total_seconds": total, "eval": result, "rounds": evals, "obs_preset": obs_preset}
 
 
 if __name__ == "__main__":

@@ -56,6 +56,7 @@ class ObsPreset:
         (the penetration mission): the aircraft's own view, heading up, drawn at ``size`` by
         ``PenetrationEnv.draw_egocentric`` instead of the top-down frame.
     size: (H, W) of the observation.
+    view: ``"ego"`` only: metres across the aircraft's view (None = ``EGO_VIEW``, 1200 m).
     action_repeat: the agent acts every ``action_repeat`` env steps; its action is repeated
         that many times and the rewards summed (gymnasium's ``RepeatAction``; the episode may
         end on any inner step). 1 = every step.
@@ -69,6 +70,7 @@ class ObsPreset:
     window_width: int = 320
     strip_rows: int = 0
     action_repeat: int = 1
+    view: float | None = None
     description: str = ""
 
     def with_size(self, size: tuple[int, int] | None) -> ObsPreset:
@@ -105,6 +107,10 @@ OBS_PRESETS: dict[str, dict[str, ObsPreset]] = {
         "ego4": ObsPreset(
             "ego4", "ego", (64, 64), action_repeat=4,
             description="the aircraft's own heading-up 1200 m view at 64x64, one decision every 4 env steps",
+        ),
+        "ego4z": ObsPreset(
+            "ego4z", "ego", (64, 64), action_repeat=4, view=800.0,
+            description="ego4 zoomed in: an 800 m view (12.5 m/px at 64x64), one decision every 4 env steps",
         ),
         "act4": ObsPreset(
             "act4", "native", (64, 64), action_repeat=4,
@@ -255,7 +261,9 @@ class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
         self.observation_space = gym.spaces.Box(0, 255, (*preset.size, 3), np.uint8)
 
     def observation(self, observation):
-        return self.env.unwrapped.draw_egocentric(self.preset.size)
+        if self.preset.view is None:
+            return self.env.unwrapped.draw_egocentric(self.preset.size)
+        return self.env.unwrapped.draw_egocentric(self.preset.size, view=self.preset.view)
 
 
 def make_pixel_env(
