@@ -131,3 +131,40 @@ def test_penetration_smoke_pipeline(tmp_path):
     assert scripted["mean_decisions"] == pytest.approx(scripted["mean_length"] / 4, abs=1)
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
     assert (ck / "routes.png").stat().st_size > 5000 and "routes:" in res.stdout
+
+
+def test_experiment_keeps_other_seeds(tmp_path, monkeypatch):
+    """An experiment run in several calls (``--keep-other-seeds``): experiment.json keeps the
+    earlier calls' seeds, sorted, and refuses to mix runs of different observation presets.
+    The per-seed pipeline is replaced by its result here; the merge is what is tested."""
+    import importlib
+    import sys
+
+    from conftest import REPO
+
+    from vmavc.errors import VmavcError
+
+    monkeypatch.syspath_prepend(str(REPO / "stages"))
+    experiment = importlib.import_module("experiment")
+    preset = {"obs": "ego4z"}
+
+    def fake_pipeline(cfg):
+        ev = {"mean_return": float(cfg.seed), "std_return": 0.0, "returns": [float(cfg.seed)], "episodes": 1,
+              "real_env_steps": 10, "dream_mean_return": 0.0, "success_rate": 0.5, "shot_down_rate": 0.2,
+              "fuel_out_rate": 0.1}
+        return {"eval": ev, "total_seconds": 1.0, "times": {}, "rounds": [], "obs_preset": preset["obs"]}
+
+    monkeypatch.setattr(sys.modules["run_pipeline"], "main", fake_pipeline)
+    out = tmp_path / "penetration" / "experiment.json"
+
+    def run(*seeds, keep=True):
+        experiment.main(experiment.Config(env="penetration", seeds=seeds, runs=tmp_path, keep_other_seeds=keep))
+        return [(r["seed"], r["mean_return"]) for r in json.loads(out.read_text())["rows"]]
+
+    assert run(0) == [(0, 0.0)]
+    assert run(2, 1) == [(0, 0.0), (1, 1.0), (2, 2.0)]
+    assert run(1) == [(0, 0.0), (1, 1.0), (2, 2.0)]  # seed 1 rerun replaces its row
+    assert run(1, keep=False) == [(1, 1.0)]  # without the flag the file is this call's alone
+    preset["obs"] = "ego4"
+    with pytest.raises(VmavcError, match="other observation presets"):
+        run(0)

@@ -143,3 +143,65 @@ def test_penetration_egocentric_view():
     e.reset(seed=1)
     o, *_ = e.step(1)
     assert np.array_equal(o, env.draw_egocentric((64, 64)))
+
+
+def test_penetration_zoomed_egocentric_view():
+    """'ego4z': the same heading-up view over 800 m (12.5 m per pixel), so the target disc
+    and the map's edge sit 1.5 times farther apart on the frame than in 'ego4'."""
+    from vmavc.envs import penetration as pen
+
+    e = make_pixel_env("penetration", "ego4z")
+    assert e.get_wrapper_attr("preset").view == 800.0 and get_obs_preset("penetration", "ego4z").action_repeat == 4
+    e.reset(seed=0)
+    env = e.unwrapped
+    env._set_state(x=500.0, y=150.0, heading=90.0, target=(500.0, 450.0), sites=[(800.0, 150.0, 180.0, 120.0)])
+    o = e.get_wrapper_attr("observation")(None)
+    assert np.array_equal(o, env.draw_egocentric((64, 64), view=800.0))
+    assert not np.array_equal(o, env.draw_egocentric((64, 64)))
+    col, row = env.ego_pixel(500.0, 450.0, (64, 64), view=800.0)
+    assert (col, row) == pytest.approx((32.0, 51.2 - 300 / 12.5))
+    green = np.argwhere((o == pen.COLOR_TARGET).all(-1)) + 0.5
+    assert (np.hypot(green[:, 0] - row, green[:, 1] - col) < 50 / 12.5 + 1).all()
+    assert len(green) >= 40  # a disc of radius 4 px (pygame draws 44), against radius 2.7 in ego4
+    assert tuple(o[int(51.2), int(32 + 300 / 12.5)]) == pen.COLOR_ENGAGE  # the site, 300 m east
+    assert tuple(o[20, 63]) == pen.COLOR_BACKGROUND  # 394 m east, 390 m ahead: on the map (ego4: off it)
+    assert tuple(env.draw_egocentric((64, 64))[20, 63]) == pen.COLOR_OFF_MAP  # ego4: 590 m east, off the map
+    # the agent's step returns this view
+    e.reset(seed=1)
+    o, *_ = e.step(1)
+    assert np.array_equal(o, env.draw_egocentric((64, 64), view=800.0))
+
+
+def test_penetration_bearing_tape():
+    """'ego4zt': a 4-row black tape under the fuel gauge with a 4x4 green square at the
+    target's bearing (centre ahead, left of centre to the left, wrapping at the edges behind),
+    shown whether or not the target is in view; the pip of a target out of view sits below it."""
+    from vmavc.envs import penetration as pen
+
+    e = make_pixel_env("penetration", "ego4zt")
+    e.reset(seed=0)
+    env = e.unwrapped
+    bar = 2  # the fuel gauge's rows at 64x64
+
+    def tape_green(o):
+        band = o[bar : bar + 4]
+        assert ((band == pen.COLOR_TAPE).all(-1) | (band == pen.COLOR_TARGET).all(-1)).all()
+        cols = np.flatnonzero((band == pen.COLOR_TARGET).all(-1).all(0))
+        assert (band == pen.COLOR_TARGET).all(-1).sum() == 16  # one 4x4 square (split over the edges behind)
+        return set(cols.tolist())
+
+    env._set_state(x=500.0, y=150.0, heading=90.0, target=(500.0, 450.0), sites=[])  # dead ahead
+    o = e.get_wrapper_attr("observation")(None)
+    assert np.array_equal(o, env.draw_egocentric((64, 64), view=800.0, tape=4))
+    assert env.tape_column(64) == pytest.approx(32.0) and tape_green(o) == {30, 31, 32, 33}
+    env._set_state(target=(100.0, 150.0))  # 90 degrees to the left (west, flying north)
+    assert env.tape_column(64) == pytest.approx(16.0) and tape_green(e.get_wrapper_attr("observation")(None)) == {14, 15, 16, 17}
+    env._set_state(x=500.0, y=900.0, target=(502.0, 100.0))  # just off straight behind, out of view
+    assert env.tape_column(64) == pytest.approx(64 * (1 - 0.143 / 360), abs=1e-3)  # 0.143 degrees right of behind
+    o = e.get_wrapper_attr("observation")(None)
+    assert tape_green(o) == {62, 63, 0, 1}
+    pip = np.argwhere((o[bar + 4 :] == pen.COLOR_TARGET).all(-1))
+    assert len(pip) == 9 and set(pip[:, 0] + bar + 4) == {61, 62, 63}  # the pip: bottom edge, below the tape
+    e.reset(seed=1)
+    o, *_ = e.step(0)
+    assert np.array_equal(o, env.draw_egocentric((64, 64), view=800.0, tape=4))

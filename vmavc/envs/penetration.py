@@ -72,6 +72,7 @@ COLOR_OFF_MAP = (110, 110, 110)  # egocentric view only: outside the map
 EGO_VIEW = 1200.0  # metres across the egocentric view
 EGO_BEHIND = 0.2  # share of it behind the aircraft
 EGO_PIP = 3  # pixels: side of the square marking the bearing of a target out of view
+COLOR_TAPE = (0, 0, 0)  # egocentric view only: the bearing tape's strip
 # aircraft triangle in metres around its position: nose ahead, two tail corners behind
 AIRCRAFT_NOSE, AIRCRAFT_TAIL, AIRCRAFT_HALF_WIDTH = 70.0, 25.0, 26.0
 FUEL_BAR_FRACTION = 1.0 / 32.0  # gauge height as a fraction of the frame height (>= 2 px)
@@ -570,7 +571,8 @@ class PenetrationEnv(gym.Env):
         pygame = _import_pygame()
         return np.ascontiguousarray(np.transpose(pygame.surfarray.array3d(surf), (1, 0, 2)))
 
-    def draw_egocentric(self, size: tuple[int, int], view: float = EGO_VIEW, behind: float = EGO_BEHIND) -> np.ndarray:
+    def draw_egocentric(self, size: tuple[int, int], view: float = EGO_VIEW, behind: float = EGO_BEHIND,
+                        tape: int = 0) -> np.ndarray:
         """The aircraft's own view as a new uint8 array ``(H, W, 3)``: a ``view`` x ``view`` m
         window that moves and turns with the aircraft, heading up, the aircraft fixed at the
         horizontal centre and ``behind`` of the height from the bottom (default: 960 m ahead,
@@ -578,7 +580,11 @@ class PenetrationEnv(gym.Env):
         grey (COLOR_OFF_MAP); sites, target and fuel gauge as in the top-down frame. A target
         out of view is marked on the frame's edge by an EGO_PIP-pixel green square where the
         line from the aircraft to it leaves the frame (a bearing pointer, as head-up displays
-        have).
+        have). ``tape > 0``: a bearing tape, ``tape`` rows high under the fuel gauge: a black
+        strip on which a ``tape`` x ``tape`` green square sits at the target's bearing relative
+        to the heading, 360 degrees across the frame's width (centre: dead ahead; left of
+        centre: to the left; the edges: behind), whether or not the target is in view
+        (:meth:`tape_column`).
 
         Not the env's observation (that is the top-down frame of the spec); an agent's sensor
         for observation presets (``vmavc.envs.pixels``, kind ``"ego"``). Pixel of a map
@@ -598,6 +604,12 @@ class PenetrationEnv(gym.Env):
         tc, tr = self.ego_pixel(*self.target, size, view, behind)
         pygame.draw.circle(surf, COLOR_TARGET, (tc, tr), TARGET_RADIUS * scale)
         bar_h = self._draw_fuel(surf, size)
+        if tape > 0:
+            surf.fill(COLOR_TAPE, (0, bar_h, w, tape))
+            c = self.tape_column(w)
+            for left in {c - tape / 2.0, c - tape / 2.0 + w if c < tape / 2.0 else c - tape / 2.0 - w}:  # wraps at the edges
+                surf.fill(COLOR_TARGET, pygame.Rect(round(left), bar_h, tape, tape))
+            bar_h += tape
         cx, cy = w / 2.0, h * (1.0 - behind)  # the aircraft's pixel
         lo_c, hi_c, lo_r, hi_r = 0.0, w - EGO_PIP, float(bar_h), h - EGO_PIP  # pip corner range
         r_t = TARGET_RADIUS * scale
@@ -616,6 +628,12 @@ class PenetrationEnv(gym.Env):
             (cx + AIRCRAFT_HALF_WIDTH * scale, cy + AIRCRAFT_TAIL * scale),
         ])
         return self._array(surf)
+
+    def tape_column(self, width: int) -> float:
+        """Continuous column of the target's bearing on :meth:`draw_egocentric`'s bearing tape:
+        ``width / 2`` dead ahead, less to the left, 0 or ``width`` straight behind."""
+        rel = _wrap_deg(math.degrees(math.atan2(self.target[1] - self.y, self.target[0] - self.x)) - self.heading)
+        return width / 2.0 - rel / 360.0 * width
 
     def ego_pixel(self, x: float, y: float, size: tuple[int, int], view: float = EGO_VIEW,
                   behind: float = EGO_BEHIND) -> tuple[float, float]:

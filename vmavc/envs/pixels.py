@@ -57,6 +57,7 @@ class ObsPreset:
         ``PenetrationEnv.draw_egocentric`` instead of the top-down frame.
     size: (H, W) of the observation.
     view: ``"ego"`` only: metres across the aircraft's view (None = ``EGO_VIEW``, 1200 m).
+    tape: ``"ego"`` only: rows of the bearing tape under the fuel gauge (0 = none).
     action_repeat: the agent acts every ``action_repeat`` env steps; its action is repeated
         that many times and the rewards summed (gymnasium's ``RepeatAction``; the episode may
         end on any inner step). 1 = every step.
@@ -71,6 +72,7 @@ class ObsPreset:
     strip_rows: int = 0
     action_repeat: int = 1
     view: float | None = None
+    tape: int = 0
     description: str = ""
 
     def with_size(self, size: tuple[int, int] | None) -> ObsPreset:
@@ -111,6 +113,10 @@ OBS_PRESETS: dict[str, dict[str, ObsPreset]] = {
         "ego4z": ObsPreset(
             "ego4z", "ego", (64, 64), action_repeat=4, view=800.0,
             description="ego4 zoomed in: an 800 m view (12.5 m/px at 64x64), one decision every 4 env steps",
+        ),
+        "ego4zt": ObsPreset(
+            "ego4zt", "ego", (64, 64), action_repeat=4, view=800.0, tape=4,
+            description="ego4z with a 4-row bearing tape under the fuel gauge (the target's bearing, always shown)",
         ),
         "act4": ObsPreset(
             "act4", "native", (64, 64), action_repeat=4,
@@ -261,9 +267,9 @@ class EgocentricObservation(gym.ObservationWrapper, gym.utils.RecordConstructorA
         self.observation_space = gym.spaces.Box(0, 255, (*preset.size, 3), np.uint8)
 
     def observation(self, observation):
-        if self.preset.view is None:
-            return self.env.unwrapped.draw_egocentric(self.preset.size)
-        return self.env.unwrapped.draw_egocentric(self.preset.size, view=self.preset.view)
+        p = self.preset
+        kwargs = ({} if p.view is None else {"view": p.view}) | ({"tape": p.tape} if p.tape else {})
+        return self.env.unwrapped.draw_egocentric(p.size, **kwargs)
 
 
 def make_pixel_env(
