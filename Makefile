@@ -48,7 +48,7 @@ routes: venv
 
 # The whole pipeline for ENV, stage by stage; each stage resumes or skips finished work.
 pipeline: venv
-	$(PY) stages/run_pipeline.py $(STAGE) --workers $(WORKERS)
+	$(PY) stages/run_pipeline.py $(STAGE) --workers $(WORKERS) $(ARGS)
 
 # The whole pipeline on tiny settings (--preset smoke) under ROOT (a temporary folder by default).
 smoke: venv

@@ -2,8 +2,8 @@
 
 Prints, as one table, the frames/s of observation drawing alone (64x64), of ``step()`` with
 its observation (random actions, resets excluded from the timing), of ``render()``
-(400x400 rgb_array), of the agent's egocentric view alone and of one agent decision (preset
-``ego4``: 4 env steps and the view), and the random and scripted reference results over
+(400x400 rgb_array), of the agent's egocentric view alone and of one agent decision (the default preset
+``ego4zt``: 4 env steps and the view with its bearing tape), and the random and scripted reference results over
 seeded real episodes, deciding every step and every 4th
 (:func:`vmavc.envs.penetration.evaluate_reference`)::
 
@@ -48,11 +48,11 @@ def frames_per_second(steps: int, seed: int = 0) -> dict[str, float]:
     render = n_render / (time.perf_counter() - t0)
     t0 = time.perf_counter()
     for _ in range(steps):
-        env.draw_egocentric((64, 64))
+        env.draw_egocentric((64, 64), view=800.0, tape=4)  # ego4zt's view
     ego = steps / (time.perf_counter() - t0)
     env.close()
 
-    agent_env = make_pixel_env("penetration")  # the agent's view: ego4, a decision per 4 env steps
+    agent_env = make_pixel_env("penetration")  # the agent's view: ego4zt, a decision per 4 env steps
     agent_env.reset(seed=seed)
     elapsed, decisions = 0.0, max(1, steps // 4)
     for a in actions[:decisions]:
@@ -63,7 +63,7 @@ def frames_per_second(steps: int, seed: int = 0) -> dict[str, float]:
             agent_env.reset()
     agent_env.close()
     return {"obs 64x64 (draw only)": draw, "step + obs 64x64": step, "render() 400x400": render,
-            "ego view 64x64 (draw only)": ego, "ego4 decision (4 steps)": decisions / elapsed}
+            "ego view 64x64 (draw only)": ego, "ego4zt decision (4 steps)": decisions / elapsed}
 
 
 def main(steps: int = 2000, episodes: int = 100, seed: int = 0) -> None:

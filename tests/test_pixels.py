@@ -72,8 +72,8 @@ def test_bad_input(kwargs, match):
 def test_penetration_action_repeat():
     """'act4' decides every 4 env steps: one step is four steps of the bare env ('native')
     with the same action (frame, summed reward, state), and it stops on the inner step where
-    the episode ends. The default view ('ego4') decides every 4 steps too."""
-    assert get_obs_preset("penetration").name == "ego4" and get_obs_preset("penetration").action_repeat == 4
+    the episode ends. The default view ('ego4zt') decides every 4 steps too."""
+    assert get_obs_preset("penetration").name == "ego4zt" and get_obs_preset("penetration").action_repeat == 4
     assert get_obs_preset("penetration", "native").action_repeat == 1
     agent, bare = make_pixel_env("penetration", "act4"), make_pixel_env("penetration", "native")
     check_env(agent, skip_render_check=True)
@@ -108,7 +108,7 @@ def test_penetration_egocentric_view():
     says, the aircraft fixed at the centre column, 4/5 of the way down (18.75 m per pixel)."""
     from vmavc.envs import penetration as pen
 
-    e = make_pixel_env("penetration")
+    e = make_pixel_env("penetration", "ego4")
     check_env(e, skip_render_check=True)
     o, _ = e.reset(seed=0)
     assert o.shape == (64, 64, 3) and e.observation_space.contains(o)
@@ -179,6 +179,7 @@ def test_penetration_bearing_tape():
     from vmavc.envs import penetration as pen
 
     e = make_pixel_env("penetration", "ego4zt")
+    check_env(e, skip_render_check=True)
     e.reset(seed=0)
     env = e.unwrapped
     bar = 2  # the fuel gauge's rows at 64x64

@@ -518,7 +518,7 @@ def test_penetration_dream_steps_are_decisions(tmp_path):
     ep, lat, ck = tmp_path / "episodes.h5", tmp_path / "latents.h5", tmp_path / "ck"
     collect("penetration", ep, episodes=5, seed=0, progress=False)
     with vmavc.data.store.EpisodeStore(ep) as store:
-        assert store.attrs["obs_preset"] == "ego4"
+        assert store.attrs["obs_preset"] == "ego4zt"
         assert store.n_steps < 5 * 400 / 4  # far fewer than one frame per env step
     train_vae(ep, ck, vae_cfg(), seed=0, progress=False, tensorboard=False)
     encode_episodes(ep, VAE.load(ck / "vae.pt"), ck / "vae.pt", lat, progress=False)

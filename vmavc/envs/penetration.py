@@ -223,7 +223,7 @@ class PenetrationEnv(gym.Env):
     and plots only.
 
     :meth:`draw_egocentric` draws the aircraft's own heading-up view of the same state (the
-    sensor of vmavc's default agent view, preset ``ego4``); it is not part of this
+    sensor of vmavc's agent views, presets ``ego4*``; default ``ego4zt``); it is not part of this
     observation and changes nothing of the env.
 
     ## Rewards

@@ -130,7 +130,7 @@ DEFAULT_OBS: dict[str, str] = {
     "cartpole": "strip",
     "mountaincar": "paper",
     "acrobot": "paper",
-    "penetration": "ego4",
+    "penetration": "ego4zt",
 }
 
 _MIN_SIDE, _MAX_SIDE = 8, 512
