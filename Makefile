@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream fidelity routes smoke bench bench-collect bench-dream experiment clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream fidelity routes hazard smoke bench bench-collect bench-dream experiment clean-venv
 
 venv: .venv/.installed
 
@@ -45,6 +45,10 @@ fidelity: venv
 # The penetration agent's real routes over the true maps: checkpoints/penetration/routes.png
 routes: venv
 	$(PY) stages/penetration_routes.py $(STAGE) $(ARGS)
+
+# Is the dream's shot-down hazard where the real one is? checkpoints/penetration/hazard_calibration.json
+hazard: venv
+	$(PY) stages/penetration_hazard.py $(STAGE) $(ARGS)
 
 # The whole pipeline for ENV, stage by stage; each stage resumes or skips finished work.
 pipeline: venv

@@ -386,3 +386,36 @@ def test_reference_at_the_agents_decision_rate(monkeypatch):
     assert len(calls) == 5 * res["mean_decisions"]
     with pytest.raises(VmavcError, match="action_repeat"):
         pen.evaluate_reference("scripted", episodes=1, action_repeat=0)
+
+
+def test_decision_hazard_by_hand():
+    """The true shot-down probability of one decision: each of its env steps' shot probability
+    at the position that step reaches, skipped on a step that reaches the target or leaves the
+    map; fewer steps where the episode ended part-way."""
+    from vmavc.agents.hazard import decision_hazard, hazard_bins
+
+    site = (500.0, 500.0, 200.0, 100.0)
+    before = {"x": 430.0, "y": 500.0, "heading": 0.0, "target": (900.0, 500.0), "sites": [site]}
+    after = {"x": 470.0, "y": 500.0}  # 4 straight steps east: 60, 50, 40, 30 m from the site
+    p = [0.3 * (1 - d / 100.0) ** 2 for d in (60, 50, 40, 30)]
+    expected = 1 - (1 - p[0]) * (1 - p[1]) * (1 - p[2]) * (1 - p[3])
+    assert decision_hazard(before, 1, after, repeat=4) == pytest.approx(expected)
+    assert decision_hazard(before, 1, {"x": 450.0, "y": 500.0}, repeat=4) == pytest.approx(1 - (1 - p[0]) * (1 - p[1]))
+    far = dict(before, x=100.0)
+    assert decision_hazard(far, 1, {"x": 140.0, "y": 500.0}, repeat=4) == 0.0
+    # a step that reaches the target is not also a chance to be shot (the env checks success first)
+    on_target = dict(before, target=(440.0, 500.0))
+    assert decision_hazard(on_target, 1, {"x": 440.0, "y": 500.0}, repeat=4) == 0.0
+    # a left turn: heading +15 degrees before each move
+    x, y, h = 430.0, 500.0, 0.0
+    for _ in range(4):
+        h += 15.0
+        x, y = x + 10 * math.cos(math.radians(h)), y + 10 * math.sin(math.radians(h))
+    assert decision_hazard(before, 0, {"x": x, "y": y}, repeat=4) > 0.0
+    with pytest.raises(VmavcError, match="do not reach"):
+        decision_hazard(before, 2, after, repeat=4)  # turning right never reaches the straight end point
+    bins = hazard_bins(np.array([0.0, 0.01, 0.3, 1.0]), np.array([0.1, 0.2, 0.3, 0.4]), np.array([0.5, 0.6, 0.7, 0.8]),
+                       np.array([0.0, 0.0, 1.0, 1.0]))
+    assert [b["decisions"] for b in bins] == [1, 1, 0, 0, 0, 2]
+    assert bins[5]["mean_true"] == pytest.approx(0.65) and bins[5]["mean_p_dream"] == pytest.approx(0.75)
+    assert bins[5]["shot_down"] == 2 and bins[2]["mean_true"] is None

@@ -542,3 +542,15 @@ def test_penetration_dream_steps_are_decisions(tmp_path):
     assert routes_figure(routes, tmp_path / "routes.png").stat().st_size > 5000
     with pytest.raises(VmavcError, match="episodes"):
         fly_routes(ck, episodes=0)
+    # the dream's p(done) against the true hazard, decision by decision, on the same episodes
+    from vmavc.agents.hazard import hazard_calibration
+
+    cal = hazard_calibration(ck, episodes=2, seed=1000, draws=3)
+    assert cal["decisions"] == sum(len(r["actions"]) for r in routes)  # the same greedy flights
+    assert sum(cal["outcomes"].values()) == 2
+    for key in ("true_hazard", "p_done_teacher", "p_done_dream"):
+        assert len(cal[key]) == cal["decisions"] and all(0.0 <= v <= 1.0 for v in cal[key])
+    assert sum(b["decisions"] for b in cal["bins"]) == cal["decisions"] - sum(cal["ended_otherwise"])
+    assert cal["observed_shot_downs"] == cal["outcomes"].get("shot_down", 0)
+    with pytest.raises(VmavcError, match="positive"):
+        hazard_calibration(ck, episodes=0)
