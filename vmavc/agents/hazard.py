@@ -18,7 +18,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vmavc.agents.policy import Agent
 from vmavc.data.collect import episode_seed
+from vmavc.envs.penetration import MAP_SIZE, SPEED, TARGET_RADIUS, TURN_DEG, shot_probability
 from vmavc.envs.pixels import get_obs_preset, make_pixel_env
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNOutput, sample_next
@@ -33,8 +35,6 @@ def decision_hazard(before: dict, action: int, after: dict, repeat: int) -> floa
     as it took to reach ``after``'s position (fewer than ``repeat`` where the episode ended),
     each step's shot probability at the position it reaches, unless that step reached the
     target or left the map (the env checks those first)."""
-    from vmavc.envs.penetration import MAP_SIZE, SPEED, TARGET_RADIUS, TURN_DEG, shot_probability
-
     x, y, heading = before["x"], before["y"], before["heading"]
     tx, ty = before["target"]
     survive = 1.0
@@ -78,8 +78,6 @@ def hazard_calibration(ckpt_dir: Path, episodes: int = 100, seed: int = 1000, dr
     real episodes; per decision its true hazard and the MDN-RNN's p(done). Decisions that end
     the episode by success, leaving the map or running dry are left out of the bins (their
     p(done) is rightly high for another reason)."""
-    from vmavc.agents.policy import Agent
-
     if episodes < 1 or draws < 1:
         raise VmavcError(f"--episodes and --draws must be positive, got {episodes} and {draws}")
     agent = Agent(ckpt_dir, batch=1)
