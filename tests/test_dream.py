@@ -161,6 +161,30 @@ def test_terminal_reward_paid_on_ending_steps(tmp_path):
     np.testing.assert_allclose(rew[~term], 0.02, rtol=1e-6)
 
 
+@pytest.mark.parametrize("terminal", [-1.0, 1.0])
+def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
+    """failure_hazard k turns p(done) = 0.1 into 1 - 0.9^k where an ending would be paid a
+    negative reward, and leaves it at 0.1 where it would be paid a positive one (a success)."""
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
+    with torch.no_grad():
+        i = done_index(m)
+        m.head.weight[i:] = 0.0
+        m.head.bias[i] = math.log(0.1 / 0.9)
+        m.head.bias[i + 2] = terminal
+    d = save_mdn(tmp_path, m)
+    env = DreamVecEnv(d, num_envs=4096, failure_hazard=4)
+    env.reset(seed=0)
+    _, _, term, _, info = env.step(np.zeros(4096, np.int64))
+    want = 1 - 0.9**4 if terminal < 0 else 0.1
+    np.testing.assert_allclose(info["done_prob"], want, rtol=1e-5)
+    assert abs(term.mean() - want) < 0.03
+    with pytest.raises(VmavcError, match="failure_hazard must be at least 1"):
+        DreamVecEnv(d, num_envs=4, failure_hazard=0.5)
+    with pytest.raises(VmavcError, match="terminal-reward head"):
+        DreamVecEnv(save_mdn(tmp_path / "plain", random_mdn()), num_envs=4, failure_hazard=2)
+
+
 def test_truncation_at_max_episode_steps(tmp_path):
     env = DreamVecEnv(save_mdn(tmp_path, constant_done_mdn(1e-6)), num_envs=8, done_mode="threshold")
     env.reset(seed=0)

@@ -48,6 +48,9 @@ class PPOConfig:
     """tau of the dream (>1: noisier, harder to exploit)"""
     done_mode: str = "sample"
     """'sample' (Bernoulli) or 'threshold' (p > 0.5) dream dones"""
+    failure_hazard: float | None = None
+    """k >= 1: a dream step's chance of a failure ending (negative terminal reward) becomes
+    1 - (1 - p)^k (default: the env's; 1 = as fitted, penetration see the README)"""
     gamma: float | None = None
     """discount (default: the env's, Table 4: CartPole 0.95)"""
     gae_lambda: float = 0.95
@@ -79,6 +82,8 @@ class PPOConfig:
             raise VmavcError(f"--clip must be in (0, 1), got {self.clip}")
         if self.controller_width is not None and self.controller_width < 0:
             raise VmavcError(f"--controller-width must be >= 0, got {self.controller_width}")
+        if self.failure_hazard is not None and not self.failure_hazard >= 1:
+            raise VmavcError(f"--failure-hazard must be at least 1, got {self.failure_hazard}")
         if self.gamma is not None and not 0 < self.gamma <= 1:
             raise VmavcError(f"--gamma must be in (0, 1], got {self.gamma}")
 
@@ -157,13 +162,16 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     gamma = cfg.gamma if cfg.gamma is not None else settings.gamma
     cfg.controller_width = settings.controller_width if cfg.controller_width is None else cfg.controller_width
     cfg.total_steps = settings.ppo_total_steps if cfg.total_steps is None else cfg.total_steps
+    if cfg.failure_hazard is None:
+        cfg.failure_hazard = settings.dream_failure_hazard
+    failure_hazard = cfg.failure_hazard
     out_path = ckpt_dir / "controller.pt"
     if out_path.exists() and not fresh:
         done = load_checkpoint(out_path, "controller")
         if done["train_state"].get("complete") and done["dataset"].get("mdnrnn_sha256") == file_sha256(ckpt_dir / "mdnrnn.pt"):
             return {"skipped": True, **done["metrics"]}
     env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=cfg.temperature, device=str(device),
-                      done_mode=cfg.done_mode, as_tensors=True, seed=seed)
+                      done_mode=cfg.done_mode, as_tensors=True, seed=seed, failure_hazard=failure_hazard)
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = cfg.window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)

@@ -13,6 +13,11 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
   drawn as terminal, where it has one), or the env's known constant reward (CartPole's +1)
   when the model was trained without one. Episodes are truncated at
   the real env's step limit.
+- ``failure_hazard=k`` (default 1: the model as fitted) makes the dream pessimistic about
+  failures: on a step whose ending would be paid a negative reward (the terminal head's
+  prediction is below 0: shot down, off the map, out of fuel), the chance of ending becomes
+  ``1 - (1 - p)^k``, as if the step's danger were faced k times; successes are left as fitted.
+  For a done head that under-rates rare, dangerous endings (``make hazard``).
 - Finished sub-environments reset in the same step (``AutoresetMode.SAME_STEP``): the
   returned observation is the new episode's first, and ``info["final_obs"]`` /
   ``info["_final_obs"]`` hold the last observation of the finished ones.
@@ -49,6 +54,7 @@ class DreamVecEnv(VectorEnv):
         as_tensors: bool = False,
         model: MDNRNN | None = None,
         seed: int | None = None,
+        failure_hazard: float = 1.0,
     ):
         if model is None:
             if checkpoint_dir is None:
@@ -58,6 +64,11 @@ class DreamVecEnv(VectorEnv):
             raise VmavcError(f"temperature must be positive, got {temperature}")
         if done_mode not in ("sample", "threshold"):
             raise VmavcError(f"done_mode must be 'sample' or 'threshold', got {done_mode!r}")
+        if not failure_hazard >= 1:
+            raise VmavcError(f"failure_hazard must be at least 1, got {failure_hazard}")
+        if failure_hazard != 1 and not model.terminal_reward:
+            raise VmavcError("failure_hazard needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
+        self.failure_hazard = float(failure_hazard)
         if num_envs < 1:
             raise VmavcError(f"num_envs must be at least 1, got {num_envs}")
         dream = getattr(model, "checkpoint", {}).get("extra", {}).get("dream")
@@ -113,6 +124,9 @@ class DreamVecEnv(VectorEnv):
         a = torch.as_tensor(actions, device=self.device).long().reshape(self.num_envs)
         out, self.z, self.state = self.model.sample_step(self.z, a, self.state, self.temperature, self.generator)
         p_done = torch.sigmoid(out.done_logit)
+        if self.failure_hazard != 1:
+            p_fail = 1 - (1 - p_done).pow(self.failure_hazard)
+            p_done = torch.where(out.terminal_reward < 0, p_fail, p_done)
         if self.done_mode == "sample":
             terminated = torch.rand(self.num_envs, generator=self.generator, device=self.device) < p_done
         else:
