@@ -185,6 +185,33 @@ def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
         DreamVecEnv(save_mdn(tmp_path / "plain", random_mdn()), num_envs=4, failure_hazard=2)
 
 
+def test_ensemble_dream_draws_outcomes_from_each_envs_member(tmp_path):
+    """Two members: the main model never ends an episode, the other always does. Even
+    sub-environments follow the main model, odd ones the member; every observation's h is the
+    main model's, as a lone dream of it computes them."""
+    main = constant_done_mdn(1e-6)
+    torch.manual_seed(1)
+    other = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K)
+    with torch.no_grad():
+        other.head.weight[done_index(other)] = 0.0
+        other.head.bias[done_index(other)] = 20.0
+    d = save_mdn(tmp_path, main)
+    env = DreamVecEnv(d, num_envs=8, members=[other], as_tensors=True)
+    alone = DreamVecEnv(d, num_envs=8, as_tensors=True)
+    obs, _ = env.reset(seed=0)
+    obs_alone, _ = alone.reset(seed=0)
+    a = torch.tensor([0, 1] * 4)
+    obs, _, term, _, info = env.step(a)
+    obs_alone, *_ = alone.step(a)
+    assert term[1::2].all() and not term[::2].any()
+    torch.testing.assert_close(obs[::2, Z:], obs_alone[::2, Z:])  # h of the main model
+    assert (obs[1::2, Z:] == 0).all()  # the odd ones ended and restarted with h = 0
+    obs, _, term, *_ = env.step(a)
+    assert term[1::2].all() and not term[::2].any()
+    with pytest.raises(VmavcError, match="every dream member"):
+        DreamVecEnv(d, num_envs=4, members=[MDNRNN(z_dim=Z + 1, n_actions=A, hidden=H, n_gaussians=K)])
+
+
 def test_truncation_at_max_episode_steps(tmp_path):
     env = DreamVecEnv(save_mdn(tmp_path, constant_done_mdn(1e-6)), num_envs=8, done_mode="threshold")
     env.reset(seed=0)
@@ -353,6 +380,27 @@ def test_ppo_learns_safe_action_in_dream(tmp_path, critic):
     assert torch.cat(probs).mean() > 0.9
     # a finished run on the same MDN-RNN is skipped
     assert train_controller(d, cfg, seed=0, progress=False, tensorboard=False)["skipped"] is True
+
+
+def test_ppo_in_an_ensemble_dream_heeds_every_member(tmp_path):
+    """The main model never ends an episode whatever the action; the member ends it on action
+    1. Alone, the main model's dream gives no reason to prefer either action; with the member
+    in the ensemble (half the dream envs), PPO learns to keep to action 0."""
+    from vmavc.agents.ppo import PPOConfig, train_controller
+    from vmavc.models.controller import Controller
+
+    d = save_mdn(tmp_path / "main", constant_done_mdn(1e-6))
+    member = save_mdn(tmp_path / "member", action_done_mdn()) / "mdnrnn.pt"
+    cfg = PPOConfig(window=4, num_envs=64, num_steps=16, total_steps=16384, lr=5e-3, threads=1, device="cpu",
+                    dream_members=(member,))
+    m = train_controller(d, cfg, seed=0, progress=False, tensorboard=False, fresh=True)
+    assert m["dream_steps"] == 16384
+    ctrl = Controller.load(d / "controller.pt")
+    env = DreamVecEnv(d, num_envs=256, as_tensors=True, seed=5)
+    obs, _ = env.reset(seed=5)
+    with torch.no_grad():
+        p0 = torch.softmax(ctrl(obs[:, :Z], obs[:, Z:]), -1)[:, 0]
+    assert p0.mean() > 0.8
 
 
 def test_ppo_init_from_goes_on_from_a_controller(tmp_path):

@@ -48,6 +48,9 @@ class PPOConfig:
     """tau of the dream (>1: noisier, harder to exploit)"""
     done_mode: str = "sample"
     """'sample' (Bernoulli) or 'threshold' (p > 0.5) dream dones"""
+    dream_members: tuple[Path, ...] = ()
+    """other MDN-RNN checkpoints (same latents) for an ensemble dream: each dream env draws its
+    outcomes from one member, the controller always sees the main model's h"""
     failure_hazard: float | None = None
     """k >= 1: a dream step's chance of a failure ending (negative terminal reward) becomes
     1 - (1 - p)^k (default: the env's; 1 = as fitted, penetration see the README)"""
@@ -162,6 +165,7 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     gamma = cfg.gamma if cfg.gamma is not None else settings.gamma
     cfg.controller_width = settings.controller_width if cfg.controller_width is None else cfg.controller_width
     cfg.total_steps = settings.ppo_total_steps if cfg.total_steps is None else cfg.total_steps
+    cfg.dream_members = tuple(str(p) for p in cfg.dream_members)
     if cfg.failure_hazard is None:
         cfg.failure_hazard = settings.dream_failure_hazard
     failure_hazard = cfg.failure_hazard
@@ -171,7 +175,8 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
         if done["train_state"].get("complete") and done["dataset"].get("mdnrnn_sha256") == file_sha256(ckpt_dir / "mdnrnn.pt"):
             return {"skipped": True, **done["metrics"]}
     env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=cfg.temperature, device=str(device),
-                      done_mode=cfg.done_mode, as_tensors=True, seed=seed, failure_hazard=failure_hazard)
+                      done_mode=cfg.done_mode, as_tensors=True, seed=seed, failure_hazard=failure_hazard,
+                      members=[MDNRNN.load(Path(p), map_location=device) for p in cfg.dream_members])
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = cfg.window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)

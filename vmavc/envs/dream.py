@@ -18,6 +18,10 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
   prediction is below 0: shot down, off the map, out of fuel), the chance of ending becomes
   ``1 - (1 - p)^k``, as if the step's danger were faced k times; successes are left as fitted.
   For a done head that under-rates rare, dangerous endings (``make hazard``).
+- ``members`` (other MDN-RNNs trained on the same latents): an ensemble dream. Sub-environment
+  ``i`` draws its next z, done and reward from member ``i % (1 + len(members))`` (0: ``model``),
+  while the observation's h is always ``model``'s, the one the real agent runs: a controller
+  must do well in every member's dream, so it cannot exploit one model's mistakes.
 - Finished sub-environments reset in the same step (``AutoresetMode.SAME_STEP``): the
   returned observation is the new episode's first, and ``info["final_obs"]`` /
   ``info["_final_obs"]`` hold the last observation of the finished ones.
@@ -37,7 +41,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 
 from vmavc.checkpoint import resolve_device
 from vmavc.errors import VmavcError
-from vmavc.models.mdnrnn import MDNRNN
+from vmavc.models.mdnrnn import MDNRNN, MDNOutput, sample_next
 
 
 class DreamVecEnv(VectorEnv):
@@ -55,6 +59,7 @@ class DreamVecEnv(VectorEnv):
         model: MDNRNN | None = None,
         seed: int | None = None,
         failure_hazard: float = 1.0,
+        members: tuple[MDNRNN, ...] | list[MDNRNN] = (),
     ):
         if model is None:
             if checkpoint_dir is None:
@@ -69,6 +74,10 @@ class DreamVecEnv(VectorEnv):
         if failure_hazard != 1 and not model.terminal_reward:
             raise VmavcError("failure_hazard needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
         self.failure_hazard = float(failure_hazard)
+        for m in members:
+            if (m.z_dim, m.n_actions, m.predict_reward, m.terminal_reward) != (
+                    model.z_dim, model.n_actions, model.predict_reward, model.terminal_reward):
+                raise VmavcError("every dream member must have the main MDN-RNN's z size, actions and reward heads")
         if num_envs < 1:
             raise VmavcError(f"num_envs must be at least 1, got {num_envs}")
         dream = getattr(model, "checkpoint", {}).get("extra", {}).get("dream")
@@ -92,10 +101,16 @@ class DreamVecEnv(VectorEnv):
         self.single_action_space = gym.spaces.Discrete(model.n_actions)
         self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self.members = [model.to(self.device).eval()] + [m.to(self.device).eval() for m in members]
+        for m in self.members[1:]:
+            for p in m.parameters():
+                p.requires_grad_(False)
+        self.slots = [torch.arange(k, num_envs, len(self.members), device=self.device) for k in range(len(self.members))]
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(0 if seed is None else seed)
         self.z = torch.zeros(num_envs, self.z_dim, device=self.device)
         self.state = model.initial_state(num_envs, self.device)
+        self.member_state = [m.initial_state(len(s), self.device) for m, s in zip(self.members[1:], self.slots[1:])]
         self.t = torch.zeros(num_envs, dtype=torch.long, device=self.device)
 
     # ------------------------------------------------------------------ internals
@@ -110,19 +125,50 @@ class DreamVecEnv(VectorEnv):
     def _out(self, x):
         return x if self.as_tensors else x.cpu().numpy()
 
+    def _ensemble_step(self, a: torch.Tensor) -> MDNOutput:
+        """Advance every member on its own sub-environments (the main model on all of them, for
+        the observation's h); draw each sub-environment's z_{t+1}, done and reward from its member."""
+        z, n = self.z, self.num_envs
+        main_out, self.state = self.model.step(z, a, self.state)
+        z_next = torch.empty_like(z)
+        done_logit = torch.empty(n, device=self.device)
+        reward = torch.empty(n, device=self.device) if self.model.predict_reward else None
+        terminal = torch.empty(n, device=self.device) if self.model.terminal_reward else None
+        for k, (m, s) in enumerate(zip(self.members, self.slots)):
+            if k == 0:
+                o = MDNOutput(main_out.logpi[s], main_out.mu[s], main_out.logsigma[s], None, None, main_out.h[s])
+                if main_out.done_logit is not None:  # heads on h alone: already filled
+                    o = m._fill(o, torch.stack([t[s] for t in (main_out.done_logit, main_out.reward, main_out.terminal_reward)
+                                                if t is not None], -1))
+            else:
+                o, self.member_state[k - 1] = m.step(z[s], a[s], self.member_state[k - 1])
+            zk = sample_next(o, self.temperature, self.generator)
+            o = m.scalars(o, zk)
+            z_next[s], done_logit[s] = zk, o.done_logit
+            if reward is not None:
+                reward[s] = o.reward
+            if terminal is not None:
+                terminal[s] = o.terminal_reward
+        self.z = z_next
+        return MDNOutput(main_out.logpi, main_out.mu, main_out.logsigma, done_logit, reward, main_out.h, terminal)
+
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
             self.generator.manual_seed(int(seed) if np.isscalar(seed) else int(seed[0]))
         self.z = self._start_z(self.num_envs)
         self.state = self.model.initial_state(self.num_envs, self.device)
+        self.member_state = [m.initial_state(len(s), self.device) for m, s in zip(self.members[1:], self.slots[1:])]
         self.t.zero_()
         return self._out(self._obs()), {}
 
     @torch.no_grad()
     def step(self, actions):
         a = torch.as_tensor(actions, device=self.device).long().reshape(self.num_envs)
-        out, self.z, self.state = self.model.sample_step(self.z, a, self.state, self.temperature, self.generator)
+        if len(self.members) == 1:
+            out, self.z, self.state = self.model.sample_step(self.z, a, self.state, self.temperature, self.generator)
+        else:
+            out = self._ensemble_step(a)
         p_done = torch.sigmoid(out.done_logit)
         if self.failure_hazard != 1:
             p_fail = 1 - (1 - p_done).pow(self.failure_hazard)
@@ -143,6 +189,9 @@ class DreamVecEnv(VectorEnv):
             self.z[done] = self._start_z(n)
             self.state[0][done] = 0.0
             self.state[1][done] = 0.0
+            for st, s in zip(self.member_state, self.slots[1:]):
+                st[0][done[s]] = 0.0
+                st[1][done[s]] = 0.0
             self.t[done] = 0
         return self._out(self._obs()), self._out(reward), self._out(terminated), self._out(truncated), info
 
