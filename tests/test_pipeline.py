@@ -4,6 +4,7 @@ rerun that skips finished work."""
 import json
 
 import h5py
+import numpy as np
 import imageio.v3 as iio
 import pytest
 import torch
@@ -131,6 +132,25 @@ def test_penetration_smoke_pipeline(tmp_path):
     assert scripted["mean_decisions"] == pytest.approx(scripted["mean_length"] / 4, abs=1)
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
     assert (ck / "routes.png").stat().st_size > 5000 and "routes:" in res.stdout
+    # the last round replayed (stages/final_round.py): an ensemble dream of the run's model and
+    # one member fine-tuned from round 1's, a pessimistic dream, a new root; the run is untouched
+    before = (ck / "controller.pt").read_bytes()
+    out = tmp_path / "replay"
+    rep = run_script("final_round.py", "--root", tmp_path, "--preset", "smoke", "--out", out, "--members", "1",
+                     "--failure-hazard", "2", "--ppo-seed", "3", timeout=300)
+    assert rep.returncode == 0, rep.stderr[-3000:]
+    assert "final round: success" in rep.stdout
+    new = out / "checkpoints" / "penetration"
+    ppo = torch.load(new / "controller.pt", weights_only=False)["train_state"]["ppo_config"]
+    assert ppo["failure_hazard"] == 2 and ppo["dream_members"] == (str(out / "members" / "1" / "checkpoints" / "penetration" / "mdnrnn.pt"),)
+    assert torch.load(new / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"] == \
+        torch.load(ck / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"]  # the run's own final model
+    replayed = json.loads((new / "eval.json").read_text())
+    assert len(replayed["outcomes"]) == replayed["episodes"] and replayed["success_rate"] == pytest.approx(
+        np.mean([o == "success" for o in replayed["outcomes"]]))
+    assert (ck / "controller.pt").read_bytes() == before
+    again = run_script("final_round.py", "--root", tmp_path, "--preset", "smoke", "--out", out, timeout=60)
+    assert again.returncode == 2 and "exists: choose a new folder" in again.stderr
 
 
 def test_experiment_keeps_other_seeds(tmp_path, monkeypatch):

@@ -147,6 +147,7 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int
     }
     outcomes = [i.get("outcome") for i in real["infos"] if i]
     if any(o is not None for o in outcomes):
+        report["outcomes"] = outcomes  # per episode, in the seeded order
         for key, name in (("success_rate", "success"), ("shot_down_rate", "shot_down"), ("fuel_out_rate", "fuel_empty")):
             report[key] = float(np.mean([o == name for o in outcomes]))
     if real["env"] == "penetration":

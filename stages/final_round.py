@@ -1,0 +1,113 @@
+"""The last round, replayed: from a finished pipeline's last-but-one controller and its final
+world model, train the last controller again (other dream settings, another PPO seed, an
+ensemble dream) and evaluate it on more real episodes than the pipeline does.
+-> <out>/checkpoints/<env>/eval.json
+
+Only the controller (and, with ``--members``, extra MDN-RNNs for an ensemble dream) is
+trained; the VAE, the final MDN-RNN and the data are the run's own, so that differences
+between settings are the controller's, measured against the spread over PPO seeds.
+    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_base
+    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_fh4 --failure-hazard 4
+    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_ens3 --members 2
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import re
+import shutil
+import sys
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+from vmavc.agents.ppo import PPOConfig
+from vmavc.cli import StageConfig, run_stage
+from vmavc.config import env_settings
+from vmavc.errors import VmavcError
+from vmavc.train.mdnrnn import MDNTrainConfig
+
+HERE = Path(__file__).resolve().parent
+
+
+def load_stage(name: str):
+    spec = importlib.util.spec_from_file_location(f"vmavc_stage_{name}", HERE / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@dataclass
+class Config(StageConfig):
+    env: str = "penetration"
+    """environment of the finished run under --root"""
+    out: Path = Path("runs/final_round/run")
+    """new root for the replayed round (must not exist yet)"""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    ppo_seed: int | None = None
+    """PPO's seed (default: --seed, as in the pipeline)"""
+    members: int = 0
+    """extra MDN-RNNs for an ensemble dream, each fine-tuned from the previous round's model
+    with its own seed (100 k + seed), as the pipeline fine-tunes the main one"""
+    member_epochs: int = 60
+    """epochs of each member's fine-tuning (the pipeline's round fine-tuning: 60)"""
+    episodes: int = 300
+    """real evaluation episodes (the first 100 are the pipeline's own evaluation's)"""
+
+
+def last_round(ckpt_dir: Path) -> int:
+    rounds = [int(m.group(1)) for p in ckpt_dir.glob("controller_round*.pt")
+              if (m := re.fullmatch(r"controller_round(\d+)\.pt", p.name))]
+    if not rounds:
+        raise VmavcError(f"{ckpt_dir} holds no controller_round<r>.pt: replay needs a run with iterative rounds")
+    return max(rounds)
+
+
+def new_root(out: Path, env: str, src_data: Path) -> Path:
+    """out/checkpoints/<env> (empty) and out/data/<env> -> the run's data (read only here)."""
+    (out / "checkpoints" / env).mkdir(parents=True)
+    (out / "data").mkdir()
+    os.symlink(src_data.resolve(), out / "data" / env)
+    return out / "checkpoints" / env
+
+
+def main(cfg: Config) -> dict:
+    src = cfg.ckpt_dir
+    if not (src / "mdnrnn.pt").exists():
+        raise VmavcError(f"no finished run under {cfg.root} (no {src / 'mdnrnn.pt'})")
+    if cfg.out.exists():
+        raise VmavcError(f"--out {cfg.out} exists: choose a new folder")
+    r = last_round(src)
+    dst = new_root(cfg.out, cfg.env, cfg.data_dir)
+    for p in src.iterdir():  # the run's models; not its final controller, critic or reports
+        if p.suffix == ".pt" and p.name not in ("controller.pt", "critic.pt") and not p.name.startswith("critic_"):
+            shutil.copy2(p, dst / p.name)
+    members = []
+    for k in range(1, cfg.members + 1):
+        mdst = new_root(cfg.out / "members" / str(k), cfg.env, cfg.data_dir)
+        shutil.copy2(src / "vae.pt", mdst / "vae.pt")
+        m = load_stage("04_train_mdnrnn")
+        m.main(m.Config(
+            env=cfg.env, root=cfg.out / "members" / str(k), preset=cfg.preset, seed=100 * k + cfg.seed, fresh=True,
+            init_from=src / f"mdnrnn_round{r}.pt", train=MDNTrainConfig(epochs=cfg.member_epochs)))
+        members.append(mdst / "mdnrnn.pt")
+    settings = env_settings(cfg.env)
+    steps = cfg.ppo.total_steps or settings.ppo_round_steps or settings.ppo_total_steps  # a round's, as in the pipeline
+    ppo = replace(cfg.ppo, total_steps=steps, dream_members=tuple(members) + tuple(cfg.ppo.dream_members))
+    seed = cfg.seed if cfg.ppo_seed is None else cfg.ppo_seed
+    c = load_stage("06_train_controller")
+    c.main(c.Config(env=cfg.env, root=cfg.out, preset=cfg.preset, seed=seed, ppo=ppo, fresh=True, init_from=dst / f"controller_round{r}.pt"))
+    e = load_stage("07_evaluate")
+    ev = e.main(e.Config(env=cfg.env, root=cfg.out, preset=cfg.preset, seed=cfg.seed, episodes=cfg.episodes, video_episodes=0,
+                         dream_episodes=256))
+    if "outcomes" in ev:
+        o = ev["outcomes"]
+        first = sum(x == "success" for x in o[:100])
+        print(f"final round: success {first} of the first {min(100, len(o))} episodes, "
+              f"{sum(x == 'success' for x in o)} of {len(o)} ({100 * ev['success_rate']:.1f}%)")
+    return ev
+
+
+if __name__ == "__main__":
+    run_stage(main, Config)
