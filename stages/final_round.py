@@ -6,9 +6,9 @@ ensemble dream) and evaluate it on more real episodes than the pipeline does.
 Only the controller (and, with ``--members``, extra MDN-RNNs for an ensemble dream) is
 trained; the VAE, the final MDN-RNN and the data are the run's own, so that differences
 between settings are the controller's, measured against the spread over PPO seeds.
-    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_base
-    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_fh4 --failure-hazard 4
-    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_ens3 --members 2
+    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_plain --failure-hazard 1
+    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_fh8 --failure-hazard 8
+    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_ens3 --members 2 --ppo-seed 10
 """
 
 from __future__ import annotations

@@ -65,14 +65,16 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     "acrobot": EnvSettings("acrobot", None, 30_000, 1 / 6, 0.99, False, -1.0, 500),
     # half scripted, half random episodes, so that the data shows successes as well as failures;
     # then 5 rounds of 100 controller episodes show M each controller's own mistakes (measurements
-    # behind each choice: README, "The penetration mission"); the agent's view is preset ego4zt
+    # behind each choice: README, "The penetration mission"); the agent's view is preset ego4zt;
+    # the controller's dream is pessimistic about failures (failure_hazard 4: its done head
+    # under-rates the rare shot-downs inside engagement circles, ``make hazard``)
     "penetration": EnvSettings(
         "penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5, mdn_batch_size=128,
         mdn_done_pos_weight=1.0, mdn_epochs=200, mdn_round_epochs=60, terminal_reward=True, mdn_head_hidden=128,
         mdn_heads_see_next=True,
         vae_colour_weight=0.5, vae_epochs=20,
         rounds=5, round_episodes=100, controller_width=64,
-        ppo_total_steps=2_000_000, ppo_round_steps=1_000_000,
+        ppo_total_steps=2_000_000, ppo_round_steps=1_000_000, dream_failure_hazard=4.0,
     ),
 }
 

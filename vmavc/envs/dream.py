@@ -32,6 +32,7 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 
 import gymnasium as gym
@@ -135,11 +136,8 @@ class DreamVecEnv(VectorEnv):
         reward = torch.empty(n, device=self.device) if self.model.predict_reward else None
         terminal = torch.empty(n, device=self.device) if self.model.terminal_reward else None
         for k, (m, s) in enumerate(zip(self.members, self.slots)):
-            if k == 0:
-                o = MDNOutput(main_out.logpi[s], main_out.mu[s], main_out.logsigma[s], None, None, main_out.h[s])
-                if main_out.done_logit is not None:  # heads on h alone: already filled
-                    o = m._fill(o, torch.stack([t[s] for t in (main_out.done_logit, main_out.reward, main_out.terminal_reward)
-                                                if t is not None], -1))
+            if k == 0:  # the main model's output on its own sub-environments
+                o = MDNOutput(**{f.name: None if (v := getattr(main_out, f.name)) is None else v[s] for f in fields(main_out)})
             else:
                 o, self.member_state[k - 1] = m.step(z[s], a[s], self.member_state[k - 1])
             zk = sample_next(o, self.temperature, self.generator)
