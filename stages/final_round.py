@@ -13,11 +13,9 @@ between settings are the controller's, measured against the spread over PPO seed
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import shutil
-import sys
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
@@ -27,15 +25,7 @@ from vmavc.config import env_settings
 from vmavc.errors import VmavcError
 from vmavc.train.mdnrnn import MDNTrainConfig
 
-HERE = Path(__file__).resolve().parent
-
-
-def load_stage(name: str):
-    spec = importlib.util.spec_from_file_location(f"vmavc_stage_{name}", HERE / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
+from run_pipeline import load_stage  # noqa: E402  (stages/ is on sys.path when this script runs)
 
 
 @dataclass
@@ -83,11 +73,10 @@ def main(cfg: Config) -> dict:
     for p in src.iterdir():  # the run's models; not its final controller, critic or reports
         if p.suffix == ".pt" and p.name not in ("controller.pt", "critic.pt") and not p.name.startswith("critic_"):
             shutil.copy2(p, dst / p.name)
-    members = []
+    members, m = [], load_stage("04_train_mdnrnn")
     for k in range(1, cfg.members + 1):
         mdst = new_root(cfg.out / "members" / str(k), cfg.env, cfg.data_dir)
         shutil.copy2(src / "vae.pt", mdst / "vae.pt")
-        m = load_stage("04_train_mdnrnn")
         m.main(m.Config(
             env=cfg.env, root=cfg.out / "members" / str(k), preset=cfg.preset, seed=100 * k + cfg.seed, fresh=True,
             init_from=src / f"mdnrnn_round{r}.pt", train=MDNTrainConfig(epochs=cfg.member_epochs)))

@@ -168,14 +168,13 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     cfg.dream_members = tuple(str(p) for p in cfg.dream_members)
     if cfg.failure_hazard is None:
         cfg.failure_hazard = settings.dream_failure_hazard
-    failure_hazard = cfg.failure_hazard
     out_path = ckpt_dir / "controller.pt"
     if out_path.exists() and not fresh:
         done = load_checkpoint(out_path, "controller")
         if done["train_state"].get("complete") and done["dataset"].get("mdnrnn_sha256") == file_sha256(ckpt_dir / "mdnrnn.pt"):
             return {"skipped": True, **done["metrics"]}
     env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=cfg.temperature, device=str(device),
-                      done_mode=cfg.done_mode, as_tensors=True, seed=seed, failure_hazard=failure_hazard,
+                      done_mode=cfg.done_mode, as_tensors=True, seed=seed, failure_hazard=cfg.failure_hazard,
                       members=[MDNRNN.load(Path(p), map_location=device) for p in cfg.dream_members])
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = cfg.window if cfg.critic == "avf" else 1
