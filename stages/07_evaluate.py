@@ -33,6 +33,10 @@ def main(cfg: Config) -> dict:
     extra = "".join(f", {k} {r[k]:.2f}" for k in ("success_rate", "shot_down_rate", "fuel_out_rate") if k in r)
     print(f"evaluate: {r['env_id']} real return {r['mean_return']:.1f} +- {r['std_return']:.1f} over {r['episodes']} "
           f"episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")
+    if "members" in r:  # an ensemble controller: each member alone on the same episodes
+        key = "success_rate" if "success_rate" in r else "mean_return"
+        print(f"evaluate: the ensemble's {len(r['members'])} members alone, {key}: "
+              + ", ".join(f"{m[key]:.2f}" for m in r["members"]) + f" (the ensemble {r[key]:.2f})")
     return r
 
 

@@ -19,7 +19,7 @@ import torch
 from vmavc.cli import REPO_ROOT, run_stage
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.envs.pixels import make_pixel_env
-from vmavc.models.controller import Controller
+from vmavc.models.controller import Controller, ControllerEnsemble, load_controller
 from vmavc.models.mdnrnn import MDNRNN
 
 
@@ -39,11 +39,11 @@ class Config:
     """real pixel env steps"""
 
 
-def _model(cfg: Config) -> tuple[MDNRNN, Controller | None, str]:
+def _model(cfg: Config) -> tuple[MDNRNN, Controller | ControllerEnsemble | None, str]:
     d = cfg.checkpoints or REPO_ROOT / "checkpoints" / cfg.env
     if (d / "mdnrnn.pt").exists():
         mdn = MDNRNN.load(d / "mdnrnn.pt")
-        ctrl = Controller.load(d / "controller.pt") if (d / "controller.pt").exists() else None
+        ctrl = load_controller(d / "controller.pt") if (d / "controller.pt").exists() else None
         return mdn, ctrl, str(d)
     mdn = MDNRNN(32, 2, 256, 5)
     mdn.checkpoint = {"extra": {"dream": {"env": cfg.env, "start_mu": torch.zeros(4, 32), "start_logstd": torch.zeros(4, 32),

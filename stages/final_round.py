@@ -19,13 +19,13 @@ import shutil
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from run_pipeline import load_stage  # stages/ is on sys.path when this script runs
+
 from vmavc.agents.ppo import PPOConfig
 from vmavc.cli import StageConfig, run_stage
 from vmavc.config import env_settings
 from vmavc.errors import VmavcError
 from vmavc.train.mdnrnn import MDNTrainConfig
-
-from run_pipeline import load_stage  # noqa: E402  (stages/ is on sys.path when this script runs)
 
 
 @dataclass
@@ -71,7 +71,8 @@ def main(cfg: Config) -> dict:
     r = last_round(src)
     dst = new_root(cfg.out, cfg.env, cfg.data_dir)
     for p in src.iterdir():  # the run's models; not its final controller, critic or reports
-        if p.suffix == ".pt" and p.name not in ("controller.pt", "critic.pt") and not p.name.startswith("critic_"):
+        if p.suffix == ".pt" and p.name not in ("controller.pt", "critic.pt") and \
+                not p.name.startswith(("critic_", "controller_member")):
             shutil.copy2(p, dst / p.name)
     members, m = [], load_stage("04_train_mdnrnn")
     for k in range(1, cfg.members + 1):
@@ -86,7 +87,8 @@ def main(cfg: Config) -> dict:
     ppo = replace(cfg.ppo, total_steps=steps, dream_members=tuple(members) + tuple(cfg.ppo.dream_members))
     seed = cfg.seed if cfg.ppo_seed is None else cfg.ppo_seed
     c = load_stage("06_train_controller")
-    c.main(c.Config(env=cfg.env, root=cfg.out, preset=cfg.preset, seed=seed, ppo=ppo, fresh=True, init_from=dst / f"controller_round{r}.pt"))
+    c.main(c.Config(env=cfg.env, root=cfg.out, preset=cfg.preset, seed=seed, ppo=ppo, fresh=True,
+                    init_from=dst / f"controller_round{r}.pt"))
     e = load_stage("07_evaluate")
     ev = e.main(e.Config(env=cfg.env, root=cfg.out, preset=cfg.preset, seed=cfg.seed, episodes=cfg.episodes, video_episodes=0,
                          dream_episodes=256))

@@ -53,6 +53,9 @@ class Config(StageConfig):
     shortened by rounds * round_episodes so that the total stays the env's budget"""
     round_epsilon: float | None = None
     """share of uniform-random actions of the round's controller (default: the env's, 0.2)"""
+    final_controllers: int | None = None
+    """controllers trained for the last controller stage: K > 1 an ensemble acting by their
+    averaged action probabilities, each member evaluated alone beside it (default: the env's, 1)"""
     obs: str | None = None
     """observation preset of the collected episodes (default: the env's; see vmavc.envs.pixels);
     the later stages read it from the episode file"""
@@ -89,6 +92,10 @@ def main(cfg: Config) -> dict:
     t_all = time.perf_counter()
     collect_mod = load_stage("01_collect")
     rounds, k, eps, first = plan_rounds(cfg, collect_mod.SMOKE["episodes"])
+    final_ppo = PPOConfig(controllers=env_settings(cfg.env).final_controllers if cfg.final_controllers is None
+                          else cfg.final_controllers)  # the last controller stage's
+    if final_ppo.controllers < 1:
+        raise VmavcError(f"--final-controllers must be positive, got {final_ppo.controllers}")
 
     def run(name: str, **overrides):
         mod = load_stage(name)
@@ -118,7 +125,7 @@ def main(cfg: Config) -> dict:
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
         obs_preset = str(read_header(episodes)["obs_preset"])
     for name in STAGES[1:3] if rounds_begun else STAGES[1:7]:
-        result = run(name)
+        result = run(name, **({"ppo": final_ppo} if name == "06_train_controller" and not rounds else {}))
     if rounds and not rounds_begun:
         keep("eval.json", "eval_round0.json")
     for r in range(1, rounds + 1):
@@ -136,7 +143,9 @@ def main(cfg: Config) -> dict:
         prev_c = cfg.ckpt_dir / f"controller_round{r - 1}.pt"
         if not prev_c.exists():  # keep the previous round's controller; this round's goes on from it
             keep("controller.pt", prev_c.name)
-        run("06_train_controller", init_from=prev_c, ppo=PPOConfig(total_steps=env_settings(cfg.env).ppo_round_steps))
+        ppo = PPOConfig(total_steps=env_settings(cfg.env).ppo_round_steps,
+                        controllers=final_ppo.controllers if r == rounds else 1)
+        run("06_train_controller", init_from=prev_c, ppo=ppo)
         result = run("07_evaluate")
         keep("eval.json", f"eval_round{r}.json")
     run(STAGES[7])

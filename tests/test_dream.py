@@ -430,3 +430,35 @@ def test_ppo_init_from_goes_on_from_a_controller(tmp_path):
     with pytest.raises(VmavcError, match="another controller"):
         train_controller(d, PPOConfig(total_steps=1024, **{**cfg, "controller_width": 8}), seed=0, progress=False,
                          tensorboard=False, fresh=True, init_from=tmp_path / "prev.pt")
+
+
+def test_ppo_ensemble_trains_members_apart(tmp_path):
+    """--controllers K: member 0 is the controller one PPO run with the same seed gives, member
+    1 another seed's; controller.pt holds both as an ensemble; a complete run is skipped, a
+    larger K trains only the new member, and an ensemble start must have K members."""
+    from vmavc.agents.ppo import PPOConfig, train_controller
+
+    d = save_mdn(tmp_path, action_done_mdn())
+    cfg = dict(window=4, num_envs=32, num_steps=8, total_steps=512, lr=5e-3, threads=1, device="cpu")
+    run = lambda k, **kw: train_controller(d, PPOConfig(controllers=k, **cfg), seed=4, progress=False,  # noqa: E731
+                                           tensorboard=False, **kw)
+    run(1, fresh=True)
+    single = torch.load(d / "controller.pt", weights_only=False)
+    m = run(2)  # controller.pt holds one controller: not complete for K = 2
+    assert m["skipped"] is False and m["dream_steps"] == 1024 and len(m["member_dream_returns"]) == 2
+    ens = torch.load(d / "controller.pt", weights_only=False)
+    assert ens["kind"] == "controller_ensemble" and ens["train_state"]["member_seeds"] == [4, 1004]
+    m0, m1 = (torch.load(d / f"controller_member{j}.pt", weights_only=False) for j in (0, 1))
+    assert all(torch.equal(v, m0["state_dict"][k]) for k, v in single["state_dict"].items())  # the same run
+    assert not all(torch.equal(v, m1["state_dict"][k]) for k, v in single["state_dict"].items())
+    for j, mj in enumerate((m0, m1)):
+        assert all(torch.equal(v, ens["state_dict"][f"members.{j}.{k}"]) for k, v in mj["state_dict"].items())
+    assert run(2)["skipped"] is True
+    before = [(d / f"controller_member{j}.pt").read_bytes() for j in (0, 1)]
+    assert run(3)["dream_steps"] == 1536
+    assert [(d / f"controller_member{j}.pt").read_bytes() for j in (0, 1)] == before  # reused, not retrained
+    assert torch.load(d / "controller_member2.pt", weights_only=False)["train_state"]["seed"] == 2004
+    ens3 = d / "controller.pt"
+    run(3, fresh=True, init_from=ens3)  # member j goes on from member j
+    with pytest.raises(VmavcError, match="another controller"):
+        run(2, fresh=True, init_from=ens3)

@@ -184,3 +184,37 @@ def test_temperature_sampling():
     assert (hot > 5).float().mean().item() == pytest.approx(0.1**0.25 / (0.9**0.25 + 0.1**0.25), abs=0.02)
     near0 = hot[hot < 5]
     assert near0.std().item() == pytest.approx(2.0, abs=0.1)  # sigma * sqrt(4)
+
+
+# ---------------------------------------------------------------------------- controller ensemble
+def test_controller_ensemble_is_the_mean_of_its_members(tmp_path):
+    """Soft vote: p(a) = mean_k softmax(logits_k)(a), worked by hand on two linear members that
+    disagree; greedy acts on the mean; both kinds load through load_controller."""
+    from vmavc import VmavcError
+    from vmavc.checkpoint import save_checkpoint
+    from vmavc.models.controller import Controller, ControllerEnsemble, load_controller
+
+    ens = ControllerEnsemble(z_dim=1, hidden=1, n_actions=2, width=0, members=2)
+    with torch.no_grad():
+        for m, b in zip(ens.members, ([2.0, 0.0], [0.0, 1.0])):  # logits = bias: member 0 likes 0, member 1 likes 1
+            m.net.weight.zero_()
+            m.net.bias.copy_(torch.tensor(b))
+    z = h = torch.zeros(3, 1)
+    p0 = (math.exp(2) / (math.exp(2) + 1) + 1 / (1 + math.e)) / 2
+    with torch.no_grad():
+        probs = ens.dist(z, h).probs
+    assert probs[:, 0].tolist() == pytest.approx([p0] * 3, abs=1e-6) and probs.sum(-1).tolist() == pytest.approx([1.0] * 3)
+    assert ens.act(z, h).tolist() == [0, 0, 0]  # p0 = 0.575 > 0.5, though member 1 alone picks 1
+    assert ens.members[1].act(z, h).tolist() == [1, 1, 1]
+
+    save_checkpoint(tmp_path / "ens.pt", "controller_ensemble", ens.config, ens.state_dict())
+    back = load_controller(tmp_path / "ens.pt")
+    assert isinstance(back, ControllerEnsemble) and torch.allclose(back.dist(z, h).probs, probs)
+    one = Controller(1, 1, 2, 0)
+    save_checkpoint(tmp_path / "one.pt", "controller", one.config, one.state_dict())
+    assert type(load_controller(tmp_path / "one.pt")) is Controller
+    save_checkpoint(tmp_path / "avf.pt", "avf", {}, {})
+    with pytest.raises(VmavcError, match="holds a avf checkpoint, not a controller"):
+        load_controller(tmp_path / "avf.pt")
+    with pytest.raises(VmavcError, match="at least 2"):
+        ControllerEnsemble(1, 1, 2, 0, members=1)

@@ -1,11 +1,12 @@
 """The whole pipeline on tiny settings: every stage, eval.json's schema, the videos, and a
 rerun that skips finished work."""
 
+import hashlib
 import json
 
 import h5py
-import numpy as np
 import imageio.v3 as iio
+import numpy as np
 import pytest
 import torch
 from conftest import run_script
@@ -109,6 +110,7 @@ def test_iterative_rounds(tmp_path):
     (["--env", "penetration", "--rounds", "5", "--round-episodes", "200"], "leave nothing"),
     (["--rounds", "-1"], "--rounds must be >= 0"),
     (["--rounds", "2", "--round-episodes", "3", "--round-epsilon", "1.5"], "--round-epsilon must be in"),
+    (["--final-controllers", "0"], "--final-controllers must be positive"),
 ])
 def test_bad_rounds(tmp_path, args, msg):
     res = run_script("run_pipeline.py", "--root", tmp_path, *args)
@@ -121,7 +123,7 @@ def test_penetration_smoke_pipeline(tmp_path):
     steps, its evaluation adds the outcome rates and the references at that rate, each round's
     controller is kept, and the routes figure is drawn."""
     res = run_script("run_pipeline.py", "--env", "penetration", "--root", tmp_path, "--preset", "smoke",
-                     "--workers", "1", "--rounds", "2", timeout=300)
+                     "--workers", "1", "--rounds", "2", "--final-controllers", "3", timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     ck = tmp_path / "checkpoints" / "penetration"
     report = json.loads((ck / "eval.json").read_text())
@@ -132,6 +134,22 @@ def test_penetration_smoke_pipeline(tmp_path):
     assert scripted["mean_decisions"] == pytest.approx(scripted["mean_length"] / 4, abs=1)
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
     assert (ck / "routes.png").stat().st_size > 5000 and "routes:" in res.stdout
+    # the last round's controller is an ensemble of 3, each member from round 1's controller with
+    # its own PPO seed, each evaluated alone on the same episodes as the ensemble
+    ens = torch.load(ck / "controller.pt", weights_only=False)
+    assert ens["kind"] == "controller_ensemble" and ens["config"]["members"] == 3
+    assert ens["train_state"]["member_seeds"] == [0, 1000, 2000]
+    r1_sha = hashlib.sha256((ck / "controller_round1.pt").read_bytes()).hexdigest()
+    for j in range(3):
+        member = torch.load(ck / f"controller_member{j}.pt", weights_only=False)
+        assert member["kind"] == "controller" and member["train_state"]["seed"] == 1000 * j
+        assert member["train_state"]["init_sha256"] == r1_sha
+        assert all(torch.equal(v, ens["state_dict"][f"members.{j}.{k}"]) for k, v in member["state_dict"].items())
+    assert torch.load(ck / "controller_round1.pt", weights_only=False)["kind"] == "controller"  # rounds 1-2: one each
+    assert [m["member"] for m in report["members"]] == [0, 1, 2]
+    for m in report["members"]:
+        assert len(m["outcomes"]) == report["episodes"] and 0 <= m["success_rate"] <= 1
+    assert "the ensemble's 3 members alone" in res.stdout
     # the last round replayed (stages/final_round.py): an ensemble dream of the run's model and
     # one member fine-tuned from round 1's, a pessimistic dream, a new root; the run is untouched
     before = (ck / "controller.pt").read_bytes()
@@ -142,7 +160,8 @@ def test_penetration_smoke_pipeline(tmp_path):
     assert "final round: success" in rep.stdout
     new = out / "checkpoints" / "penetration"
     ppo = torch.load(new / "controller.pt", weights_only=False)["train_state"]["ppo_config"]
-    assert ppo["failure_hazard"] == 2 and ppo["dream_members"] == (str(out / "members" / "1" / "checkpoints" / "penetration" / "mdnrnn.pt"),)
+    member_mdn = out / "members" / "1" / "checkpoints" / "penetration" / "mdnrnn.pt"
+    assert ppo["failure_hazard"] == 2 and ppo["dream_members"] == (str(member_mdn),)
     assert torch.load(new / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"] == \
         torch.load(ck / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"]  # the run's own final model
     replayed = json.loads((new / "eval.json").read_text())

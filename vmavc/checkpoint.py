@@ -126,7 +126,10 @@ class Loadable:
 
     @classmethod
     def load(cls, path: str | Path, map_location: str | torch.device = "cpu"):
-        ckpt = load_checkpoint(path, cls.checkpoint_kind, map_location)
+        return cls.from_checkpoint(load_checkpoint(path, cls.checkpoint_kind, map_location))
+
+    @classmethod
+    def from_checkpoint(cls, ckpt: dict):
         model = cls(**ckpt["config"])
         model.load_state_dict(ckpt["state_dict"])
         model.checkpoint = ckpt

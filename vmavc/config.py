@@ -55,6 +55,8 @@ class EnvSettings:
     ppo_total_steps: int = 1_000_000
     #: dream steps of a round's controller, which goes on from the previous round's (None = ppo_total_steps)
     ppo_round_steps: int | None = None
+    #: controllers of the pipeline's last controller stage (>1: an ensemble, PPOConfig.controllers)
+    final_controllers: int = 1
     #: the dream's pessimism about failure endings (DreamVecEnv's failure_hazard; 1 = as fitted)
     dream_failure_hazard: float = 1.0
 

@@ -21,6 +21,7 @@ from vmavc.data.store import EpisodeStore
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.envs.pixels import ENV_IDS, get_obs_preset, make_pixel_env
 from vmavc.errors import VmavcError
+from vmavc.models.controller import ControllerEnsemble
 
 
 def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episodes: int = 0,
@@ -118,10 +119,23 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
     return path
 
 
+def _summary(real: dict) -> dict:
+    """Mean return and length and, where the env reports outcomes, each episode's outcome
+    and the penetration mission's rates."""
+    out = {"mean_return": float(np.mean(real["returns"])), "mean_length": float(np.mean(real["lengths"]))}
+    outcomes = [i.get("outcome") for i in real["infos"] if i]
+    if any(o is not None for o in outcomes):
+        out["outcomes"] = outcomes  # per episode, in the seeded order
+        for key, name in (("success_rate", "success"), ("shot_down_rate", "shot_down"), ("fuel_out_rate", "fuel_empty")):
+            out[key] = float(np.mean([o == name for o in outcomes]))
+    return out
+
+
 def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
              dream_episodes: int = 256, progress: bool = True) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
-    ``eval_real.gif``) there and returns the report."""
+    ``eval_real.gif``) there and returns the report. An ensemble controller's members are also
+    evaluated alone on the same real episodes (``members``: each one's summary)."""
     if episodes <= 0:
         raise VmavcError(f"--episodes must be positive, got {episodes}")
     for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):
@@ -131,6 +145,14 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int
     agent = Agent(ckpt_dir, batch=10)  # 10 real episodes in lockstep
     real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress)
     dream = evaluate_dream(agent, dream_episodes, seed=seed)
+    members = []
+    if isinstance(agent.controller, ControllerEnsemble):  # each member alone, on the same episodes
+        ensemble = agent.controller
+        for j, member in enumerate(ensemble.members):
+            agent.controller = member
+            m = evaluate_real(agent, episodes, seed=seed, progress=progress)
+            members.append({"member": j, **_summary(m)})
+        agent.controller = ensemble
     with EpisodeStore(episodes_path) as store:
         header, real_steps = store.attrs, store.n_steps
     r = np.array(real["returns"], np.float64)
@@ -145,11 +167,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int
         "dream_mean_return": dream["dream_mean_return"], "dream_episodes": dream_episodes,
         "seconds": time.perf_counter() - t0,
     }
-    outcomes = [i.get("outcome") for i in real["infos"] if i]
-    if any(o is not None for o in outcomes):
-        report["outcomes"] = outcomes  # per episode, in the seeded order
-        for key, name in (("success_rate", "success"), ("shot_down_rate", "shot_down"), ("fuel_out_rate", "fuel_empty")):
-            report[key] = float(np.mean([o == name for o in outcomes]))
+    report.update({k: v for k, v in _summary(real).items() if k not in ("mean_return", "mean_length")})
+    if members:
+        report["members"] = members
     if real["env"] == "penetration":
         from vmavc.envs.penetration import evaluate_reference
 

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vmavc.models.controller import Controller
+from vmavc.models.controller import load_controller
 from vmavc.models.mdnrnn import MDNRNN
 from vmavc.models.vae import VAE
 
@@ -24,7 +24,7 @@ class Agent:
         self.device = torch.device(device)
         self.vae = VAE.load(ckpt_dir / "vae.pt", self.device).to(self.device)
         self.mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", self.device).to(self.device)
-        self.controller = Controller.load(ckpt_dir / "controller.pt", self.device).to(self.device)
+        self.controller = load_controller(ckpt_dir / "controller.pt", self.device).to(self.device)
         self.batch = batch
         self.reset()
 

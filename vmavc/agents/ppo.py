@@ -24,7 +24,7 @@ from vmavc.data.latents import file_sha256
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.errors import VmavcError
 from vmavc.models.avf import AVF, MLPCritic, push_history
-from vmavc.models.controller import Controller
+from vmavc.models.controller import Controller, ControllerEnsemble
 from vmavc.models.mdnrnn import MDNRNN
 from vmavc.train.common import TBLogger, check_finite, require_positive, setup_torch
 
@@ -51,6 +51,10 @@ class PPOConfig:
     dream_members: tuple[Path, ...] = ()
     """other MDN-RNN checkpoints (same latents) for an ensemble dream: each dream env draws its
     outcomes from one member, the controller always sees the main model's h"""
+    controllers: int = 1
+    """K > 1: train K controllers (PPO seeds seed + 1000 j, member 0 the single controller's),
+    each from the same start, and act by their averaged action probabilities (controller.pt
+    holds the ensemble, controller_member<j>.pt each member)"""
     failure_hazard: float | None = None
     """k >= 1: a dream step's chance of a failure ending (negative terminal reward) becomes
     1 - (1 - p)^k (default: the env's; 1 = as fitted, penetration see the README)"""
@@ -80,7 +84,7 @@ class PPOConfig:
     def validate(self) -> None:
         if self.critic not in ("avf", "mlp"):
             raise VmavcError(f"--critic must be 'avf' or 'mlp', got {self.critic!r}")
-        require_positive(self, "window", "num_envs", "num_steps", "total_steps", "update_epochs", "minibatches", "lr")
+        require_positive(self, "controllers", "window", "num_envs", "num_steps", "total_steps", "update_epochs", "minibatches", "lr")
         if not 0 < self.clip < 1:
             raise VmavcError(f"--clip must be in (0, 1), got {self.clip}")
         if self.controller_width is not None and self.controller_width < 0:
@@ -152,38 +156,101 @@ def make_critic(kind: str, z_dim: int, hidden: int, window: int) -> nn.Module:
     return AVF(z_dim, hidden, window) if kind == "avf" else MLPCritic(z_dim, hidden, window=1)
 
 
+MEMBER_SEED_STRIDE = 1000  # member j of an ensemble trains with PPO seed seed + 1000 j
+
+
 def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress: bool = True,
                      tensorboard: bool = True, fresh: bool = False, init_from: Path | None = None) -> dict:
-    """PPO in the dream; writes ``controller.pt`` and the trained critic (``critic.pt``).
+    """PPO in the dream; writes ``controller.pt`` and the trained critic (``critic_<kind>.pt``).
     ``init_from``: start the actor from that controller checkpoint's weights instead of random
-    ones (an iterative round goes on from the previous round's controller)."""
+    ones (an iterative round goes on from the previous round's controller; an ensemble's member
+    j from member j of an ensemble there, or every member from a single controller).
+    ``cfg.controllers`` K > 1: K controllers trained one after another (member j with seed
+    ``seed + 1000 j``, written to ``controller_member<j>.pt``; a complete member is not trained
+    again), and ``controller.pt`` holds their ensemble; the critic kept is member 0's."""
     cfg.validate()
-    device = setup_torch(cfg.threads, cfg.device, seed)
-    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", map_location=device)
-    env_name = mdn.checkpoint["extra"]["dream"]["env"]
-    settings = env_settings(env_name)
-    gamma = cfg.gamma if cfg.gamma is not None else settings.gamma
+    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt")  # for its env's settings; each training reloads it
+    settings = env_settings(mdn.checkpoint["extra"]["dream"]["env"])
     cfg.controller_width = settings.controller_width if cfg.controller_width is None else cfg.controller_width
     cfg.total_steps = settings.ppo_total_steps if cfg.total_steps is None else cfg.total_steps
     cfg.dream_members = tuple(str(p) for p in cfg.dream_members)
     if cfg.failure_hazard is None:
         cfg.failure_hazard = settings.dream_failure_hazard
-    out_path = ckpt_dir / "controller.pt"
-    if out_path.exists() and not fresh:
-        done = load_checkpoint(out_path, "controller")
-        if done["train_state"].get("complete") and done["dataset"].get("mdnrnn_sha256") == file_sha256(ckpt_dir / "mdnrnn.pt"):
-            return {"skipped": True, **done["metrics"]}
+    out_path, K = ckpt_dir / "controller.pt", cfg.controllers
+    mdn_sha = file_sha256(ckpt_dir / "mdnrnn.pt")
+    init_sha = file_sha256(init_from) if init_from is not None else None
+    shape = {"z_dim": mdn.z_dim, "hidden": mdn.hidden, "n_actions": mdn.n_actions, "width": cfg.controller_width}
+
+    def without_k(ppo_config: dict) -> dict:  # a member's training does not depend on K
+        return {k: v for k, v in ppo_config.items() if k != "controllers"}
+
+    def complete(path: Path, kind: str, **state) -> dict | None:
+        if fresh or not path.exists():
+            return None
+        done = load_checkpoint(path)
+        ts = {**done["train_state"], "ppo_config": without_k(done["train_state"].get("ppo_config", {}))}
+        ok = (done["kind"] == kind and ts.get("complete") and done["dataset"].get("mdnrnn_sha256") == mdn_sha
+              and all(ts.get(k) == v for k, v in state.items()))
+        return done if ok else None
+
+    if (done := complete(out_path, "controller" if K == 1 else "controller_ensemble")) is not None and \
+            done["config"].get("members", 1) == K:
+        return {"skipped": True, **done["metrics"]}
+    inits: list[dict | None] = [None] * K
+    if init_from is not None:
+        init = load_checkpoint(init_from)
+        if init["kind"] == "controller" and init["config"] == shape:
+            inits = [init["state_dict"]] * K
+        elif init["kind"] == "controller_ensemble" and init["config"] == {**shape, "members": K}:
+            ens = ControllerEnsemble(**init["config"])
+            ens.load_state_dict(init["state_dict"])
+            inits = [m.state_dict() for m in ens.members]
+        else:
+            raise VmavcError(f"--init-from {init_from} is another controller ({init['kind']} {init['config']}), "
+                             f"not {shape}" + (f" x {K}" if K > 1 else ""))
+    common = dict(progress=progress, tensorboard=tensorboard, init_sha=init_sha, mdn_sha=mdn_sha, gamma_default=settings.gamma)
+    if K == 1:
+        return {"skipped": False, **_train_one(ckpt_dir, cfg, seed, inits[0], out_path, save_critic=True, tb_name="", **common)}
+    members = []
+    for j in range(K):
+        path, member_seed = ckpt_dir / f"controller_member{j}.pt", seed + MEMBER_SEED_STRIDE * j
+        done = complete(path, "controller", seed=member_seed, init_sha256=init_sha, ppo_config=without_k(asdict(cfg)))
+        if done is not None:
+            members.append({"state_dict": done["state_dict"], **done["metrics"]})
+            continue
+        m = _train_one(ckpt_dir, cfg, member_seed, inits[j], path, save_critic=j == 0, tb_name=f"_member{j}", **common)
+        members.append({"state_dict": load_checkpoint(path, "controller")["state_dict"], **m})
+    ens = ControllerEnsemble(**shape, members=K)
+    for mod, m in zip(ens.members, members):
+        mod.load_state_dict(m["state_dict"])
+    seconds = sum(m["seconds"] for m in members)
+    metrics = {"dream_return": float(np.mean([m["dream_return"] for m in members])),
+               "member_dream_returns": [m["dream_return"] for m in members],
+               "dream_steps": sum(m["dream_steps"] for m in members), "seconds": seconds,
+               "steps_per_s": sum(m["dream_steps"] for m in members) / max(seconds, 1e-9),
+               "critic": cfg.critic, "gamma": members[0]["gamma"]}
+    save_checkpoint(out_path, "controller_ensemble", ens.config, ens.state_dict(),
+                    dataset={**mdn.checkpoint["dataset"], "mdnrnn_sha256": mdn_sha}, metrics=metrics,
+                    train_state={"complete": True, "ppo_config": asdict(cfg), "seed": seed, "init_sha256": init_sha,
+                                 "member_seeds": [seed + MEMBER_SEED_STRIDE * j for j in range(K)]})
+    return {"skipped": False, **metrics, "curve": members[0].get("curve", [])}
+
+
+def _train_one(ckpt_dir: Path, cfg: PPOConfig, seed: int, init: dict | None, out_path: Path, *, save_critic: bool,
+               tb_name: str, progress: bool, tensorboard: bool, init_sha: str | None, mdn_sha: str,
+               gamma_default: float) -> dict:
+    """One controller's PPO run (``cfg`` resolved by :func:`train_controller`) -> ``out_path``."""
+    device = setup_torch(cfg.threads, cfg.device, seed)
+    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", map_location=device)
+    gamma = cfg.gamma if cfg.gamma is not None else gamma_default
     env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=cfg.temperature, device=str(device),
                       done_mode=cfg.done_mode, as_tensors=True, seed=seed, failure_hazard=cfg.failure_hazard,
                       members=[MDNRNN.load(Path(p), map_location=device) for p in cfg.dream_members])
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = cfg.window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)
-    if init_from is not None:
-        init = load_checkpoint(init_from, "controller")
-        if init["config"] != actor.config:
-            raise VmavcError(f"--init-from {init_from} is another controller {init['config']}, not {actor.config}")
-        actor.load_state_dict(init["state_dict"])
+    if init is not None:
+        actor.load_state_dict(init)
     critic = make_critic(cfg.critic, Z, H, window).to(device)
     pre = ckpt_dir / "avf.pt"
     if cfg.critic == "avf" and pre.exists():
@@ -191,7 +258,7 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
         if ck["config"] == critic.config:
             critic.load_state_dict(ck["state_dict"])  # Algorithm 1 step 5: the pre-trained AVF
     opt = torch.optim.Adam(list(actor.parameters()) + list(critic.parameters()), lr=cfg.lr, eps=1e-5)
-    tb = TBLogger(ckpt_dir / "tb" / f"ppo_{cfg.critic}", tensorboard)
+    tb = TBLogger(ckpt_dir / "tb" / f"ppo_{cfg.critic}{tb_name}", tensorboard)
 
     buf_z = torch.zeros(T, N, Z, device=device)
     buf_h = torch.zeros(T, N, H, device=device)
@@ -277,9 +344,11 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     elapsed = time.perf_counter() - t0
     metrics = {"dream_return": stats.get("dream_return"), "dream_steps": global_step, "seconds": elapsed,
                "steps_per_s": global_step / elapsed, "critic": cfg.critic, "gamma": gamma}
-    dataset = {**mdn.checkpoint["dataset"], "mdnrnn_sha256": file_sha256(ckpt_dir / "mdnrnn.pt")}
-    save_checkpoint(ckpt_dir / f"critic_{cfg.critic}.pt", "avf" if cfg.critic == "avf" else "critic", critic.config,
-                    critic.state_dict(), dataset=dataset, metrics=metrics)
+    dataset = {**mdn.checkpoint["dataset"], "mdnrnn_sha256": mdn_sha}
+    if save_critic:
+        save_checkpoint(ckpt_dir / f"critic_{cfg.critic}.pt", "avf" if cfg.critic == "avf" else "critic",
+                        critic.config, critic.state_dict(), dataset=dataset, metrics=metrics)
     save_checkpoint(out_path, "controller", actor.config, actor.state_dict(), dataset=dataset, metrics=metrics,
-                    train_state={"complete": True, "ppo_config": asdict(cfg), "curve": curve})
-    return {"skipped": False, **metrics, "curve": curve}
+                    train_state={"complete": True, "ppo_config": asdict(cfg), "curve": curve, "seed": seed,
+                                 "init_sha256": init_sha})
+    return {**metrics, "curve": curve}

@@ -72,9 +72,9 @@ def free(ckpt_dir: Path, episodes_path: Path, policy: str = "random", steps: int
     vae, mdn = VAE.load(ckpt_dir / "vae.pt"), MDNRNN.load(ckpt_dir / "mdnrnn.pt")
     controller = None
     if policy == "controller":
-        from vmavc.models.controller import Controller
+        from vmavc.models.controller import load_controller
 
-        controller = Controller.load(ckpt_dir / "controller.pt")
+        controller = load_controller(ckpt_dir / "controller.pt")
     elif policy != "random":
         raise VmavcError(f"--policy must be 'random' or 'controller', got {policy!r}")
     g = torch.Generator().manual_seed(seed)

@@ -2,8 +2,9 @@
 module owns its loss."""
 
 from vmavc.models.avf import AVF, MLPCritic
-from vmavc.models.controller import Controller
+from vmavc.models.controller import Controller, ControllerEnsemble, load_controller
 from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, mdn_loss, sample_next
 from vmavc.models.vae import VAE, vae_loss
 
-__all__ = ["AVF", "MDNRNN", "VAE", "Controller", "MLPCritic", "gmm_log_prob", "mdn_loss", "sample_next", "vae_loss"]
+__all__ = ["AVF", "MDNRNN", "VAE", "Controller", "ControllerEnsemble", "MLPCritic", "gmm_log_prob", "load_controller",
+           "mdn_loss", "sample_next", "vae_loss"]
