@@ -164,7 +164,8 @@ def test_terminal_reward_paid_on_ending_steps(tmp_path):
 @pytest.mark.parametrize("terminal", [-1.0, 1.0])
 def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
     """failure_hazard k turns p(done) = 0.1 into 1 - 0.9^k where an ending would be paid a
-    negative reward, and leaves it at 0.1 where it would be paid a positive one (a success)."""
+    negative reward, and leaves it at 0.1 where it would be paid a positive one (a success);
+    success_hazard k does the same for successes only."""
     torch.manual_seed(0)
     m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
     with torch.no_grad():
@@ -179,6 +180,17 @@ def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
     want = 1 - 0.9**4 if terminal < 0 else 0.1
     np.testing.assert_allclose(info["done_prob"], want, rtol=1e-5)
     assert abs(term.mean() - want) < 0.03
+    env = DreamVecEnv(d, num_envs=4096, success_hazard=0.5)
+    env.reset(seed=0)
+    _, _, term, _, info = env.step(np.zeros(4096, np.int64))
+    want = 0.1 if terminal < 0 else 1 - 0.9**0.5
+    np.testing.assert_allclose(info["done_prob"], want, rtol=1e-5)
+    assert abs(term.mean() - want) < 0.03
+    for bad in (0.0, 1.5):
+        with pytest.raises(VmavcError, match=r"success_hazard must be in \(0, 1\]"):
+            DreamVecEnv(d, num_envs=4, success_hazard=bad)
+    with pytest.raises(VmavcError, match="terminal-reward head"):
+        DreamVecEnv(save_mdn(tmp_path / "plain2", random_mdn()), num_envs=4, success_hazard=0.5)
     with pytest.raises(VmavcError, match="failure_hazard must be at least 1"):
         DreamVecEnv(d, num_envs=4, failure_hazard=0.5)
     with pytest.raises(VmavcError, match="terminal-reward head"):

@@ -59,6 +59,8 @@ class EnvSettings:
     final_controllers: int = 1
     #: the dream's pessimism about failure endings (DreamVecEnv's failure_hazard; 1 = as fitted)
     dream_failure_hazard: float = 1.0
+    #: the dream's strictness about success endings (DreamVecEnv's success_hazard; 1 = as fitted)
+    dream_success_hazard: float = 1.0
 
 
 ENV_SETTINGS: dict[str, EnvSettings] = {

@@ -51,6 +51,9 @@ class PPOConfig:
     dream_members: tuple[Path, ...] = ()
     """other MDN-RNN checkpoints (same latents) for an ensemble dream: each dream env draws its
     outcomes from one member, the controller always sees the main model's h"""
+    success_hazard: float | None = None
+    """0 < k <= 1: a dream step's chance of a success ending (positive terminal reward) becomes
+    1 - (1 - p)^k, so near-misses are seldom paid (default: the env's; 1 = as fitted)"""
     controllers: int = 1
     """K > 1: train K controllers (PPO seeds seed + 1000 j, member 0 the single controller's),
     each from the same start, and act by their averaged action probabilities (controller.pt
@@ -91,6 +94,8 @@ class PPOConfig:
             raise VmavcError(f"--controller-width must be >= 0, got {self.controller_width}")
         if self.failure_hazard is not None and not self.failure_hazard >= 1:
             raise VmavcError(f"--failure-hazard must be at least 1, got {self.failure_hazard}")
+        if self.success_hazard is not None and not 0 < self.success_hazard <= 1:
+            raise VmavcError(f"--success-hazard must be in (0, 1], got {self.success_hazard}")
         if self.gamma is not None and not 0 < self.gamma <= 1:
             raise VmavcError(f"--gamma must be in (0, 1], got {self.gamma}")
 
@@ -176,6 +181,8 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     cfg.dream_members = tuple(str(p) for p in cfg.dream_members)
     if cfg.failure_hazard is None:
         cfg.failure_hazard = settings.dream_failure_hazard
+    if cfg.success_hazard is None:
+        cfg.success_hazard = settings.dream_success_hazard
     out_path, K = ckpt_dir / "controller.pt", cfg.controllers
     mdn_sha = file_sha256(ckpt_dir / "mdnrnn.pt")
     init_sha = file_sha256(init_from) if init_from is not None else None
@@ -245,6 +252,7 @@ def _train_one(ckpt_dir: Path, cfg: PPOConfig, seed: int, init: dict | None, out
     gamma = cfg.gamma if cfg.gamma is not None else gamma_default
     env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=cfg.temperature, device=str(device),
                       done_mode=cfg.done_mode, as_tensors=True, seed=seed, failure_hazard=cfg.failure_hazard,
+                      success_hazard=cfg.success_hazard,
                       members=[MDNRNN.load(Path(p), map_location=device) for p in cfg.dream_members])
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = cfg.window if cfg.critic == "avf" else 1

@@ -18,6 +18,9 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
   prediction is below 0: shot down, off the map, out of fuel), the chance of ending becomes
   ``1 - (1 - p)^k``, as if the step's danger were faced k times; successes are left as fitted.
   For a done head that under-rates rare, dangerous endings (``make hazard``).
+  ``success_hazard=k`` (0 < k <= 1, default 1) is its counterpart for successes (the ending
+  would be paid a positive reward): ``1 - (1 - p)^k`` with k < 1 makes the dream strict about
+  them, so a near-miss that the done head rates as a possible arrival is seldom paid as one.
 - ``members`` (other MDN-RNNs trained on the same latents): an ensemble dream. Sub-environment
   ``i`` draws its next z, done and reward from member ``i % (1 + len(members))`` (0: ``model``),
   while the observation's h is always ``model``'s, the one the real agent runs: a controller
@@ -60,6 +63,7 @@ class DreamVecEnv(VectorEnv):
         model: MDNRNN | None = None,
         seed: int | None = None,
         failure_hazard: float = 1.0,
+        success_hazard: float = 1.0,
         members: tuple[MDNRNN, ...] | list[MDNRNN] = (),
     ):
         if model is None:
@@ -74,7 +78,11 @@ class DreamVecEnv(VectorEnv):
             raise VmavcError(f"failure_hazard must be at least 1, got {failure_hazard}")
         if failure_hazard != 1 and not model.terminal_reward:
             raise VmavcError("failure_hazard needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
-        self.failure_hazard = float(failure_hazard)
+        if not 0 < success_hazard <= 1:
+            raise VmavcError(f"success_hazard must be in (0, 1], got {success_hazard}")
+        if success_hazard != 1 and not model.terminal_reward:
+            raise VmavcError("success_hazard needs an MDN-RNN with a terminal-reward head (which endings are successes?)")
+        self.failure_hazard, self.success_hazard = float(failure_hazard), float(success_hazard)
         for m in members:
             if (m.z_dim, m.n_actions, m.predict_reward, m.terminal_reward) != (
                     model.z_dim, model.n_actions, model.predict_reward, model.terminal_reward):
@@ -171,6 +179,9 @@ class DreamVecEnv(VectorEnv):
         if self.failure_hazard != 1:
             p_fail = 1 - (1 - p_done).pow(self.failure_hazard)
             p_done = torch.where(out.terminal_reward < 0, p_fail, p_done)
+        if self.success_hazard != 1:
+            p_success = 1 - (1 - p_done).pow(self.success_hazard)
+            p_done = torch.where(out.terminal_reward > 0, p_success, p_done)
         if self.done_mode == "sample":
             terminated = torch.rand(self.num_envs, generator=self.generator, device=self.device) < p_done
         else:
