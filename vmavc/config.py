@@ -71,14 +71,16 @@ ENV_SETTINGS: dict[str, EnvSettings] = {
     # then 5 rounds of 100 controller episodes show M each controller's own mistakes (measurements
     # behind each choice: README, "The penetration mission"); the agent's view is preset ego4zt;
     # the controller's dream is pessimistic about failures (failure_hazard 4: its done head
-    # under-rates the rare shot-downs inside engagement circles, ``make hazard``)
+    # under-rates the rare shot-downs inside engagement circles, ``make hazard``); the last
+    # controller is an ensemble of 5 trained with their own PPO seeds (one PPO draw moves the
+    # success rate by up to 5 points; the ensemble's is its members' average)
     "penetration": EnvSettings(
         "penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5, mdn_batch_size=128,
         mdn_done_pos_weight=1.0, mdn_epochs=200, mdn_round_epochs=60, terminal_reward=True, mdn_head_hidden=128,
         mdn_heads_see_next=True,
         vae_colour_weight=0.5, vae_epochs=20,
         rounds=5, round_episodes=100, controller_width=64,
-        ppo_total_steps=2_000_000, ppo_round_steps=1_000_000, dream_failure_hazard=4.0,
+        ppo_total_steps=2_000_000, ppo_round_steps=1_000_000, dream_failure_hazard=4.0, final_controllers=5,
     ),
 }
 
