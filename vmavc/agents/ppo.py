@@ -218,9 +218,9 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     common = dict(progress=progress, tensorboard=tensorboard, init_sha=init_sha, mdn_sha=mdn_sha, gamma_default=settings.gamma)
     if K == 1:
         return {"skipped": False, **_train_one(ckpt_dir, cfg, seed, inits[0], out_path, save_critic=True, tb_name="", **common)}
-    members = []
-    for j in range(K):
-        path, member_seed = ckpt_dir / f"controller_member{j}.pt", seed + MEMBER_SEED_STRIDE * j
+    members, member_seeds = [], [seed + MEMBER_SEED_STRIDE * j for j in range(K)]
+    for j, member_seed in enumerate(member_seeds):
+        path = ckpt_dir / f"controller_member{j}.pt"
         done = complete(path, "controller", seed=member_seed, init_sha256=init_sha, ppo_config=without_k(asdict(cfg)))
         if done is not None:
             members.append({"state_dict": done["state_dict"], **done["metrics"]})
@@ -239,7 +239,7 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
     save_checkpoint(out_path, "controller_ensemble", ens.config, ens.state_dict(),
                     dataset={**mdn.checkpoint["dataset"], "mdnrnn_sha256": mdn_sha}, metrics=metrics,
                     train_state={"complete": True, "ppo_config": asdict(cfg), "seed": seed, "init_sha256": init_sha,
-                                 "member_seeds": [seed + MEMBER_SEED_STRIDE * j for j in range(K)]})
+                                 "member_seeds": member_seeds})
     return {"skipped": False, **metrics, "curve": members[0].get("curve", [])}
 
 
