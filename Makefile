@@ -23,7 +23,7 @@ test: venv
 	$(PY) -m pytest -q
 
 collect: venv
-	$(PY) stages/01_collect.py $(STAGE) --workers $(WORKERS) $(ARGS)
+	$(PY) stages/01_collect.py $(STAGE) --data.workers $(WORKERS) $(ARGS)
 vae: venv
 	$(PY) stages/02_train_vae.py $(STAGE) $(ARGS)
 encode: venv
@@ -39,41 +39,41 @@ evaluate: venv
 dream: venv
 	$(PY) stages/visualize_dream.py $(STAGE) $(ARGS)
 
+# Diagnostics (tools/): the dream's return on held-out real action sequences; the env's figure of
+# the agent's real episodes (penetration: routes.png); the dream's failure hazard against the true one.
 fidelity: venv
-	$(PY) stages/dream_fidelity.py $(STAGE) $(ARGS)
+	$(PY) tools/dream_fidelity.py $(STAGE) $(ARGS)
 
-# The penetration agent's real routes over the true maps: checkpoints/penetration/routes.png
 routes: venv
-	$(PY) stages/penetration_routes.py $(STAGE) $(ARGS)
+	$(PY) tools/episode_figure.py $(STAGE) $(ARGS)
 
-# Is the dream's shot-down hazard where the real one is? checkpoints/penetration/hazard_calibration.json
 hazard: venv
-	$(PY) stages/penetration_hazard.py $(STAGE) $(ARGS)
+	$(PY) tools/hazard.py $(STAGE) $(ARGS)
 
 # The whole pipeline for ENV, stage by stage; each stage resumes or skips finished work.
 pipeline: venv
-	$(PY) stages/run_pipeline.py $(STAGE) --workers $(WORKERS) $(ARGS)
+	$(PY) stages/run_pipeline.py $(STAGE) --data.workers $(WORKERS) $(ARGS)
 
 # The whole pipeline on tiny settings (--preset smoke) under ROOT (a temporary folder by default).
 smoke: venv
 	@root=$(if $(filter command line environment,$(origin ROOT)),$(ROOT),$$(mktemp -d)); \
-	$(PY) stages/run_pipeline.py --env $(ENV) --root $$root --preset smoke --workers 1 && \
+	$(PY) stages/run_pipeline.py --env $(ENV) --root $$root --preset smoke --data.workers 1 $(ARGS) && \
 	echo "smoke: $$root/checkpoints/$(ENV)/eval.json"
 
 bench-collect: venv
-	$(PY) stages/bench_collect.py --env $(ENV)
+	$(PY) tools/bench_collect.py --env $(ENV) $(ARGS)
 
 bench-dream: venv
-	$(PY) stages/bench_dream.py --env $(ENV)
+	$(PY) tools/bench_dream.py --env $(ENV) $(ARGS)
 
 bench: bench-collect bench-dream
 
 lint: venv
-	$(PY) -m ruff check vmavc stages tests
+	$(PY) -m ruff check vmavc stages tools tests
 
-# Every seed of the whole pipeline, each under its own root: the README's results table.
+# Every seed of the whole pipeline, each under runs/ENV/seedK: the README's results table.
 experiment: venv
-	$(PY) stages/experiment.py --env $(ENV) $(ARGS)
+	$(PY) tools/experiment.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
 
 clean-venv:
 	rm -rf .venv

@@ -1,20 +1,21 @@
 """Stage 6: train the controller with PPO inside the dream (the AVF as critic by default)
--> checkpoints/<env>/controller.pt. Skipped when it is complete for the current MDN-RNN.
-    python stages/06_train_controller.py --env cartpole [--critic mlp]
+-> checkpoints/<env>/controller.pt. Skipped when it is complete for the current MDN-RNN;
+resumed from controller_last.pt when a run was interrupted.
+    python stages/06_train_controller.py --env cartpole [--ppo.critic mlp]
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
-from vmavc.agents.ppo import PPOConfig, train_controller
-from vmavc.cli import StageConfig, run_stage
+from vmavc import pipeline
+from vmavc.cli import run_stage
+from vmavc.config import RunConfig
 
 
-@dataclass
-class Config(StageConfig):
-    ppo: PPOConfig = field(default_factory=PPOConfig)
+@dataclass(frozen=True, kw_only=True)
+class Config(RunConfig):
     fresh: bool = False
     """retrain even if the controller is complete"""
     init_from: Path | None = None
@@ -22,16 +23,8 @@ class Config(StageConfig):
 
 
 def main(cfg: Config) -> dict:
-    p = cfg.ppo
-    if cfg.preset == "smoke":
-        p.num_envs, p.num_steps, p.total_steps = 32, 16, 32 * 16 * 2
-    m = train_controller(cfg.ckpt_dir, p, seed=cfg.seed, fresh=cfg.fresh, init_from=cfg.init_from)
-    if m["skipped"]:
-        print(f"controller: complete in {cfg.ckpt_dir} (use --fresh to retrain)")
-    else:
-        print(f"controller: dream return {m['dream_return']:.1f} after {m['dream_steps']} dream steps "
-              f"({m['steps_per_s']:.0f} steps/s, critic {m['critic']}); {m['seconds']:.0f} s")
-    return m
+    pipeline.prepare(cfg, "06_train_controller")
+    return pipeline.train_c(cfg, fresh=cfg.fresh, init_from=cfg.init_from)
 
 
 if __name__ == "__main__":

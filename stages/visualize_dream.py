@@ -11,17 +11,18 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from vmavc.agents.visualize import compare, free, write_outputs
-from vmavc.cli import StageConfig, run_stage
+from vmavc import pipeline
+from vmavc.cli import run_stage
+from vmavc.config import RunConfig
 
 
-@dataclass
-class Config(StageConfig):
+@dataclass(frozen=True, kw_only=True)
+class Config(RunConfig):
     mode: Literal["compare", "free"] = "compare"
     """compare: real vs reconstruction vs dream; free: a policy acting in the dream only"""
     episode: int | None = None
     """compare: which real episode (default: the longest test episode)"""
-    policy: str = "random"
+    policy: Literal["random", "controller"] = "random"
     """free: 'random' or 'controller'"""
     steps: int = 200
     """free: most dream steps"""
@@ -32,14 +33,9 @@ class Config(StageConfig):
 
 
 def main(cfg: Config):
-    episodes = cfg.data_dir / "episodes.h5"
-    if cfg.mode == "compare":
-        r = compare(cfg.ckpt_dir, episodes, cfg.episode, cfg.temperature, cfg.seed)
-    else:
-        r = free(cfg.ckpt_dir, episodes, cfg.policy, 20 if cfg.preset == "smoke" else cfg.steps, cfg.temperature, cfg.seed)
-    gif, png = write_outputs(r, cfg.out or cfg.ckpt_dir / f"dream_{cfg.mode}.gif")
-    print(f"dream: {gif} and {png}")
-    return gif, png
+    pipeline.prepare(cfg, "visualize_dream")
+    return pipeline.dream_video(cfg, mode=cfg.mode, episode=cfg.episode, policy=cfg.policy, steps=cfg.steps,
+                                temperature=cfg.temperature, out=cfg.out)
 
 
 if __name__ == "__main__":

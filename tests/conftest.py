@@ -9,19 +9,52 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 REPO = Path(__file__).resolve().parents[1]
 
 
-def run_script(script: str, *args: str, timeout: float = 120, **kw) -> subprocess.CompletedProcess:
-    """Run ``stages/<script>`` with this interpreter; returns the completed process."""
+def _load_tool(name: str):
+    """tools/<name>.py as a module (tools are scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"tools_{name}", REPO / "tools" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+_load_tool("experiment")
+
+
+def run_script(script: str, *args: str, timeout: float = 180, folder: str = "stages", **kw) -> subprocess.CompletedProcess:
+    """Run ``stages/<script>`` (or ``tools/<script>``) with this interpreter; returns the completed process."""
     return subprocess.run(
-        [sys.executable, str(REPO / "stages" / script), *map(str, args)],
+        [sys.executable, str(REPO / folder / script), *map(str, args)],
         capture_output=True, text=True, timeout=timeout, **kw,
     )
+
+
+def collect(env: str, out, **kw) -> dict:
+    """The collector with the package's policy factory, the env's test split and quiet progress."""
+    from vmavc.agents.policies import make_policy
+    from vmavc.config import resolve
+    from vmavc.data.collect import collect as collect_episodes
+
+    kw.setdefault("progress", False)
+    kw.setdefault("test_fraction", resolve(env).data.test_fraction)
+    if "episodes" not in kw and "steps" not in kw:
+        kw["episodes"] = 4
+    return collect_episodes(env, out, make_policy=make_policy, **kw)
+
+
+def one_error_line(out: subprocess.CompletedProcess) -> str:
+    """The single ``error: ...`` line of a failed command (asserts exit status 2 and one line)."""
+    lines = out.stderr.strip().splitlines()
+    assert out.returncode == 2, (out.returncode, out.stderr[-2000:])
+    assert len(lines) == 1 and lines[0].startswith("error: "), out.stderr[-2000:]
+    return lines[0]
 
 
 @pytest.fixture(scope="session")
 def tiny_cartpole(tmp_path_factory) -> Path:
     """A tiny collected CartPole dataset (root folder), shared by the tests of later stages."""
-    from vmavc.data.collect import collect
-
     root = tmp_path_factory.mktemp("tiny")
-    collect("cartpole", root / "data" / "cartpole" / "episodes.h5", episodes=24, seed=0, progress=False)
+    collect("cartpole", root / "data" / "cartpole" / "episodes.h5", episodes=24, seed=0)
     return root

@@ -83,6 +83,17 @@ def make(ckpt_dir, num_envs=8, **kw) -> DreamVecEnv:
     return gymnasium.make_vec("vmavc/Dream-v0", num_envs=num_envs, checkpoint_dir=ckpt_dir, **kw)
 
 
+def train(d: Path, *, seed: int = 0, total_steps: int, window: int = 4, controllers: int = 1, members=(), fresh=False,
+          init_from=None, **ppo):
+    """PPO in the dream of ``d`` on one CPU thread, quietly."""
+    from vmavc.agents.ppo import train_controller
+    from vmavc.config import DreamConfig, PPOConfig
+
+    return train_controller(d, PPOConfig(**ppo), DreamConfig(members=tuple(members)), window=window,
+                            total_steps=total_steps, controllers=controllers, seed=seed, progress=False,
+                            tensorboard=False, fresh=fresh, init_from=init_from, threads=1, device="cpu")
+
+
 # ---------------------------------------------------------------------------- API
 def test_make_vec_builds_dream(ckpt_dir):
     env = make(ckpt_dir, temperature=1.2)
@@ -164,8 +175,7 @@ def test_terminal_reward_paid_on_ending_steps(tmp_path):
 @pytest.mark.parametrize("terminal", [-1.0, 1.0])
 def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
     """failure_hazard k turns p(done) = 0.1 into 1 - 0.9^k where an ending would be paid a
-    negative reward, and leaves it at 0.1 where it would be paid a positive one (a success);
-    success_hazard k does the same for successes only."""
+    negative reward, and leaves it at 0.1 where it would be paid a positive one (a success)."""
     torch.manual_seed(0)
     m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
     with torch.no_grad():
@@ -180,19 +190,9 @@ def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
     want = 1 - 0.9**4 if terminal < 0 else 0.1
     np.testing.assert_allclose(info["done_prob"], want, rtol=1e-5)
     assert abs(term.mean() - want) < 0.03
-    env = DreamVecEnv(d, num_envs=4096, success_hazard=0.5)
-    env.reset(seed=0)
-    _, _, term, _, info = env.step(np.zeros(4096, np.int64))
-    want = 0.1 if terminal < 0 else 1 - 0.9**0.5
-    np.testing.assert_allclose(info["done_prob"], want, rtol=1e-5)
-    assert abs(term.mean() - want) < 0.03
-    for bad in (0.0, 1.5):
-        with pytest.raises(VmavcError, match=r"success_hazard must be in \(0, 1\]"):
-            DreamVecEnv(d, num_envs=4, success_hazard=bad)
-    with pytest.raises(VmavcError, match="terminal-reward head"):
-        DreamVecEnv(save_mdn(tmp_path / "plain2", random_mdn()), num_envs=4, success_hazard=0.5)
-    with pytest.raises(VmavcError, match="failure_hazard must be at least 1"):
-        DreamVecEnv(d, num_envs=4, failure_hazard=0.5)
+    for bad in (0.5, float("nan"), float("inf")):
+        with pytest.raises(VmavcError, match=r"failure_hazard must be a finite number in \[1"):
+            DreamVecEnv(d, num_envs=4, failure_hazard=bad)
     with pytest.raises(VmavcError, match="terminal-reward head"):
         DreamVecEnv(save_mdn(tmp_path / "plain", random_mdn()), num_envs=4, failure_hazard=2)
 
@@ -318,14 +318,53 @@ def test_done_modes(tmp_path):
 
 
 @pytest.mark.parametrize("kw,msg", [
-    ({"temperature": 0.0}, "temperature must be positive"),
-    ({"temperature": -1.0}, "temperature must be positive"),
-    ({"num_envs": 0}, "num_envs must be at least 1"),
+    ({"temperature": 0.0}, r"temperature must be a finite number in \(0"),
+    ({"temperature": -1.0}, r"temperature must be a finite number in \(0"),
+    ({"temperature": float("nan")}, r"temperature must be a finite number"),
+    ({"temperature": float("inf")}, r"temperature must be a finite number"),
+    ({"num_envs": 0}, r"num_envs must be an integer in \[1"),
+    ({"num_envs": 10**9}, r"num_envs must be an integer in \[1"),
+    ({"num_envs": 2.5}, r"num_envs must be an integer"),
     ({"done_mode": "coin"}, "done_mode must be"),
+    ({"max_episode_steps": 0}, "max_episode_steps must be an integer"),
+    ({"max_episode_steps": float("inf")}, "max_episode_steps must be an integer"),
+    ({"seed": -3}, "seed must be a non-negative integer"),
 ])
 def test_bad_arguments(ckpt_dir, kw, msg):
     with pytest.raises(VmavcError, match=msg):
         make(ckpt_dir, **{"num_envs": 8, **kw})
+
+
+def test_step_checks_its_actions(ckpt_dir):
+    env = make(ckpt_dir, num_envs=4)
+    with pytest.raises(VmavcError, match="before reset"):
+        env.step(np.zeros(4, np.int64))
+    env.reset(seed=0)
+    for bad, msg in [(np.zeros(3, np.int64), r"shape \(4,\)"), (np.zeros((4, 2), np.int64), "shape"),
+                     (np.full(4, 0.5), "integers"), (np.array([0, 1, 2, 0]), r"in \[0, 2\)"),
+                     (np.array([0, -1, 0, 0]), r"in \[0, 2\)"), (["a", "b", "c", "d"], "integers"),
+                     (np.array([True, False, True, False]), "integers")]:
+        with pytest.raises(VmavcError, match=msg):
+            env.step(bad)
+    obs, *_ = env.step(np.array([0.0, 1.0, 1.0, 0.0]))  # whole-valued floats are actions too
+    assert obs.shape == (4, Z + H)
+    env.step(torch.tensor([1, 0, 1, 0]))
+
+
+def test_state_round_trip_continues_identically(ckpt_dir):
+    """get_state/set_state (a resumable PPO run): the restored dream goes on exactly as the original."""
+    a = DreamVecEnv(ckpt_dir, num_envs=16, as_tensors=True, seed=3)
+    a.reset(seed=3)
+    acts = torch.randint(0, A, (30, 16), generator=torch.Generator().manual_seed(1))
+    for t in range(10):
+        a.step(acts[t])
+    saved = a.get_state()
+    b = DreamVecEnv(ckpt_dir, num_envs=16, as_tensors=True, seed=99)
+    b.set_state(saved)
+    for t in range(10, 30):
+        oa, ra, ta, *_ = a.step(acts[t])
+        ob, rb, tb, *_ = b.step(acts[t])
+        assert torch.equal(oa, ob) and torch.equal(ra, rb) and torch.equal(ta, tb)
 
 
 def test_bad_checkpoints(tmp_path):
@@ -361,7 +400,6 @@ def _greedy_dream_return(ckpt_dir: Path, policy, n: int = 256) -> float:
 
 @pytest.mark.parametrize("critic", ["avf", "mlp"])
 def test_ppo_learns_safe_action_in_dream(tmp_path, critic):
-    from vmavc.agents.ppo import PPOConfig, train_controller
     from vmavc.models.controller import Controller
 
     d = save_mdn(tmp_path, action_done_mdn())
@@ -370,9 +408,8 @@ def test_ppo_learns_safe_action_in_dream(tmp_path, critic):
     assert random_ret < 4.0  # p(done) ~ 1/2 per step
     assert _greedy_dream_return(d, lambda o: torch.zeros(len(o), dtype=torch.long)) > MAX_STEPS - 0.5
 
-    cfg = PPOConfig(critic=critic, window=4, num_envs=64, num_steps=16, total_steps=32768, lr=5e-3,
-                    threads=1, device="cpu")
-    m = train_controller(d, cfg, seed=0, progress=False, tensorboard=False, fresh=True)
+    cfg = dict(critic=critic, num_envs=64, num_steps=16, total_steps=32768, lr=5e-3)
+    m = train(d, fresh=True, **cfg)
     assert m["skipped"] is False and m["critic"] == critic and m["dream_steps"] == 32768
     assert (d / "controller.pt").exists() and (d / f"critic_{critic}.pt").exists()
     curve = [c["dream_return"] for c in m["curve"]]
@@ -391,21 +428,19 @@ def test_ppo_learns_safe_action_in_dream(tmp_path, critic):
             obs, *_ = env.step(ctrl.act(obs[:, :Z], obs[:, Z:], greedy=False))
     assert torch.cat(probs).mean() > 0.9
     # a finished run on the same MDN-RNN is skipped
-    assert train_controller(d, cfg, seed=0, progress=False, tensorboard=False)["skipped"] is True
+    assert train(d, **cfg)["skipped"] is True
+    assert train(d, seed=1, **cfg)["skipped"] is False  # another seed is another controller
 
 
 def test_ppo_in_an_ensemble_dream_heeds_every_member(tmp_path):
     """The main model never ends an episode whatever the action; the member ends it on action
     1. Alone, the main model's dream gives no reason to prefer either action; with the member
     in the ensemble (half the dream envs), PPO learns to keep to action 0."""
-    from vmavc.agents.ppo import PPOConfig, train_controller
     from vmavc.models.controller import Controller
 
     d = save_mdn(tmp_path / "main", constant_done_mdn(1e-6))
     member = save_mdn(tmp_path / "member", action_done_mdn()) / "mdnrnn.pt"
-    cfg = PPOConfig(window=4, num_envs=64, num_steps=16, total_steps=16384, lr=5e-3, threads=1, device="cpu",
-                    dream_members=(member,))
-    m = train_controller(d, cfg, seed=0, progress=False, tensorboard=False, fresh=True)
+    m = train(d, num_envs=64, num_steps=16, total_steps=16384, lr=5e-3, members=(member,), fresh=True)
     assert m["dream_steps"] == 16384
     ctrl = Controller.load(d / "controller.pt")
     env = DreamVecEnv(d, num_envs=256, as_tensors=True, seed=5)
@@ -421,17 +456,15 @@ def test_ppo_init_from_goes_on_from_a_controller(tmp_path):
     another architecture is refused."""
     import shutil
 
-    from vmavc.agents.ppo import PPOConfig, train_controller
     from vmavc.models.controller import Controller
 
     d = save_mdn(tmp_path, action_done_mdn())
-    cfg = dict(window=4, num_envs=64, num_steps=16, lr=5e-3, threads=1, device="cpu", controller_width=0)
-    train_controller(d, PPOConfig(total_steps=32768, **cfg), seed=0, progress=False, tensorboard=False, fresh=True)
+    cfg = dict(num_envs=64, num_steps=16, lr=5e-3, controller_width=0)
+    train(d, total_steps=32768, fresh=True, **cfg)
     shutil.copyfile(d / "controller.pt", tmp_path / "prev.pt")
 
     def safe_prob_after_one_update(init_from):
-        train_controller(d, PPOConfig(total_steps=1024, **{**cfg, "lr": 1e-5}), seed=1, progress=False,
-                         tensorboard=False, fresh=True, init_from=init_from)
+        train(d, total_steps=1024, seed=1, fresh=True, init_from=init_from, **{**cfg, "lr": 1e-5})
         ctrl = Controller.load(d / "controller.pt")
         obs, _ = DreamVecEnv(d, num_envs=256, as_tensors=True, seed=5).reset(seed=5)
         with torch.no_grad():
@@ -440,20 +473,15 @@ def test_ppo_init_from_goes_on_from_a_controller(tmp_path):
     assert safe_prob_after_one_update(tmp_path / "prev.pt") > 0.9
     assert abs(safe_prob_after_one_update(None) - 0.5) < 0.05  # a fresh controller starts uniform
     with pytest.raises(VmavcError, match="another controller"):
-        train_controller(d, PPOConfig(total_steps=1024, **{**cfg, "controller_width": 8}), seed=0, progress=False,
-                         tensorboard=False, fresh=True, init_from=tmp_path / "prev.pt")
+        train(d, total_steps=1024, fresh=True, init_from=tmp_path / "prev.pt", **{**cfg, "controller_width": 8})
 
 
 def test_ppo_ensemble_trains_members_apart(tmp_path):
     """--controllers K: member 0 is the controller one PPO run with the same seed gives, member
     1 another seed's; controller.pt holds both as an ensemble; a complete run is skipped, a
     larger K trains only the new member, and an ensemble start must have K members."""
-    from vmavc.agents.ppo import PPOConfig, train_controller
-
     d = save_mdn(tmp_path, action_done_mdn())
-    cfg = dict(window=4, num_envs=32, num_steps=8, total_steps=512, lr=5e-3, threads=1, device="cpu")
-    run = lambda k, **kw: train_controller(d, PPOConfig(controllers=k, **cfg), seed=4, progress=False,  # noqa: E731
-                                           tensorboard=False, **kw)
+    run = lambda k, **kw: train(d, controllers=k, seed=4, num_envs=32, num_steps=8, total_steps=512, lr=5e-3, **kw)  # noqa: E731
     run(1, fresh=True)
     single = torch.load(d / "controller.pt", weights_only=False)
     m = run(2)  # controller.pt holds one controller: not complete for K = 2

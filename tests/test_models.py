@@ -6,11 +6,11 @@ import numpy as np
 import pytest
 import torch
 
-from vmavc.envs import OBS_PRESETS
+from vmavc.envs import env_names, get_spec
 from vmavc.models.mdnrnn import MDNRNN, MDNOutput, gmm_log_prob, mdn_loss, sample_next
 from vmavc.models.vae import VAE, colour_bins, colour_weights, conv_plan, vae_loss
 
-SIZES = sorted({p.size for presets in OBS_PRESETS.values() for p in presets.values()} | {(37, 53)})
+SIZES = sorted({p.size for name in env_names() for p in get_spec(name).presets.values()} | {(37, 53)})
 
 
 @pytest.mark.parametrize("size", SIZES)

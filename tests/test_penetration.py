@@ -1,4 +1,4 @@
-"""Tests for the penetration mission (vmavc/envs/penetration.py): spec, rewards, drawing."""
+"""Tests for the penetration mission (vmavc/envs/penetration/): spec, rewards, drawing."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
+from vmavc.envs import make_pixel_env
 from vmavc.envs import penetration as pen
-from vmavc.envs.penetration import PenetrationEnv, engagement_probability, world_to_pixel
+from vmavc.envs.penetration import PenetrationEnv, decision_hazard, dynamics, engagement_probability, reference, world_to_pixel
 from vmavc.errors import VmavcError
 
 pen.register_envs()
@@ -83,8 +84,6 @@ def test_bad_input_raises_clear_errors():
     env.reset(seed=0)
     with pytest.raises(VmavcError, match="action"):
         env.step(3)
-    with pytest.raises(VmavcError, match="policy"):
-        pen.evaluate_reference("greedy", episodes=1)
 
 
 def test_imports_and_draws_without_a_display():
@@ -143,19 +142,19 @@ def test_maps_follow_the_spec_and_leave_a_corridor():
         assert 2 <= len(info["sites"]) <= 4
         for x, y, r_radar, r_engage in info["sites"]:
             assert 90 <= r_engage <= 140 and 1.5 * r_engage <= r_radar <= 1.8 * r_engage
-            assert math.hypot(x - sx, y - sy) >= r_engage + pen.START_CLEARANCE
-            assert math.hypot(x - tx, y - ty) >= r_engage + pen.TARGET_RADIUS + pen.TARGET_CLEARANCE
+            assert math.hypot(x - sx, y - sy) >= r_engage + dynamics.START_CLEARANCE
+            assert math.hypot(x - tx, y - ty) >= r_engage + pen.TARGET_RADIUS + dynamics.TARGET_CLEARANCE
         # site 0 defends the straight route
         x0, y0, _, _ = info["sites"][0]
         line = abs((tx - sx) * (y0 - sy) - (ty - sy) * (x0 - sx)) / math.hypot(tx - sx, ty - sy)
-        assert line <= pen.BLOCKER_OFFSET + 1e-6
-        assert pen._corridor_exists((sx, sy), (tx, ty), info["sites"])
+        assert line <= dynamics.BLOCKER_OFFSET + 1e-6
+        assert dynamics._corridor_exists((sx, sy), (tx, ty), info["sites"])
 
 
 def test_corridor_check_detects_a_wall():
     wall = [(500.0, y, 200.0, 110.0) for y in range(0, 1001, 150)]
-    assert not pen._corridor_exists((60.0, 500.0), (900.0, 500.0), wall)
-    assert pen._corridor_exists((60.0, 500.0), (900.0, 500.0), wall[:-3])
+    assert not dynamics._corridor_exists((60.0, 500.0), (900.0, 500.0), wall)
+    assert dynamics._corridor_exists((60.0, 500.0), (900.0, 500.0), wall[:-3])
 
 
 # ---- rewards and episode end ---------------------------------------------------------------------
@@ -247,7 +246,7 @@ def test_shot_down_exactly_when_uniform_below_p(margin, shot):
             break
     q = u + margin
     r_e = 120.0
-    d = r_e * (1 - math.sqrt(q / pen.P_MAX))  # engagement_probability(d) == q
+    d = r_e * (1 - math.sqrt(q / dynamics.P_MAX))  # engagement_probability(d) == q
     env._set_state(x=490, y=500, heading=0, fuel=1.0, target=(900, 900), sites=[(500, 500 + d, 200, r_e)])
     assert engagement_probability(d, r_e) == pytest.approx(q)
     d0 = math.hypot(410, 400)
@@ -274,17 +273,32 @@ def test_truncation_at_400_through_time_limit():
 
 # ---- engagement probability -----------------------------------------------------------------
 def test_engagement_probability():
-    assert engagement_probability(120.0, 120.0) == 0.0
-    assert engagement_probability(500.0, 120.0) == 0.0
-    assert engagement_probability(0.0, 120.0) == pytest.approx(0.3)
-    assert engagement_probability(60.0, 120.0) == pytest.approx(0.075)
-    assert engagement_probability(30.0, 120.0) == pytest.approx(0.3 * 0.75**2)  # 0.16875
+    """p = 0.3 * (1 - d / r_engage) ** 2 inside the engagement circle, 0 at and beyond its edge
+    (expected values worked out by hand)."""
+    assert engagement_probability(0.0, 120.0) == pytest.approx(0.3, rel=1e-12)  # the centre
+    assert engagement_probability(60.0, 120.0) == pytest.approx(0.075, rel=1e-12)  # half way in: 0.3 / 4
+    assert engagement_probability(30.0, 120.0) == pytest.approx(0.16875, rel=1e-12)  # 0.3 * 0.75 ** 2
+    assert engagement_probability(100.0, 120.0) == pytest.approx(0.3 / 36, rel=1e-12)  # 0.3 * (1 / 6) ** 2
+    # off the grid above: 0.3 * (1 - 37 / 110) ** 2 = 0.3 * 73 ** 2 / 110 ** 2 = 1598.7 / 12100
+    assert engagement_probability(37.0, 110.0) == pytest.approx(0.132123966942, rel=1e-11)
+    assert engagement_probability(120.0, 120.0) == 0.0  # the edge
+    assert engagement_probability(500.0, 120.0) == 0.0  # beyond it
+    assert 0.0 < engagement_probability(119.9, 120.0) < 1e-6  # 0.3 * (0.1 / 120) ** 2 = 2.1e-7
+    assert engagement_probability(50.0, 100.0, p_max=0.5, k=1.0) == pytest.approx(0.25, rel=1e-12)
     ps = [engagement_probability(d, 120.0) for d in np.linspace(0, 130, 27)]
     assert all(a > b for a, b in zip(ps[:24], ps[1:25]))  # strictly grows towards the centre
-    sites = [(0.0, 0.0, 200.0, 120.0), (60.0, 0.0, 200.0, 120.0)]
-    p1, p2 = engagement_probability(30.0, 120.0), engagement_probability(30.0, 120.0)
-    assert pen.shot_probability(30.0, 0.0, sites) == pytest.approx(1 - (1 - p1) * (1 - p2))
+
+
+def test_shot_probability_of_overlapping_sites():
+    """Sites fire independently: 1 - (1 - p1) (1 - p2); radar radii play no part."""
+    sites = [(0.0, 0.0, 200.0, 120.0), (90.0, 0.0, 150.0, 100.0)]
+    # at (30, 0): 30 m from site 0, p1 = 0.3 * 0.75 ** 2 = 0.16875; 60 m from site 1, p2 = 0.3 * 0.4 ** 2 = 0.048
+    assert pen.shot_probability(30.0, 0.0, sites) == pytest.approx(1 - (1 - 0.16875) * (1 - 0.048), rel=1e-12)
+    assert pen.shot_probability(30.0, 0.0, sites) == pytest.approx(0.20865, rel=1e-12)
+    # at (-100, 0): inside site 0 only (p = 0.3 / 36), 190 m from site 1
+    assert pen.shot_probability(-100.0, 0.0, sites) == pytest.approx(0.3 / 36, rel=1e-12)
     assert pen.shot_probability(700.0, 0.0, sites) == 0.0
+    assert pen.shot_probability(30.0, 0.0, []) == 0.0
 
 
 # ---- drawing -------------------------------------------------------------------------------
@@ -362,37 +376,42 @@ def test_fuel_gauge_shows_fuel():
 
 # ---- reference policies ------------------------------------------------------------------------
 def test_scripted_beats_random():
-    scripted = pen.evaluate_reference("scripted", episodes=20, seed=100)
-    random = pen.evaluate_reference("random", episodes=20, seed=100)
+    from vmavc.agents.evaluate import evaluate_policy
+
+    scripted = evaluate_policy("penetration", "ego4zt", "scripted", 20, 100)
+    random = evaluate_policy("penetration", "ego4zt", "random", 20, 100)
     for res in (scripted, random):
-        rates = [res[k] for k in ("success", "shot_down", "fuel_empty", "off_map", "truncated")]
-        assert sum(rates) == pytest.approx(1.0) and res["episodes"] == 20
-    assert scripted["success"] >= 0.9
-    assert random["success"] <= 0.2
+        assert res["episodes"] == 20 and len(res["outcomes"]) == 20
+        assert set(res["outcomes"]) <= {"success", "shot_down", "fuel_empty", "off_map", None}
+        assert res["success_rate"] == res["outcomes"].count("success") / 20
+    assert scripted["success_rate"] >= 0.9
+    assert random["success_rate"] <= 0.2
     assert scripted["mean_return"] > random["mean_return"] + 1.0
-    assert 70 <= scripted["mean_length"] <= 150
+    assert 70 / 4 <= scripted["mean_length"] <= 150 / 4  # decisions of 4 env steps
 
 
-def test_reference_at_the_agents_decision_rate(monkeypatch):
-    """With action_repeat k the reference decides on env steps 0, k, 2k, ... only (its action
-    held in between) and still succeeds; lengths stay in env steps."""
-    calls = []
-    real = pen.scripted_policy
-    monkeypatch.setattr(pen, "scripted_policy", lambda info: calls.append(info["fuel"]) or real(info))
-    res = pen.evaluate_reference("scripted", episodes=5, seed=100, action_repeat=4)
-    assert res["success"] == 1.0 and 70 <= res["mean_length"] <= 150
-    # one decision per 4 env steps: ceil(length / 4) calls per episode
-    assert len(calls) == pytest.approx(5 * res["mean_length"] / 4, abs=5)
-    assert len(calls) == 5 * res["mean_decisions"]
-    with pytest.raises(VmavcError, match="action_repeat"):
-        pen.evaluate_reference("scripted", episodes=1, action_repeat=0)
+def test_reference_at_the_agents_decision_rate():
+    """Through the agent's view the reference decides once per 4 env steps (its action held in
+    between: the fuel burned between two decisions is that of 4 steps) and still succeeds."""
+    from vmavc.envs.episodes import ReferencePolicy, run_episodes
+    from vmavc.seeding import episode_seed
+
+    fuel = []
+    policy = ReferencePolicy(lambda info: fuel.append(info["fuel"]) or reference.scripted_policy(info))
+    env = make_pixel_env("penetration")
+    recs = list(run_episodes([env], policy, [episode_seed(100, i) for i in range(5)]))
+    assert [r.final_info["outcome"] for r in recs] == ["success"] * 5
+    assert len(fuel) == sum(r.length for r in recs)  # one call per decision
+    burns = -np.diff(np.array(fuel))
+    burns = burns[burns > 0]  # within episodes (a new episode refills the tank)
+    assert burns.min() >= 4 * 0.004 - 1e-9 and burns.max() <= 4 * 0.008 + 1e-9
 
 
 def test_decision_hazard_by_hand():
     """The true shot-down probability of one decision: each of its env steps' shot probability
     at the position that step reaches, skipped on a step that reaches the target or leaves the
     map; fewer steps where the episode ended part-way."""
-    from vmavc.agents.hazard import decision_hazard, hazard_bins
+    from vmavc.agents.hazard import hazard_bins
 
     site = (500.0, 500.0, 200.0, 100.0)
     before = {"x": 430.0, "y": 500.0, "heading": 0.0, "target": (900.0, 500.0), "sites": [site]}
@@ -419,3 +438,21 @@ def test_decision_hazard_by_hand():
     assert [b["decisions"] for b in bins] == [1, 1, 0, 0, 0, 2]
     assert bins[5]["mean_true"] == pytest.approx(0.65) and bins[5]["mean_p_dream"] == pytest.approx(0.75)
     assert bins[5]["shot_down"] == 2 and bins[2]["mean_true"] is None
+
+
+def test_advance_is_the_env_step_kinematics():
+    """One kinematics for the env, the scripted lookahead and decision_hazard: turn, wrap the
+    heading to (-180, 180] (unless wrap=False), then 10 m along the new heading."""
+    assert dynamics.advance(100.0, 500.0, 0.0, 1) == (110.0, 500.0, 0.0)
+    x, y, h = dynamics.advance(100.0, 500.0, 0.0, 0)
+    assert h == 15.0 and (x, y) == pytest.approx((100 + 10 * math.cos(math.radians(15)), 500 + 10 * math.sin(math.radians(15))))
+    assert dynamics.advance(0.0, 0.0, 0.0, 2)[2] == -15.0
+    assert dynamics.advance(0.0, 0.0, 175.0, 0)[2] == -170.0  # wrapped
+    x, y, h = dynamics.advance(0.0, 0.0, 175.0, 0, wrap=False)
+    assert h == 190.0 and (x, y) == pytest.approx((-10 * math.cos(math.radians(10)), -10 * math.sin(math.radians(10))))
+    assert dynamics.advance(0.0, 0.0, -175.0, 2)[2] == 170.0
+    env = make_env()
+    for a in (0, 0, 2, 1, 2):
+        before = (env.x, env.y, env.heading)
+        *_, info = env.step(a)
+        assert (info["x"], info["y"], info["heading"]) == dynamics.advance(*before, a)

@@ -1,48 +1,81 @@
-"""The whole pipeline on tiny settings: every stage, eval.json's schema, the videos, and a
-rerun that skips finished work."""
+"""The whole pipeline on tiny settings: every stage, eval.json against an independent replay,
+the videos, rounds, the final ensemble, the experiment runner, and a rerun that skips
+finished work."""
 
 import hashlib
 import json
 
+import gymnasium as gym
 import h5py
 import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
-from conftest import run_script
+from conftest import one_error_line, run_script
 
 EVAL_KEYS = {"env", "episodes", "mean_return", "std_return", "returns", "real_env_steps", "seed", "checkpoints",
-             "dream_mean_return"}
+             "dream_mean_return", "reset_seeds"}
+SMOKE = ("--preset", "smoke", "--data.workers", "1")
 
 
 @pytest.fixture(scope="module")
 def smoke_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("smoke")
-    out = run_script("run_pipeline.py", "--root", root, "--preset", "smoke", "--workers", "1", timeout=300)
+    out = run_script("run_pipeline.py", "--root", root, *SMOKE, timeout=300)
     assert out.returncode == 0, out.stderr[-3000:]
     return root
 
 
+def _replay_greedy(ck, env: str, seed: int, episodes: int) -> list[tuple[float, int]]:
+    """The agent flown one episode at a time by a loop written here (Algorithm 4 as the paper
+    writes it): (return, length) per evaluation episode."""
+    from vmavc.agents.agent import Agent
+    from vmavc.envs import make_pixel_env
+    from vmavc.seeding import episode_seed
+
+    agent = Agent(ck, batch=1)
+    e = make_pixel_env(env, agent.obs_preset)
+    out = []
+    for i in range(episodes):
+        obs, _ = e.reset(seed=episode_seed(seed, i))
+        agent.reset()
+        total, n, done = 0.0, 0, False
+        while not done:
+            z, _ = agent.vae.encode(obs[None])
+            a = agent.controller.act(z, agent.state[0])
+            obs, r, term, trunc, _ = e.step(int(a[0]))
+            _, agent.state = agent.mdn.step(z, a, agent.state)
+            total, n, done = total + r, n + 1, term or trunc
+        out.append((total, n))
+    return out
+
+
 def test_smoke_pipeline_end_to_end_and_rerun(smoke_root):
-    tmp_path = smoke_root
-    ck = tmp_path / "checkpoints" / "cartpole"
+    ck = smoke_root / "checkpoints" / "cartpole"
     report = json.loads((ck / "eval.json").read_text())
     assert EVAL_KEYS <= set(report)
     assert report["env"] == "cartpole" and report["episodes"] == len(report["returns"]) == 3
-    assert report["action_repeat"] == 1  # CartPole acts on every step
-    with h5py.File(tmp_path / "data" / "cartpole" / "episodes.h5") as f:
-        assert report["real_env_steps"] == int(f["episodes/length"][:].sum())
+    assert report["action_repeat"] == 1 and report["seed"] == 1000  # CartPole acts on every step; seed + 1000
+    with h5py.File(smoke_root / "data" / "cartpole" / "episodes.h5") as f:
+        # CartPole pays +1 a step: the real steps behind the model are the sum of the stored rewards
+        assert report["real_env_steps"] == int(round(f["rewards"][:].sum())) == len(f["actions"])
     for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):
         assert name in report["checkpoints"] and (ck / name).exists()
-    assert all(1 <= r <= 200 for r in report["returns"])
+    # the evaluation's returns and lengths are those of the agent flown alone, episode by episode
+    replay = _replay_greedy(ck, "cartpole", 1000, 3)
+    assert [(r, n) for r, n in zip(report["returns"], report["lengths"])] == replay
+    assert report["returns"] == [float(n) for _, n in replay]
     # the dream video and the evaluation video are real multi-frame GIFs
     for gif in ("dream_compare.gif", "eval_real.gif"):
         frames = iio.imread(ck / gif)
         assert frames.ndim == 4 and len(frames) > 2
     for png in ("dream_compare.png", "vae_recon.png", "attention.png"):
         assert (ck / png).stat().st_size > 1000
+    saved = json.loads((ck / "config.json").read_text())
+    assert saved["command"] == "pipeline" and saved["config"]["preset"] == "smoke"
+    assert not [p.name for p in ck.iterdir() if ".tmp" in p.name]
     # a rerun finds every training stage complete and skips it
-    again = run_script("run_pipeline.py", "--root", tmp_path, "--preset", "smoke", "--workers", "1", timeout=300)
+    again = run_script("run_pipeline.py", "--root", smoke_root, *SMOKE, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]
     for msg in ("already trained", "is up to date", "controller: complete"):
         assert msg in again.stdout, again.stdout
@@ -52,11 +85,11 @@ def test_free_dream_visualizer(smoke_root, tmp_path):
     for policy in ("random", "controller"):
         gif = tmp_path / f"free_{policy}.gif"
         res = run_script("visualize_dream.py", "--root", smoke_root, "--preset", "smoke", "--mode", "free",
-                         "--policy", policy, "--out", gif)
+                         "--policy", policy, "--steps", "20", "--out", gif)
         assert res.returncode == 0, res.stderr[-2000:]
-        assert len(iio.imread(gif)) >= 1 and gif.with_suffix(".png").exists()
-    bad = run_script("visualize_dream.py", "--root", smoke_root, "--mode", "free", "--policy", "greedy")
-    assert bad.returncode == 2 and bad.stderr.startswith("error:")
+        assert 1 <= len(iio.imread(gif)) <= 21 and gif.with_suffix(".png").exists()
+    assert "--policy" in one_error_line(run_script("visualize_dream.py", "--root", smoke_root, "--mode", "free",
+                                                   "--policy", "greedy"))
 
 
 def test_collect_with_trained_controller(smoke_root, tmp_path):
@@ -64,21 +97,42 @@ def test_collect_with_trained_controller(smoke_root, tmp_path):
     episodes, recorded as such in the file."""
     ck = smoke_root / "checkpoints" / "cartpole"
     out = tmp_path / "more.h5"
-    res = run_script("01_collect.py", "--episodes", "3", "--policy", f"controller:{ck}:0.1", "--out", out)
+    res = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "3", "--data.policy", f"controller:{ck}:0.1",
+                     "--out", out)
     assert res.returncode == 0, res.stderr[-2000:]
     with h5py.File(out) as f:
         assert json.loads(f.attrs["policies"]) == [f"controller:{ck}:0.1"]
         assert len(f["episodes/length"]) == 3
-    missing = run_script("01_collect.py", "--episodes", "1", "--policy", f"controller:{tmp_path}", "--out", tmp_path / "x.h5")
-    assert missing.returncode == 2 and "no checkpoint" in missing.stderr
+    (tmp_path / "empty").mkdir()
+    missing = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "1", "--data.policy",
+                         f"controller:{tmp_path / 'empty'}", "--out", tmp_path / "x.h5")
+    assert "no checkpoint" in one_error_line(missing)
     assert not (tmp_path / "x.h5").exists()
 
 
+def test_controller_policy_memory_follows_the_action_taken(smoke_root):
+    """controller:DIR:EPS: where the random action replaces the agent's, M's memory must advance
+    with the action really taken (the executed one), not with the greedy one it replaced."""
+    from vmavc.agents.agent import ControllerPolicy
+
+    ck = smoke_root / "checkpoints" / "cartpole"
+    pol = ControllerPolicy(ck, epsilon=1.0, n_actions=2)  # every action random
+    pol.begin(0, seed=7)
+    frame = np.full((1, 48, 80, 3), 255, np.uint8)
+    taken = pol.act(frame, [{}])
+    agent = pol.agent
+    z, _ = agent.vae.encode(frame)
+    h0 = agent.mdn.initial_state(1)
+    _, want = agent.mdn.step(z, torch.as_tensor(taken), h0)
+    _, other = agent.mdn.step(z, torch.as_tensor(1 - taken), h0)
+    assert torch.allclose(agent.state[0], want[0]) and not torch.allclose(agent.state[0], other[0])
+
+
 def test_iterative_rounds(tmp_path):
-    """--rounds: the first collection is shortened, each round adds controller episodes, and
+    """Rounds: the first collection is shortened, each round adds controller episodes, and
     M (then AVF, C) is retrained on the grown file; every round's evaluation is kept."""
-    res = run_script("run_pipeline.py", "--root", tmp_path, "--preset", "smoke", "--workers", "1", "--rounds", "1",
-                     "--round-episodes", "6", timeout=300)
+    args = ("--root", tmp_path, *SMOKE, "--rounds.rounds", "1", "--rounds.episodes", "6")
+    res = run_script("run_pipeline.py", *args, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     ck, ep = tmp_path / "checkpoints" / "cartpole", tmp_path / "data" / "cartpole" / "episodes.h5"
     with h5py.File(ep) as f:
@@ -96,8 +150,7 @@ def test_iterative_rounds(tmp_path):
     first_c = torch.load(ck / "controller_round0.pt", weights_only=False)
     assert first_c["dataset"]["mdnrnn_sha256"] != torch.load(ck / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"]
     # a rerun collects nothing and retrains nothing
-    again = run_script("run_pipeline.py", "--root", tmp_path, "--preset", "smoke", "--workers", "1", "--rounds", "1",
-                       "--round-episodes", "6", timeout=300)
+    again = run_script("run_pipeline.py", *args, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]
     for msg in ("already trained", "is up to date", "controller: complete", "(0 new"):
         assert msg in again.stdout, again.stdout
@@ -106,34 +159,55 @@ def test_iterative_rounds(tmp_path):
 
 
 @pytest.mark.parametrize("args,msg", [
-    (["--env", "mountaincar", "--rounds", "1", "--round-episodes", "5"], "needs an episode budget"),
-    (["--env", "penetration", "--rounds", "5", "--round-episodes", "200"], "leave nothing"),
-    (["--rounds", "-1"], "--rounds must be >= 0"),
-    (["--rounds", "2", "--round-episodes", "3", "--round-epsilon", "1.5"], "--round-epsilon must be in"),
-    (["--final-controllers", "0"], "--final-controllers must be positive"),
+    (["--env", "mountaincar", "--rounds.rounds", "1", "--rounds.episodes", "5"], "need an episode budget"),
+    (["--env", "penetration", "--rounds.rounds", "5", "--rounds.episodes", "200"], "leave nothing"),
+    (["--rounds.rounds", "-1"], "--rounds.rounds must be in [0,"),
+    (["--rounds.rounds", "2", "--rounds.episodes", "3", "--rounds.epsilon", "1.5"], "--rounds.epsilon must be in [0, 1]"),
+    (["--ppo.final-controllers", "0"], "--ppo.final-controllers must be in [1,"),
 ])
 def test_bad_rounds(tmp_path, args, msg):
-    res = run_script("run_pipeline.py", "--root", tmp_path, *args)
-    assert res.returncode == 2 and msg in res.stderr, res.stderr[-2000:]
+    assert msg in one_error_line(run_script("run_pipeline.py", "--root", tmp_path, *args))
     assert not (tmp_path / "data").exists()
+
+
+def _scripted_outcomes(seed: int, episodes: int, repeat: int) -> list[str]:
+    """The scripted reference on the bare env (no pixels), its action held for ``repeat`` env
+    steps, written here: the outcome of each evaluation episode."""
+    from vmavc.envs.penetration import ENV_ID, scripted_policy
+    from vmavc.seeding import episode_seed
+
+    env = gym.make(ENV_ID)
+    outcomes = []
+    for i in range(episodes):
+        _, info = env.reset(seed=episode_seed(seed, i))
+        t, done = 0, False
+        while not done:
+            if t % repeat == 0:
+                a = scripted_policy(info)
+            _, _, term, trunc, info = env.step(a)
+            t, done = t + 1, term or trunc
+        outcomes.append(info["outcome"])
+    return outcomes
 
 
 def test_penetration_smoke_pipeline(tmp_path):
     """The penetration mission end to end on smoke settings: its agent decides every 4 env
-    steps, its evaluation adds the outcome rates and the references at that rate, each round's
-    controller is kept, and the routes figure is drawn."""
-    res = run_script("run_pipeline.py", "--env", "penetration", "--root", tmp_path, "--preset", "smoke",
-                     "--workers", "1", "--rounds", "2", "--final-controllers", "3", timeout=300)
+    steps, its evaluation adds the outcome rates and the references on the same episodes at
+    that rate, each round's controller is kept, and the routes figure is drawn."""
+    res = run_script("run_pipeline.py", "--env", "penetration", "--root", tmp_path, *SMOKE, "--rounds.rounds", "2",
+                     "--ppo.final-controllers", "3", timeout=400)
     assert res.returncode == 0, res.stderr[-3000:]
     ck = tmp_path / "checkpoints" / "penetration"
     report = json.loads((ck / "eval.json").read_text())
     assert report["action_repeat"] == 4 and report["env_id"] == "vmavc/Penetration-v0"
-    assert {"success_rate", "shot_down_rate", "fuel_out_rate"} <= set(report)
     assert all(1 <= n <= 100 for n in report["lengths"])  # decisions: at most 400 env steps / 4
+    outcomes = report["outcomes"]
+    assert len(outcomes) == 3 and report["success_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
+    assert report["success_rate"] + report["shot_down_rate"] + report["fuel_out_rate"] <= 1.0
     scripted = report["references"]["scripted"]
-    assert scripted["mean_decisions"] == pytest.approx(scripted["mean_length"] / 4, abs=1)
+    assert scripted["outcomes"] == _scripted_outcomes(1000, 3, 4)  # the same episodes, the agent's rate
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
-    assert (ck / "routes.png").stat().st_size > 5000 and "routes:" in res.stdout
+    assert (ck / "routes.png").stat().st_size > 5000 and "routes.png:" in res.stdout
     # the last round's controller is an ensemble of 3, each member from round 1's controller with
     # its own PPO seed, each evaluated alone on the same episodes as the ensemble
     ens = torch.load(ck / "controller.pt", weights_only=False)
@@ -148,62 +222,51 @@ def test_penetration_smoke_pipeline(tmp_path):
     assert torch.load(ck / "controller_round1.pt", weights_only=False)["kind"] == "controller"  # rounds 1-2: one each
     assert [m["member"] for m in report["members"]] == [0, 1, 2]
     for m in report["members"]:
-        assert len(m["outcomes"]) == report["episodes"] and 0 <= m["success_rate"] <= 1
+        assert len(m["outcomes"]) == report["episodes"]
     assert "the ensemble's 3 members alone" in res.stdout
-    # the last round replayed (stages/final_round.py): an ensemble dream of the run's model and
+    # the last round replayed (tools/final_round.py): an ensemble dream of the run's model and
     # one member fine-tuned from round 1's, a pessimistic dream, a new root; the run is untouched
     before = (ck / "controller.pt").read_bytes()
     out = tmp_path / "replay"
     rep = run_script("final_round.py", "--root", tmp_path, "--preset", "smoke", "--out", out, "--members", "1",
-                     "--failure-hazard", "2", "--ppo-seed", "3", timeout=300)
+                     "--dream.failure-hazard", "2", "--ppo-seed", "3", "--episodes", "4", timeout=300, folder="tools")
     assert rep.returncode == 0, rep.stderr[-3000:]
     assert "final round: success" in rep.stdout
     new = out / "checkpoints" / "penetration"
-    ppo = torch.load(new / "controller.pt", weights_only=False)["train_state"]["ppo_config"]
+    ident = torch.load(new / "controller.pt", weights_only=False)["train_state"]["identity"]
     member_mdn = out / "members" / "1" / "checkpoints" / "penetration" / "mdnrnn.pt"
-    assert ppo["failure_hazard"] == 2 and ppo["dream_members"] == (str(member_mdn),)
+    assert ident["dream"]["failure_hazard"] == 2 and ident["dream"]["members"] == [str(member_mdn)]
     assert torch.load(new / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"] == \
         torch.load(ck / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"]  # the run's own final model
     replayed = json.loads((new / "eval.json").read_text())
-    assert len(replayed["outcomes"]) == replayed["episodes"] and replayed["success_rate"] == pytest.approx(
-        np.mean([o == "success" for o in replayed["outcomes"]]))
+    assert replayed["episodes"] == 4 and len(replayed["outcomes"]) == 4
+    assert replayed["outcomes"][:3] != [None] * 3
     assert (ck / "controller.pt").read_bytes() == before
-    again = run_script("final_round.py", "--root", tmp_path, "--preset", "smoke", "--out", out, timeout=60)
-    assert again.returncode == 2 and "exists: choose a new folder" in again.stderr
+    again = run_script("final_round.py", "--root", tmp_path, "--preset", "smoke", "--out", out, timeout=60, folder="tools")
+    assert "exists: choose a new folder" in one_error_line(again)
 
 
-def test_experiment_keeps_other_seeds(tmp_path, monkeypatch):
-    """An experiment run in several calls (``--keep-other-seeds``): experiment.json keeps the
-    earlier calls' seeds, sorted, and refuses to mix runs of different observation presets.
-    The per-seed pipeline is replaced by its result here; the merge is what is tested."""
-    import importlib
-    import sys
-
-    from conftest import REPO
+def test_experiment_runs_seeds_and_keeps_other_seeds(tmp_path):
+    """tools/experiment.py: one pipeline per seed under runs/<env>/seed<k>; each row is that
+    run's own eval.json; --keep-other-seeds merges calls; runs of other presets do not mix."""
+    from tools_experiment import merge
 
     from vmavc.errors import VmavcError
 
-    monkeypatch.syspath_prepend(str(REPO / "stages"))
-    experiment = importlib.import_module("experiment")
-    preset = {"obs": "ego4z"}
-
-    def fake_pipeline(cfg):
-        ev = {"mean_return": float(cfg.seed), "std_return": 0.0, "returns": [float(cfg.seed)], "episodes": 1,
-              "real_env_steps": 10, "dream_mean_return": 0.0, "success_rate": 0.5, "shot_down_rate": 0.2,
-              "fuel_out_rate": 0.1}
-        return {"eval": ev, "total_seconds": 1.0, "times": {}, "rounds": [], "obs_preset": preset["obs"]}
-
-    monkeypatch.setattr(sys.modules["run_pipeline"], "main", fake_pipeline)
-    out = tmp_path / "penetration" / "experiment.json"
-
     def run(*seeds, keep=True):
-        experiment.main(experiment.Config(env="penetration", seeds=seeds, runs=tmp_path, keep_other_seeds=keep))
-        return [(r["seed"], r["mean_return"]) for r in json.loads(out.read_text())["rows"]]
+        res = run_script("experiment.py", "--runs", tmp_path, *SMOKE, "--seeds", *map(str, seeds),
+                         *(["--keep-other-seeds"] if keep else []), timeout=300, folder="tools")
+        assert res.returncode == 0, res.stderr[-3000:]
+        return json.loads((tmp_path / "cartpole" / "experiment.json").read_text())["rows"]
 
-    assert run(0) == [(0, 0.0)]
-    assert run(2, 1) == [(0, 0.0), (1, 1.0), (2, 2.0)]
-    assert run(1) == [(0, 0.0), (1, 1.0), (2, 2.0)]  # seed 1 rerun replaces its row
-    assert run(1, keep=False) == [(1, 1.0)]  # without the flag the file is this call's alone
-    preset["obs"] = "ego4"
+    rows = run(1)
+    rows = run(0)
+    assert [r["seed"] for r in rows] == [0, 1]
+    for r in rows:
+        ev = json.loads((tmp_path / "cartpole" / f"seed{r['seed']}" / "checkpoints" / "cartpole" / "eval.json").read_text())
+        assert r["mean_return"] == pytest.approx(np.mean(ev["returns"])) and r["real_env_steps"] == ev["real_env_steps"]
+    assert [r["seed"] for r in run(1, keep=False)] == [1]  # without the flag the file is this call's alone
     with pytest.raises(VmavcError, match="other observation presets"):
-        run(0)
+        merge([{"seed": 0, "obs_preset": "strip"}], [{"seed": 1, "obs_preset": "paper"}], tmp_path / "x.json")
+    assert [r["seed"] for r in merge([{"seed": 2, "obs_preset": "a"}, {"seed": 0, "obs_preset": "a"}],
+                                     [{"seed": 0, "obs_preset": "a", "new": True}], tmp_path / "x.json")] == [0, 2]

@@ -1,12 +1,17 @@
+import gymnasium as gym
 import numpy as np
 import pytest
 from gymnasium.utils.env_checker import check_env
 
 from vmavc import VmavcError
-from vmavc.envs import OBS_PRESETS, get_obs_preset, make_pixel_env
-from vmavc.envs.pixels import ObsPreset, agent_steps
+from vmavc.envs import ObsPreset, agent_steps, get_spec, make_pixel_env
+from vmavc.envs.pixels import resize_view
 
-CASES = [(env, obs) for env, presets in OBS_PRESETS.items() if env != "penetration" for obs in presets]
+CASES = [(env, obs) for env in ("cartpole", "mountaincar", "acrobot") for obs in get_spec(env).presets]
+
+
+def get_obs_preset(env, obs=None):
+    return get_spec(env).preset(obs)
 
 
 @pytest.mark.parametrize("env,obs", CASES)
@@ -35,8 +40,7 @@ def test_cartpole_strip_shows_cart_position():
         e = make_pixel_env("cartpole", obs_name)
         e.reset(seed=0)
         e.unwrapped.state = np.array([x, 0.0, 0.0, 0.0])
-        o = e.unwrapped.render()
-        o = e.transform(o)
+        o = e.get_wrapper_attr("observation")(None)
         rows = o[-8:] if obs_name == "strip" else o[-10:]
         dark = rows.mean(axis=2) < 60
         return np.flatnonzero(dark.any(axis=0)).mean()
@@ -50,7 +54,7 @@ def test_cartpole_follow_crop_at_track_edge():
     e = make_pixel_env("cartpole", "paper")
     e.reset(seed=0)
     e.unwrapped.state = np.array([2.39, 0.0, 0.0, 0.0])
-    o = e.transform(e.unwrapped.render())
+    o = e.get_wrapper_attr("observation")(None)
     assert o.shape == (40, 80, 3)
     assert (o[:, -10:] == 255).all()  # beyond the frame's right edge: white padding
 
@@ -58,10 +62,10 @@ def test_cartpole_follow_crop_at_track_edge():
 @pytest.mark.parametrize(
     "kwargs,match",
     [
-        (dict(env="pong"), "unknown env"),
-        (dict(env="cartpole", obs="nope"), "unknown observation preset"),
-        (dict(env="cartpole", size=(2, 80)), "impossible observation size"),
-        (dict(env="mountaincar", size=(0, -3)), "impossible observation size"),
+        (dict(name="pong"), "unknown env"),
+        (dict(name="cartpole", obs="nope"), "unknown observation preset"),
+        (dict(name="cartpole", size=(2, 80)), "impossible observation size"),
+        (dict(name="mountaincar", size=(0, -3)), "impossible observation size"),
     ],
 )
 def test_bad_input(kwargs, match):
@@ -70,12 +74,13 @@ def test_bad_input(kwargs, match):
 
 
 def test_penetration_action_repeat():
-    """'act4' decides every 4 env steps: one step is four steps of the bare env ('native')
-    with the same action (frame, summed reward, state), and it stops on the inner step where
-    the episode ends. The default view ('ego4zt') decides every 4 steps too."""
+    """The default view ('ego4zt') decides every 4 env steps: one step is four steps of the bare
+    env with the same action (summed reward, state), its frame the egocentric view of the state
+    reached, and it stops on the inner step where the episode ends."""
+    from vmavc.envs.penetration import ENV_ID
+
     assert get_obs_preset("penetration").name == "ego4zt" and get_obs_preset("penetration").action_repeat == 4
-    assert get_obs_preset("penetration", "native").action_repeat == 1
-    agent, bare = make_pixel_env("penetration", "act4"), make_pixel_env("penetration", "native")
+    agent, bare = make_pixel_env("penetration"), gym.make(ENV_ID)
     check_env(agent, skip_render_check=True)
     agent.reset(seed=5)
     bare.reset(seed=5)
@@ -83,10 +88,12 @@ def test_penetration_action_repeat():
         o1, r1, t1, _, i1 = agent.step(a)
         r2 = 0.0
         for _ in range(4):
-            o2, r, t2, _, i2 = bare.step(a)
+            _, r, t2, _, i2 = bare.step(a)
             r2 += r
-        assert np.array_equal(o1, o2) and r1 == pytest.approx(r2) and not t1 and not t2
+        assert np.array_equal(o1, bare.unwrapped.draw_egocentric((64, 64), view=800.0, tape=4))
+        assert r1 == pytest.approx(r2) and not t1 and not t2
         assert (i1["x"], i1["y"], i1["heading"], i1["fuel"]) == (i2["x"], i2["y"], i2["heading"], i2["fuel"])
+        assert np.allclose(i1["state"], [i2["x"], i2["y"], i2["heading"], i2["fuel"]])
     agent.unwrapped._set_state(x=995.0, y=500.0, heading=0.0, target=(900.0, 150.0), sites=[])
     _, r, term, _, info = agent.step(1)
     assert term and info["outcome"] == "off_map" and info["x"] == pytest.approx(1005.0)
@@ -98,17 +105,18 @@ def test_agent_steps():
 
 
 def test_bad_action_repeat(monkeypatch):
-    monkeypatch.setitem(OBS_PRESETS["penetration"], "bad", ObsPreset("bad", "native", (64, 64), action_repeat=0))
+    monkeypatch.setitem(get_spec("acrobot").presets, "bad", ObsPreset("bad", (64, 64), resize_view(), action_repeat=0))
     with pytest.raises(VmavcError, match="action_repeat must be a positive integer"):
-        make_pixel_env("penetration", "bad")
+        make_pixel_env("acrobot", "bad")
 
 
 def test_penetration_egocentric_view():
-    """'ego4': the aircraft's own heading-up view; each thing is drawn where ``ego_pixel``
-    says, the aircraft fixed at the centre column, 4/5 of the way down (18.75 m per pixel)."""
+    """``draw_egocentric``: the aircraft's own heading-up view; each thing is drawn where
+    ``ego_pixel`` says, the aircraft fixed at the centre column, 4/5 of the way down (at the
+    default 1200 m across: 18.75 m per pixel)."""
     from vmavc.envs import penetration as pen
 
-    e = make_pixel_env("penetration", "ego4")
+    e = make_pixel_env("penetration")
     check_env(e, skip_render_check=True)
     o, _ = e.reset(seed=0)
     assert o.shape == (64, 64, 3) and e.observation_space.contains(o)
@@ -139,24 +147,18 @@ def test_penetration_egocentric_view():
     env._set_state(x=500.0, y=900.0, heading=90.0, target=(500.0, 100.0), sites=[])
     green = np.argwhere((env.draw_egocentric((64, 64)) == pen.COLOR_TARGET).all(-1))
     assert len(green) == 9 and set(green[:, 0]) == {61, 62, 63} and set(green[:, 1]) <= {30, 31, 32, 33}
-    # the agent's step returns this view of the state after the (repeated) action
-    e.reset(seed=1)
-    o, *_ = e.step(1)
-    assert np.array_equal(o, env.draw_egocentric((64, 64)))
 
 
 def test_penetration_zoomed_egocentric_view():
-    """'ego4z': the same heading-up view over 800 m (12.5 m per pixel), so the target disc
-    and the map's edge sit 1.5 times farther apart on the frame than in 'ego4'."""
+    """The agent's view is zoomed to 800 m (12.5 m per pixel), so the target disc and the
+    map's edge sit 1.5 times farther apart on the frame than at 1200 m."""
     from vmavc.envs import penetration as pen
 
-    e = make_pixel_env("penetration", "ego4z")
-    assert e.get_wrapper_attr("preset").view == 800.0 and get_obs_preset("penetration", "ego4z").action_repeat == 4
+    e = make_pixel_env("penetration")
     e.reset(seed=0)
     env = e.unwrapped
     env._set_state(x=500.0, y=150.0, heading=90.0, target=(500.0, 450.0), sites=[(800.0, 150.0, 180.0, 120.0)])
-    o = e.get_wrapper_attr("observation")(None)
-    assert np.array_equal(o, env.draw_egocentric((64, 64), view=800.0))
+    o = env.draw_egocentric((64, 64), view=800.0)
     assert not np.array_equal(o, env.draw_egocentric((64, 64)))
     col, row = env.ego_pixel(500.0, 450.0, (64, 64), view=800.0)
     assert (col, row) == pytest.approx((32.0, 51.2 - 300 / 12.5))
@@ -165,11 +167,7 @@ def test_penetration_zoomed_egocentric_view():
     assert len(green) >= 40  # a disc of radius 4 px (pygame draws 44), against radius 2.7 in ego4
     assert tuple(o[int(51.2), int(32 + 300 / 12.5)]) == pen.COLOR_ENGAGE  # the site, 300 m east
     assert tuple(o[20, 63]) == pen.COLOR_BACKGROUND  # 394 m east, 390 m ahead: on the map (ego4: off it)
-    assert tuple(env.draw_egocentric((64, 64))[20, 63]) == pen.COLOR_OFF_MAP  # ego4: 590 m east, off the map
-    # the agent's step returns this view
-    e.reset(seed=1)
-    o, *_ = e.step(1)
-    assert np.array_equal(o, env.draw_egocentric((64, 64), view=800.0))
+    assert tuple(env.draw_egocentric((64, 64))[20, 63]) == pen.COLOR_OFF_MAP  # at 1200 m: 590 m east, off the map
 
 
 def test_penetration_bearing_tape():

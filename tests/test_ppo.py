@@ -7,8 +7,7 @@ import math
 import pytest
 import torch
 
-from vmavc import VmavcError
-from vmavc.agents.ppo import HistoryBuffer, PPOConfig, gae, make_critic, ppo_loss
+from vmavc.agents.ppo import HistoryBuffer, gae, make_critic, ppo_loss
 from vmavc.models.avf import AVF, MLPCritic, push_history
 from vmavc.models.controller import Controller
 
@@ -230,14 +229,3 @@ def test_controller_shapes():
     with torch.no_grad():
         c.net[-1].weight.normal_()
     assert torch.equal(c.act(z, h), c(z, h).argmax(-1))
-
-
-# ---------------------------------------------------------------------------- config
-@pytest.mark.parametrize("kw,msg", [
-    ({"critic": "transformer"}, "--critic"), ({"window": 0}, "--window"), ({"num_envs": -1}, "--num-envs"),
-    ({"clip": 1.0}, "--clip"), ({"clip": 0.0}, "--clip"), ({"gamma": 1.5}, "--gamma"), ({"gamma": 0.0}, "--gamma"),
-])
-def test_ppo_config_validate(kw, msg):
-    with pytest.raises(VmavcError, match=msg):
-        PPOConfig(**kw).validate()
-    PPOConfig().validate()

@@ -10,11 +10,10 @@ import time
 import h5py
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, collect
 
 from vmavc import VmavcError
 from vmavc.data import Episode, EpisodeStore, EpisodeWriter, split_assignment
-from vmavc.data.collect import collect
 
 
 def test_plain_h5py_read(tiny_cartpole):
@@ -118,7 +117,7 @@ def test_commit_is_atomic_and_writes_whole_episodes(tmp_path):
     with EpisodeStore(path) as s:
         assert s.n_episodes == 2 and list(s.lengths) == [4, 6]
         assert json.loads(s.attrs["policies"]) == ["random"]
-    assert not (tmp_path / "e.h5.tmp").exists()
+    assert [p.name for p in tmp_path.iterdir()] == ["e.h5"]  # no temporary file left
 
 
 def _count(path):
@@ -133,7 +132,7 @@ def test_sigkill_then_resume(tmp_path):
     """Kill -9 a collector mid-run: the file holds complete episodes only, and rerunning the
     same command continues to the target, giving the same data as an uninterrupted run."""
     path = tmp_path / "root" / "data" / "cartpole" / "episodes.h5"
-    cmd = [sys.executable, str(REPO / "stages" / "01_collect.py"), "--env", "cartpole", "--episodes", "120",
+    cmd = [sys.executable, str(REPO / "stages" / "01_collect.py"), "--env", "cartpole", "--data.episodes", "120",
            "--root", str(tmp_path / "root"), "--seed", "5"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
@@ -151,9 +150,9 @@ def test_sigkill_then_resume(tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     ref = tmp_path / "ref.h5"
-    collect("cartpole", ref, episodes=120, seed=5, progress=False)
+    collect("cartpole", ref, episodes=120, seed=5)
     with EpisodeStore(path) as a, EpisodeStore(ref) as b:
         assert a.n_episodes == b.n_episodes == 120
         assert (a.lengths == b.lengths).all() and (a.seeds == b.seeds).all()
         assert np.array_equal(a.frames[:], b.frames[:])
-        assert np.array_equal(a._f["actions"][:], b._f["actions"][:])
+        assert np.array_equal(a.read("actions"), b.read("actions"))

@@ -11,11 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from conftest import REPO, run_script
+from conftest import collect, one_error_line, run_script
 
 import vmavc
 from vmavc import VmavcError
 from vmavc.checkpoint import load_checkpoint, save_checkpoint
+from vmavc.config import MDNConfig, VAEConfig
 from vmavc.data.latents import encode_episodes
 from vmavc.data.store import read_header
 from vmavc.models.mdnrnn import MDNRNN
@@ -23,21 +24,23 @@ from vmavc.models.vae import VAE
 from vmavc.train import mdnrnn as train_mdn_mod
 from vmavc.train import vae as train_vae_mod
 from vmavc.train.common import EpochCheckpointer, dataset_identity
-from vmavc.train.mdnrnn import MDNTrainConfig, roc_auc, train_mdnrnn
-from vmavc.train.vae import VAETrainConfig, train_vae
+from vmavc.train.mdnrnn import roc_auc, train_mdnrnn
+from vmavc.train.vae import train_vae
 
 Z = 8
 
 
-def vae_cfg(**kw) -> VAETrainConfig:
-    base = dict(z_dim=Z, channels=(8, 16, 32), epochs=1, max_frames_per_epoch=256, val_frames=64, threads=1,
-                device="cpu")
-    return VAETrainConfig(**{**base, **kw})
+def vae_cfg(**kw) -> VAEConfig:
+    base = dict(z_dim=Z, channels=(8, 16, 32), epochs=1, max_frames_per_epoch=256, val_frames=64)
+    return VAEConfig(**{**base, **kw})
 
 
-def mdn_cfg(**kw) -> MDNTrainConfig:
-    base = dict(hidden=32, n_gaussians=3, epochs=2, batch_size=16, threads=1, device="cpu")
-    return MDNTrainConfig(**{**base, **kw})
+def mdn_cfg(**kw) -> MDNConfig:
+    base = dict(hidden=32, n_gaussians=3, epochs=2, batch_size=16, max_batches_per_epoch=3)
+    return MDNConfig(**{**base, **kw})
+
+
+CPU = dict(threads=1, device="cpu", progress=False, tensorboard=False)
 
 
 def copy_root(src: Path, dst: Path) -> Path:
@@ -57,14 +60,13 @@ def states_equal(a: dict, b: dict) -> bool:
 def run_vae(root: Path, **kw):
     ep, _, ck = paths(root)
     fresh = kw.pop("fresh", False)
-    return train_vae(ep, ck, vae_cfg(**kw), seed=0, fresh=fresh, progress=False, tensorboard=False)
+    return train_vae(ep, ck, vae_cfg(**kw), seed=0, fresh=fresh, **CPU)
 
 
-def run_mdn(root: Path, max_batches: int = 3, **kw):
+def run_mdn(root: Path, **kw):
     ep, lat, ck = paths(root)
     fresh = kw.pop("fresh", False)
-    return train_mdnrnn(ep, lat, ck, mdn_cfg(**kw), seed=0, fresh=fresh, progress=False, tensorboard=False,
-                        max_batches_per_epoch=max_batches)
+    return train_mdnrnn(ep, lat, ck, mdn_cfg(**kw), seed=0, fresh=fresh, **CPU)
 
 
 @pytest.fixture(scope="module")
@@ -145,7 +147,8 @@ def test_metrics(world):
     for k in ("nll", "baseline_nll", "done_auc"):
         assert k in m
     assert math.isfinite(m["nll"]) and math.isfinite(m["baseline_nll"])
-    assert math.isnan(m["done_auc"]) or 0.0 <= m["done_auc"] <= 1.0
+    # every random CartPole episode ends by termination, so the held-out windows have dones: a real AUC
+    assert 0.0 <= m["done_auc"] <= 1.0
 
 
 # ---------------------------------------------------------------------------- resume
@@ -312,11 +315,9 @@ def test_resume_with_other_architecture_refused(world, tmp_path):
 def test_mdn_refuses_to_skip_on_grown_data(world, tmp_path):
     """More episodes in the file (an iterative round) must not leave a finished MDN-RNN
     silently trained on the old data."""
-    from vmavc.data.collect import collect
-
     root = copy_root(world["root"], tmp_path / "r")
     ep, lat, ck = paths(root)
-    collect("cartpole", ep, episodes=25, seed=0, progress=False)
+    collect("cartpole", ep, episodes=25, seed=0)
     encode_episodes(ep, VAE.load(ck / "vae.pt"), ck / "vae.pt", lat, progress=False)
     with pytest.raises(VmavcError, match="has changed since"):
         run_mdn(root)
@@ -325,9 +326,10 @@ def test_mdn_refuses_to_skip_on_grown_data(world, tmp_path):
     assert torch.load(ck / "mdnrnn.pt", weights_only=False)["dataset"]["updated"] == read_header(ep)["updated"]
 
 
-def test_dream_fidelity(world):
-    """Held-out real action sequences replayed in the dream: CartPole pays 1 a step, so the
-    dream return of an episode is the number of steps the dream kept it going (<= its length)."""
+def test_dream_fidelity(world, tmp_path):
+    """Held-out real action sequences replayed in the dream. With the done head forced to a
+    constant p, a CartPole replay of an L-step episode pays +1 a step until the dream ends it,
+    so its expected dream return is sum_{k<L} (1-p)^k = (1 - (1-p)^L) / p, computed here by hand."""
     from vmavc.agents.fidelity import dream_fidelity, replay_in_dream
     from vmavc.data.latents import LatentEpisodes
 
@@ -338,10 +340,17 @@ def test_dream_fidelity(world):
     test = np.asarray(data.episode_ids("test"))
     assert row["episodes"] == len(test) > 0
     assert row["real_return"] == pytest.approx(float(data.lengths[test].mean()))  # +1 a step, real
-    d = replay_in_dream(MDNRNN.load(ck / "mdnrnn.pt"), data, test, repeats=4)
-    assert np.all(d["dream_return"] >= 1) and np.all(d["dream_return"] <= data.lengths[test])
-    assert np.all((d["ended_early"] >= 0) & (d["ended_early"] <= 1))
-    assert row["dream_return"] == pytest.approx(float(d["dream_return"].mean()))
+    assert 1 <= row["dream_return"] <= row["real_return"]
+    mdn = MDNRNN.load(ck / "mdnrnn.pt")
+    p = 0.1
+    with torch.no_grad():
+        i = mdn.k + 2 * mdn.k * mdn.z_dim  # the done logit's row of the linear head
+        mdn.head.weight[i] = 0.0
+        mdn.head.bias[i] = math.log(p / (1 - p))
+    d = replay_in_dream(mdn, data, test, repeats=2000, seed=1)
+    L = data.lengths[test].astype(np.float64)
+    np.testing.assert_allclose(d["dream_return"], (1 - (1 - p) ** L) / p, rtol=0.08)
+    np.testing.assert_allclose(d["ended_early"], 1 - (1 - p) ** (L - 1), atol=0.05)
 
 
 def test_mdn_init_from(world, tmp_path):
@@ -350,65 +359,23 @@ def test_mdn_init_from(world, tmp_path):
     ep, lat, ck = paths(root)
     init = tmp_path / "init.pt"
     shutil.copyfile(ck / "mdnrnn.pt", init)
-    train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, lr=1e-12), seed=3, fresh=True, progress=False, tensorboard=False,
-                 max_batches_per_epoch=1, init_from=init)
+    train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, lr=1e-12, max_batches_per_epoch=1), seed=3, fresh=True, init_from=init, **CPU)
     a, b = (torch.load(x, weights_only=False)["state_dict"] for x in (init, ck / "mdnrnn.pt"))
     assert all(torch.allclose(a[k], b[k], atol=1e-6) for k in a)
     with pytest.raises(VmavcError, match="another architecture"):
-        train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, hidden=8), fresh=True, progress=False, tensorboard=False,
-                     max_batches_per_epoch=1, init_from=init)
-
-
-def test_mdn_on_latent_means(world, tmp_path):
-    """sample_z=False: M learns from the latent means, and its dream starts from them."""
-    from vmavc.envs.dream import DreamVecEnv
-
-    root = copy_root(world["root"], tmp_path / "r")
-    _, _, ck = paths(root)
-    m = run_mdn(root, sample_z=False, fresh=True)
-    assert not m["skipped"] and m["config"]["sample_z"] is False
-    dream = torch.load(ck / "mdnrnn.pt", weights_only=False)["extra"]["dream"]
-    assert dream["sample_start"] is False
-    obs, _ = DreamVecEnv(ck, num_envs=16).reset(seed=0)
-    z = torch.as_tensor(obs[:, : dream["start_mu"].shape[1]])
-    assert torch.cdist(z, dream["start_mu"]).min(1).values.max() < 1e-5  # every start is one of the means
+        train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, hidden=8, max_batches_per_epoch=1), fresh=True, init_from=init, **CPU)
 
 
 def test_vae_colour_weight_recorded_and_resume_checked(world, tmp_path):
     root = copy_root(world["root"], tmp_path / "r")
     ep, _, ck = paths(root)
     assert torch.load(ck / "vae.pt", weights_only=False)["extra"]["colour_weight"] == 0.0  # cartpole's default
-    with pytest.raises(VmavcError, match="--colour-weight 0.0, not 0.5"):
+    with pytest.raises(VmavcError, match="--vae.colour-weight 0.0, not 0.5"):
         run_vae(root, epochs=2, colour_weight=0.5)
     m = run_vae(root, epochs=1, colour_weight=0.5, fresh=True)
     extra = torch.load(ck / "vae.pt", weights_only=False)["extra"]
     assert extra["colour_weight"] == 0.5 and extra["colour_weights"].shape == (512,)
     assert m["loss"] > 0 and extra["colour_weights"].max() > 1.0
-
-
-@pytest.mark.parametrize("field,value,msg", [
-    ("epochs", -1, "--epochs must be positive"),
-    ("epochs", 0, "--epochs must be positive"),
-    ("lr", 0.0, "--lr must be positive"),
-    ("lr", float("nan"), "--lr must be positive"),
-    ("batch_size", 0, "--batch-size must be positive"),
-])
-def test_bad_hyperparameters(tiny_cartpole, tmp_path, field, value, msg):
-    with pytest.raises(VmavcError, match=msg):
-        run_vae(tiny_cartpole, **{field: value})
-    with pytest.raises(VmavcError, match=msg):
-        run_mdn(tiny_cartpole, **{field: value})
-
-
-def test_bad_model_sizes():
-    with pytest.raises(VmavcError, match="--kl-tolerance"):
-        vae_cfg(kl_tolerance=-0.1).validate()
-    with pytest.raises(VmavcError, match="--z-dim must be positive"):
-        vae_cfg(z_dim=0).validate()
-    with pytest.raises(VmavcError, match="--hidden must be positive"):
-        mdn_cfg(hidden=0).validate()
-    with pytest.raises(VmavcError, match="--seq-len must be positive"):
-        mdn_cfg(seq_len=-3).validate()
 
 
 def _nan_loss(real):
@@ -471,13 +438,7 @@ def test_load_checkpoint_errors(tmp_path):
 
 @pytest.mark.parametrize("script", ["02_train_vae.py", "03_encode.py", "04_train_mdnrnn.py"])
 def test_stage_cli_on_empty_root(tmp_path, script):
-    if not (REPO / "stages" / script).exists():
-        pytest.skip(f"stages/{script} not written yet")
-    p = run_script(script, "--root", str(tmp_path), "--preset", "smoke")
-    assert p.returncode == 2, (p.stdout, p.stderr)
-    assert p.stderr.startswith("error:"), p.stderr
-    assert "no dataset at" in p.stderr and "Traceback" not in p.stderr
-    assert len(p.stderr.strip().splitlines()) == 1
+    assert "no dataset at" in one_error_line(run_script(script, "--root", str(tmp_path), "--preset", "smoke"))
 
 
 # ---------------------------------------------------------------------------- roc_auc
@@ -513,44 +474,48 @@ def test_roc_auc_matches_pairwise_count():
 def test_penetration_dream_steps_are_decisions(tmp_path):
     """On the penetration mission's default view (a decision every 4 env steps) the store
     holds one frame per decision and the dream's episode cap is 400 / 4 decisions."""
-    from vmavc.data.collect import collect
+    from vmavc.agents.evaluate import fly_episodes
+    from vmavc.agents.hazard import hazard_calibration
+    from vmavc.agents.ppo import train_controller
+    from vmavc.config import AVFConfig, DreamConfig, PPOConfig
+    from vmavc.seeding import episode_seed
 
     ep, lat, ck = tmp_path / "episodes.h5", tmp_path / "latents.h5", tmp_path / "ck"
-    collect("penetration", ep, episodes=5, seed=0, progress=False)
+    collect("penetration", ep, episodes=5, seed=0)
     with vmavc.data.store.EpisodeStore(ep) as store:
         assert store.attrs["obs_preset"] == "ego4zt"
         assert store.n_steps < 5 * 400 / 4  # far fewer than one frame per env step
-    train_vae(ep, ck, vae_cfg(), seed=0, progress=False, tensorboard=False)
+    train_vae(ep, ck, vae_cfg(), seed=0, **CPU)
     encode_episodes(ep, VAE.load(ck / "vae.pt"), ck / "vae.pt", lat, progress=False)
-    train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1), seed=0, progress=False, tensorboard=False, max_batches_per_epoch=1)
+    train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, max_batches_per_epoch=1), seed=0, **CPU)
     dream = load_checkpoint(ck / "mdnrnn.pt", "mdnrnn")["extra"]["dream"]
     assert dream["action_repeat"] == 4 and dream["max_episode_steps"] == 100
     # a (barely trained) controller's real routes over the true maps, as the evaluation flies them
-    from vmavc.agents.ppo import PPOConfig, train_controller
-    from vmavc.agents.routes import fly_routes, routes_figure
-
-    train_controller(ck, PPOConfig(num_envs=16, num_steps=8, total_steps=128, window=4, threads=1, device="cpu"),
-                     progress=False, tensorboard=False)
-    routes = fly_routes(ck, episodes=2, seed=1000)
+    train_controller(ck, PPOConfig(num_envs=16, num_steps=8), DreamConfig(), window=AVFConfig().window, total_steps=128,
+                     env="penetration", **CPU)
+    flown = fly_episodes(ck, "penetration", episodes=2, seed=1000)
     env = vmavc.envs.make_pixel_env("penetration")
-    for i, r in enumerate(routes):
-        _, info = env.reset(seed=vmavc.data.collect.episode_seed(1000, i))
-        assert (r["x"][0], r["y"][0], r["target"]) == (info["x"], info["y"], info["target"])
-        assert len(r["x"]) == len(r["actions"]) + 1 and r["outcome"] in ("success", "shot_down", "fuel_empty", "off_map")
-        steps = np.hypot(np.diff(r["x"]), np.diff(r["y"]))
+    for i, r in enumerate(flown):
+        _, info = env.reset(seed=episode_seed(1000, i))
+        first = r["infos"][0]
+        assert (first["x"], first["y"], first["target"]) == (info["x"], info["y"], info["target"])
+        assert len(r["infos"]) == len(r["actions"]) + 1 and r["outcome"] in ("success", "shot_down", "fuel_empty", "off_map")
+        x, y = np.array([i["x"] for i in r["infos"]]), np.array([i["y"] for i in r["infos"]])
+        steps = np.hypot(np.diff(x), np.diff(y))
         assert (steps[:-1] > 25).all() and (steps <= 40 + 1e-6).all()  # a decision flies 4 x 10 m (turns cut chords)
-    assert routes_figure(routes, tmp_path / "routes.png").stat().st_size > 5000
+    name, draw = vmavc.envs.get_spec("penetration").episode_figure
+    assert draw(flown, tmp_path / name).stat().st_size > 5000
     with pytest.raises(VmavcError, match="episodes"):
-        fly_routes(ck, episodes=0)
+        fly_episodes(ck, "penetration", episodes=0)
     # the dream's p(done) against the true hazard, decision by decision, on the same episodes
-    from vmavc.agents.hazard import hazard_calibration
-
-    cal = hazard_calibration(ck, episodes=2, seed=1000, draws=3)
-    assert cal["decisions"] == sum(len(r["actions"]) for r in routes)  # the same greedy flights
+    cal = hazard_calibration(ck, "penetration", episodes=2, seed=1000, draws=3)
+    assert cal["decisions"] == sum(len(r["actions"]) for r in flown)  # the same greedy flights
     assert sum(cal["outcomes"].values()) == 2
     for key in ("true_hazard", "p_done_teacher", "p_done_dream"):
         assert len(cal[key]) == cal["decisions"] and all(0.0 <= v <= 1.0 for v in cal[key])
     assert sum(b["decisions"] for b in cal["bins"]) == cal["decisions"] - sum(cal["ended_otherwise"])
     assert cal["observed_shot_downs"] == cal["outcomes"].get("shot_down", 0)
     with pytest.raises(VmavcError, match="positive"):
-        hazard_calibration(ck, episodes=0)
+        hazard_calibration(ck, "penetration", episodes=0)
+    with pytest.raises(VmavcError, match="trained for 'penetration', not 'cartpole'"):
+        fly_episodes(ck, "cartpole", episodes=1)

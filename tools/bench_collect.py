@@ -4,7 +4,7 @@ Measures, in one run on this machine: frames/s of the raw loop (random actions, 
 then of the collect stage with 1 and with 2 workers (crop, resize, HDF5 writes included,
 worker start-up included), and prints each collector rate as a multiple of the raw rate.
 
-    python stages/bench_collect.py --env cartpole --episodes 400
+    python tools/bench_collect.py --env cartpole --episodes 400
 """
 
 from __future__ import annotations
@@ -21,12 +21,13 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
+from vmavc.agents.policies import make_policy  # noqa: E402
 from vmavc.cli import run_stage  # noqa: E402
 from vmavc.data.collect import collect  # noqa: E402
-from vmavc.envs.pixels import ENV_IDS, check_env_name  # noqa: E402
+from vmavc.envs import get_spec  # noqa: E402
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class BenchConfig:
     env: str = "cartpole"
     """environment short name"""
@@ -45,7 +46,7 @@ class BenchConfig:
 def raw_rate(env_name: str, frames: int, seed: int) -> float:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        env = gym.make(ENV_IDS[env_name], render_mode="rgb_array")
+        env = gym.make(get_spec(env_name).gym_id, render_mode="rgb_array")
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
     env.render()
@@ -62,18 +63,19 @@ def raw_rate(env_name: str, frames: int, seed: int) -> float:
 
 
 def main(cfg: BenchConfig) -> dict:
-    check_env_name(cfg.env)
+    spec = get_spec(cfg.env)
     raws, rates = [], {w: [] for w in cfg.workers}
     with tempfile.TemporaryDirectory() as tmp:
         for r in range(cfg.repeats):
             raws.append(raw_rate(cfg.env, cfg.raw_frames, cfg.seed))
             for w in cfg.workers:
                 path = Path(tmp) / f"r{r}w{w}.h5"
-                s = collect(cfg.env, path, episodes=cfg.episodes, workers=w, seed=cfg.seed, progress=False)
+                s = collect(cfg.env, path, make_policy=make_policy, episodes=cfg.episodes, workers=w, seed=cfg.seed,
+                            progress=False)
                 rates[w].append(s["frames_per_s"])
                 path.unlink()
     raw = float(np.median(raws))
-    print(f"machine: {os.cpu_count()} cores; env {ENV_IDS[cfg.env]}; seed {cfg.seed}; "
+    print(f"machine: {os.cpu_count()} cores; env {spec.gym_id}; seed {cfg.seed}; "
           f"{cfg.episodes} episodes per collector run; medians of {cfg.repeats} interleaved rounds")
     print(f"{'run':<28}{'frames/s':>10}{'x raw':>8}   all rounds")
     print(f"{'raw step()+render()':<28}{raw:>10.0f}{1.0:>8.2f}   {', '.join(f'{x:.0f}' for x in raws)}")

@@ -3,7 +3,7 @@
 Dream steps/s of ``DreamVecEnv`` at batch 1, 256 and 1024 with the controller's forward pass
 included (obs -> controller -> actions -> step), as torch tensors; beside it, the real pixel
 env's steps/s (render, crop and resize included) measured in the same run.
-    python stages/bench_dream.py --env cartpole --threads 1
+    python tools/bench_dream.py --env cartpole --threads 1
 """
 
 from __future__ import annotations
@@ -16,19 +16,19 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vmavc.cli import REPO_ROOT, run_stage
+from vmavc.cli import run_stage
+from vmavc.envs import make_pixel_env
 from vmavc.envs.dream import DreamVecEnv
-from vmavc.envs.pixels import make_pixel_env
 from vmavc.models.controller import Controller, ControllerEnsemble, load_controller
 from vmavc.models.mdnrnn import MDNRNN
 
 
-@dataclass
+@dataclass(frozen=True, kw_only=True)
 class Config:
     env: str = "cartpole"
     """environment (its checkpoints/ENV/mdnrnn.pt and controller.pt are used when present)"""
     checkpoints: Path | None = None
-    """folder with mdnrnn.pt (default: REPO/checkpoints/ENV); an untrained model of the default size otherwise"""
+    """folder with mdnrnn.pt (default: ./checkpoints/ENV); an untrained model of the default size otherwise"""
     batches: tuple[int, ...] = (1, 256, 1024)
     """dream batch sizes"""
     seconds: float = 3.0
@@ -40,7 +40,7 @@ class Config:
 
 
 def _model(cfg: Config) -> tuple[MDNRNN, Controller | ControllerEnsemble | None, str]:
-    d = cfg.checkpoints or REPO_ROOT / "checkpoints" / cfg.env
+    d = cfg.checkpoints or Path("checkpoints") / cfg.env
     if (d / "mdnrnn.pt").exists():
         mdn = MDNRNN.load(d / "mdnrnn.pt")
         ctrl = load_controller(d / "controller.pt") if (d / "controller.pt").exists() else None

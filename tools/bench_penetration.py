@@ -4,11 +4,11 @@ Prints, as one table, the frames/s of observation drawing alone (64x64), of ``st
 its observation (random actions, resets excluded from the timing), of ``render()``
 (400x400 rgb_array), of the agent's egocentric view alone and of one agent decision (the default preset
 ``ego4zt``: 4 env steps and the view with its bearing tape), and the random and scripted reference results over
-seeded real episodes, deciding every step and every 4th
-(:func:`vmavc.envs.penetration.evaluate_reference`)::
+seeded real episodes at the agent's decision rate (:func:`vmavc.agents.evaluate.evaluate_policy`,
+reset seeds ``episode_seed(seed, i)``)::
 
-    python stages/bench_penetration.py            # 2,000 steps, 100 episodes
-    python stages/bench_penetration.py 500 20     # quicker
+    python tools/bench_penetration.py            # 2,000 steps, 100 episodes
+    python tools/bench_penetration.py 500 20     # quicker
 """
 
 from __future__ import annotations
@@ -18,8 +18,9 @@ import time
 
 import numpy as np
 
-from vmavc.envs.penetration import PenetrationEnv, evaluate_reference
-from vmavc.envs.pixels import make_pixel_env
+from vmavc.agents.evaluate import evaluate_policy
+from vmavc.envs import get_spec, make_pixel_env
+from vmavc.envs.penetration import PenetrationEnv
 
 
 def frames_per_second(steps: int, seed: int = 0) -> dict[str, float]:
@@ -73,17 +74,17 @@ def main(steps: int = 2000, episodes: int = 100, seed: int = 0) -> None:
     for name, value in fps.items():
         print(f"  {name:<24} {value:>10.0f}")
     print()
-    print(f"reference policies over {episodes} seeded real episodes (seeds {seed}..{seed + episodes - 1}), deciding "
-          "every env step (repeat 1) or every 4th (repeat 4, the agent's rate)")
-    cols = ("success", "shot_down", "fuel_empty", "off_map", "truncated", "mean_return", "mean_length", "mean_decisions")
-    print(f"  {'policy':<9} {'repeat':>6}" + "".join(f" {c:>11}" for c in cols) + f" {'seconds':>8}")
-    for repeat in (1, 4):
-        for policy in ("random", "scripted"):
-            t0 = time.perf_counter()
-            res = evaluate_reference(policy, episodes=episodes, seed=seed, action_repeat=repeat)
-            secs = time.perf_counter() - t0
-            cells = [f"{res[c]:>11.2f}" if c.startswith("mean") else f"{res[c]:>11.0%}" for c in cols]
-            print(f"  {policy:<9} {repeat:>6}" + "".join(f" {c}" for c in cells) + f" {secs:>8.1f}")
+    spec = get_spec("penetration")
+    print(f"reference policies over {episodes} seeded real episodes (episode_seed({seed}, i)), deciding every "
+          f"{spec.preset().action_repeat} env steps (the agent's rate)")
+    cols = (*spec.outcomes, "mean_return", "mean_length")
+    print(f"  {'policy':<9}" + "".join(f" {c:>15}" for c in cols) + f" {'seconds':>8}")
+    for policy in spec.references:
+        t0 = time.perf_counter()
+        res = evaluate_policy("penetration", spec.default_obs, policy, episodes, seed)
+        secs = time.perf_counter() - t0
+        cells = [f"{res[c]:>15.2f}" if c.startswith("mean") else f"{res[c]:>15.0%}" for c in cols]
+        print(f"  {policy:<9}" + "".join(f" {c}" for c in cells) + f" {secs:>8.1f}")
 
 
 if __name__ == "__main__":

@@ -1,7 +1,7 @@
-"""The penetration mission agent's real routes over the true maps -> checkpoints/penetration/routes.png.
-
+"""The env's figure of the agent's real episodes (its spec's ``episode_figure``; the
+penetration mission: the routes over the true maps -> checkpoints/penetration/routes.png).
 The first ``--episodes`` of the evaluation's own seeded episodes, one panel each.
-    python stages/penetration_routes.py --env penetration --episodes 12
+    python tools/episode_figure.py --env penetration --episodes 12
 """
 
 from __future__ import annotations
@@ -9,27 +9,27 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from vmavc.agents.routes import fly_routes, outcome_counts, routes_figure
-from vmavc.cli import StageConfig, run_stage
+from vmavc import pipeline
+from vmavc.cli import run_stage
+from vmavc.config import RunConfig
+from vmavc.envs import get_spec
+from vmavc.errors import VmavcError
 
 
-@dataclass
-class Config(StageConfig):
+@dataclass(frozen=True, kw_only=True)
+class Config(RunConfig):
     env: str = "penetration"
-    """environment (routes exist for the penetration mission only)"""
+    """environment (its spec must have an episode figure)"""
     episodes: int = 12
     """real episodes drawn (the evaluation's first ones)"""
     out: Path | None = None
-    """figure path (default: checkpoints/penetration/routes.png)"""
+    """figure path (default: checkpoints/ENV/<the figure's name>)"""
 
 
-def main(cfg: Config) -> dict:
-    if cfg.preset == "smoke":
-        cfg.episodes = min(cfg.episodes, 2)
-    routes = fly_routes(cfg.ckpt_dir, cfg.episodes, seed=cfg.seed + 1000)  # the evaluation's seeds
-    path = routes_figure(routes, cfg.out or cfg.ckpt_dir / "routes.png")
-    print(f"routes: {path} ({', '.join(f'{k} {v}' for k, v in outcome_counts(routes).items())})")
-    return {"path": path, "routes": routes}
+def main(cfg: Config):
+    if get_spec(cfg.env).episode_figure is None:
+        raise VmavcError(f"{cfg.env}'s spec has no episode figure")
+    return pipeline.episode_figure(cfg, episodes=cfg.episodes, out=cfg.out)
 
 
 if __name__ == "__main__":

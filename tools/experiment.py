@@ -1,75 +1,86 @@
 """The from-pixels experiment: the whole pipeline once per seed, each seed under its own root
-(``runs/<env>/seed<k>``: its own data, models and eval.json), then a table of every seed's
-real mean return over 100 episodes (and, for the penetration mission, success, shot-down and
-fuel-out rates), with the real env steps and the wall time.
-    python stages/experiment.py --env cartpole --seeds 0 1 2
-    python stages/experiment.py --env penetration --seeds 0 1 2
+(``RUNS/<env>/seed<k>``: its own data, models and eval.json), then a table of every seed's
+real mean return over the evaluation episodes (and the env's outcome rates, e.g. the
+penetration mission's success, shot-down and fuel-out rates), with the real env steps and the
+wall time -> ``RUNS/<env>/experiment.json``. Any run setting applies to every seed.
+    python tools/experiment.py --env cartpole --seeds 0 1 2
+    python tools/experiment.py --env penetration --seeds 0 1 2
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
 from dataclasses import dataclass
 from pathlib import Path
 
-import run_pipeline  # noqa: E402  (stages/ is on sys.path when this script runs)
-
-from vmavc.cli import REPO_ROOT, run_stage
+from vmavc import pipeline
+from vmavc.cli import run_stage
+from vmavc.config import RunConfig
+from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
+from vmavc.io import atomic_write_json, require_writable
+from vmavc.seeding import check_seed
 
 
-@dataclass
-class Config:
-    env: str = "cartpole"
-    """environment"""
+@dataclass(frozen=True, kw_only=True)
+class Config(RunConfig):
     seeds: tuple[int, ...] = (0, 1, 2)
-    """one whole pipeline per seed"""
-    runs: Path = REPO_ROOT / "runs"
+    """one whole pipeline per seed (--seed is not used)"""
+    runs: Path = Path("runs")
     """parent folder of the per-seed roots"""
-    workers: int = 2
-    """collector worker processes"""
-    preset: str = "default"
-    """'smoke' for a quick check of the script itself"""
-    obs: str | None = None
-    """observation preset (default: the env's)"""
     keep_other_seeds: bool = False
     """keep experiment.json's rows of seeds not run now (one experiment run in several calls)"""
 
 
+def row(seed: int, root: Path, result: dict, outcome_keys) -> dict:
+    ev = result["eval"]
+    return {"seed": seed, "obs_preset": result["obs_preset"], "mean_return": ev["mean_return"],
+            "std_return": ev["std_return"], "min_return": min(ev["returns"]), "episodes": ev["episodes"],
+            "real_env_steps": ev["real_env_steps"], "dream_mean_return": ev["dream_mean_return"],
+            "pipeline_seconds": result["total_seconds"], "stage_seconds": result["times"],
+            "eval_json": str(root / "checkpoints" / ev["env"] / "eval.json"),
+            **{k: ev[k] for k in (*outcome_keys, "references") if k in ev},
+            "rounds": [{k: e.get(k) for k in ("mean_return", *outcome_keys, "real_env_steps")} for e in result["rounds"]]}
+
+
+def merge(old_rows: list[dict], new_rows: list[dict], out: Path) -> list[dict]:
+    """``new_rows`` plus the rows of ``old_rows`` whose seed was not run now, by seed; the
+    runs must share one observation preset."""
+    new_seeds = {r["seed"] for r in new_rows}
+    rows = [r for r in old_rows if r["seed"] not in new_seeds] + list(new_rows)
+    presets = {r.get("obs_preset") for r in rows}
+    if len(presets) > 1:
+        raise VmavcError(f"--keep-other-seeds: {out} holds runs of other observation presets ({sorted(map(str, presets))})")
+    return sorted(rows, key=lambda r: r["seed"])
+
+
 def main(cfg: Config) -> dict:
+    if not cfg.seeds:
+        raise VmavcError("--seeds needs at least one seed")
+    for s in cfg.seeds:
+        check_seed(s, "--seeds")
+    keys = tuple(get_spec(cfg.env).outcomes)
+    out = cfg.runs / cfg.env / "experiment.json"
+    require_writable(out.parent, "--runs")
     rows = []
     for seed in cfg.seeds:
         root = cfg.runs / cfg.env / f"seed{seed}"
-        r = run_pipeline.main(run_pipeline.Config(env=cfg.env, root=root, seed=seed, preset=cfg.preset,
-                                                  workers=cfg.workers, obs=cfg.obs))
-        ev = r["eval"]
-        rows.append({"seed": seed, "obs_preset": r["obs_preset"], "mean_return": ev["mean_return"], "std_return": ev["std_return"],
-                     "min_return": min(ev["returns"]), "episodes": ev["episodes"],
-                     "real_env_steps": ev["real_env_steps"], "dream_mean_return": ev["dream_mean_return"],
-                     "pipeline_seconds": r["total_seconds"], "stage_seconds": r["times"],
-                     "eval_json": str(root / "checkpoints" / cfg.env / "eval.json"),
-                     **{k: ev[k] for k in ("success_rate", "shot_down_rate", "fuel_out_rate", "references") if k in ev},
-                     "rounds": [{k: e.get(k) for k in ("mean_return", "success_rate", "real_env_steps")} for e in r["rounds"]]})
-    out = cfg.runs / cfg.env / "experiment.json"
+        run_cfg = dataclasses.replace(cfg, root=root, seed=seed)
+        rows.append(row(seed, root, pipeline.main(run_cfg), keys))
     if cfg.keep_other_seeds and out.exists():
-        old = [r for r in json.loads(out.read_text())["rows"] if r["seed"] not in cfg.seeds]
-        presets = {r.get("obs_preset") for r in old + rows}
-        if len(presets) > 1:
-            raise VmavcError(f"--keep-other-seeds: {out} holds runs of other observation presets ({sorted(map(str, presets))})")
-        rows = sorted(old + rows, key=lambda r: r["seed"])
+        rows = merge(json.loads(out.read_text())["rows"], rows, out)
     report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
               "rows": rows}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=2))
-    rates = "success_rate" in rows[0] if rows else False
+    atomic_write_json(out, report)
     print(f"\n{'seed':>4} {'real mean':>10} {'std':>6} {'min':>6} {'dream':>7} {'real steps':>10} {'minutes':>8}"
-          + (f" {'success':>8} {'shot':>6} {'fuel':>6}" if rates else ""))
+          + "".join(f" {k.removesuffix('_rate'):>9}" for k in keys))
     for r in rows:
         print(f"{r['seed']:>4} {r['mean_return']:>10.2f} {r['std_return']:>6.2f} {r['min_return']:>6.2f} "
               f"{r['dream_mean_return']:>7.2f} {r['real_env_steps']:>10} {r['pipeline_seconds'] / 60:>8.1f}"
-              + (f" {r['success_rate']:>8.2f} {r['shot_down_rate']:>6.2f} {r['fuel_out_rate']:>6.2f}" if rates else ""))
+              + "".join(f" {r[k]:>9.2f}" for k in keys if k in r))
     print(f"report: {out}")
     return report
 

@@ -6,37 +6,37 @@ ensemble dream) and evaluate it on more real episodes than the pipeline does.
 Only the controller (and, with ``--members``, extra MDN-RNNs for an ensemble dream) is
 trained; the VAE, the final MDN-RNN and the data are the run's own, so that differences
 between settings are the controller's, measured against the spread over PPO seeds.
-    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_plain --failure-hazard 1
-    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_fh8 --failure-hazard 8
-    python stages/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_ens3 --members 2 --ppo-seed 10
+    python tools/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_plain --dream.failure-hazard 1
+    python tools/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_fh8 --dream.failure-hazard 8
+    python tools/final_round.py --root runs/penetration/seed0 --seed 0 --out runs/final_round/seed0_ens3 --members 2 --ppo-seed 10
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import re
 import shutil
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass
 from pathlib import Path
 
-from run_pipeline import load_stage  # stages/ is on sys.path when this script runs
-
-from vmavc.agents.ppo import PPOConfig
-from vmavc.cli import StageConfig, run_stage
-from vmavc.config import env_settings
+from vmavc import pipeline
+from vmavc.cli import run_stage
+from vmavc.config import RunConfig
 from vmavc.errors import VmavcError
-from vmavc.train.mdnrnn import MDNTrainConfig
+from vmavc.seeding import check_seed
 
 
-@dataclass
-class Config(StageConfig):
+@dataclass(frozen=True, kw_only=True)
+class Config(RunConfig):
     env: str = "penetration"
     """environment of the finished run under --root"""
     out: Path = Path("runs/final_round/run")
     """new root for the replayed round (must not exist yet)"""
-    ppo: PPOConfig = field(default_factory=PPOConfig)
     ppo_seed: int | None = None
     """PPO's seed (default: --seed, as in the pipeline)"""
+    controllers: int = 1
+    """controllers of the replayed round (K > 1: an ensemble)"""
     members: int = 0
     """extra MDN-RNNs for an ensemble dream, each fine-tuned from the previous round's model
     with its own seed (100 k + seed), as the pipeline fine-tunes the main one"""
@@ -68,30 +68,28 @@ def main(cfg: Config) -> dict:
         raise VmavcError(f"no finished run under {cfg.root} (no {src / 'mdnrnn.pt'})")
     if cfg.out.exists():
         raise VmavcError(f"--out {cfg.out} exists: choose a new folder")
+    if cfg.ppo_seed is not None:
+        check_seed(cfg.ppo_seed, "--ppo-seed")
     r = last_round(src)
     dst = new_root(cfg.out, cfg.env, cfg.data_dir)
     for p in src.iterdir():  # the run's models; not its final controller, critic or reports
-        if p.suffix == ".pt" and p.name not in ("controller.pt", "critic.pt") and \
+        if p.suffix == ".pt" and p.name not in ("controller.pt", "controller_last.pt") and \
                 not p.name.startswith(("critic_", "controller_member")):
             shutil.copy2(p, dst / p.name)
-    members, m = [], load_stage("04_train_mdnrnn")
+    members = []
     for k in range(1, cfg.members + 1):
-        mdst = new_root(cfg.out / "members" / str(k), cfg.env, cfg.data_dir)
+        root = cfg.out / "members" / str(k)
+        mdst = new_root(root, cfg.env, cfg.data_dir)
         shutil.copy2(src / "vae.pt", mdst / "vae.pt")
-        m.main(m.Config(
-            env=cfg.env, root=cfg.out / "members" / str(k), preset=cfg.preset, seed=100 * k + cfg.seed, fresh=True,
-            init_from=src / f"mdnrnn_round{r}.pt", train=MDNTrainConfig(epochs=cfg.member_epochs)))
+        pipeline.train_m(dataclasses.replace(cfg, root=root, seed=100 * k + cfg.seed), fresh=True,
+                         init_from=src / f"mdnrnn_round{r}.pt", epochs=cfg.member_epochs)
         members.append(mdst / "mdnrnn.pt")
-    settings = env_settings(cfg.env)
-    steps = cfg.ppo.total_steps or settings.ppo_round_steps or settings.ppo_total_steps  # a round's, as in the pipeline
-    ppo = replace(cfg.ppo, total_steps=steps, dream_members=tuple(members) + tuple(cfg.ppo.dream_members))
-    seed = cfg.seed if cfg.ppo_seed is None else cfg.ppo_seed
-    c = load_stage("06_train_controller")
-    c.main(c.Config(env=cfg.env, root=cfg.out, preset=cfg.preset, seed=seed, ppo=ppo, fresh=True,
-                    init_from=dst / f"controller_round{r}.pt"))
-    e = load_stage("07_evaluate")
-    ev = e.main(e.Config(env=cfg.env, root=cfg.out, preset=cfg.preset, seed=cfg.seed, episodes=cfg.episodes, video_episodes=0,
-                         dream_episodes=256))
+    run = dataclasses.replace(cfg, root=cfg.out, seed=cfg.seed if cfg.ppo_seed is None else cfg.ppo_seed,
+                              dream=dataclasses.replace(cfg.dream, members=tuple(members) + tuple(cfg.dream.members)))
+    pipeline.train_c(run, fresh=True, init_from=dst / f"controller_round{r}.pt", total_steps=cfg.ppo.round_steps,
+                     controllers=cfg.controllers)
+    ev = pipeline.evaluate(dataclasses.replace(
+        cfg, root=cfg.out, eval=dataclasses.replace(cfg.eval, episodes=cfg.episodes, video_episodes=0)))
     if "outcomes" in ev:
         o = ev["outcomes"]
         first = sum(x == "success" for x in o[:100])

@@ -11,13 +11,12 @@ A checkpoint is one ``torch.save`` file holding::
      "metrics": {...},
      "extra": {...}}             # model-specific (the MDN-RNN: the dream's start latents)
 
-It is written to a temporary file in the same folder, flushed and fsynced, then renamed over
-the target, so a reader never sees a half-written checkpoint.
+It is written with :func:`vmavc.io.atomic_path` (a temporary file in the same folder, fsynced,
+renamed over the target, the folder fsynced), so a reader never sees a half-written checkpoint.
 """
 
 from __future__ import annotations
 
-import os
 import platform
 from pathlib import Path
 from typing import Any
@@ -25,6 +24,7 @@ from typing import Any
 import torch
 
 from vmavc.errors import VmavcError
+from vmavc.io import atomic_path
 
 
 def versions() -> dict[str, str]:
@@ -34,18 +34,8 @@ def versions() -> dict[str, str]:
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    try:
-        with open(tmp, "wb") as fh:
-            torch.save(obj, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)  # the old checkpoint stays as it was
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:  # on failure the old checkpoint stays as it was
+        torch.save(obj, fh)
 
 
 def save_checkpoint(
@@ -84,6 +74,14 @@ def load_checkpoint(path: str | Path, kind: str | None = None, map_location: str
     if kind is not None and ckpt["kind"] != kind:
         raise VmavcError(f"{path} holds a {ckpt['kind']} checkpoint, not a {kind}")
     return ckpt
+
+
+def check_env(ckpt: dict, env: str, path: str | Path) -> None:
+    """A clear error when the checkpoint at ``path`` was trained for another env than ``env``."""
+    have = ckpt.get("dataset", {}).get("env")
+    if have != env:
+        raise VmavcError(f"{path} was trained for {have!r}, not {env!r}: move it away, or point --root/--env at the "
+                         "matching run")
 
 
 def rng_state() -> dict:

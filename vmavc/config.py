@@ -1,89 +1,441 @@
-"""Typed per-env settings: data budgets (the paper's Table 3) and world-model / PPO defaults
-(the paper's Table 4, adjusted where measurement says so; see the README)."""
+"""One resolved config per run: typed, nested, keyword-only settings for every component.
+
+Resolution, in one place (:func:`resolve`): the defaults below, then the env's overlay (its
+spec's ``config``, e.g. the penetration mission's world-model sizes), then a named preset
+(``smoke``: tiny settings that run in seconds), then the caller's overrides (the command
+line). Every field is settable from the command line the same way, ``--section.field``
+(``--vae.epochs 3``, ``--ppo.critic mlp``); ``--print-config`` shows the resolved config, and
+each stage writes it to ``checkpoints/<env>/config.json``. Stages read it and never change it.
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
 
-from vmavc.envs.pixels import check_env_name
+from vmavc.envs.registry import get_spec
+from vmavc.errors import VmavcError
+from vmavc.seeding import check_seed
 
 
-@dataclass(frozen=True)
-class EnvSettings:
-    name: str
-    #: real data budget of the collect stage: either a number of episodes or of steps
-    collect_episodes: int | None
-    collect_steps: int | None
-    #: share of episodes held out for testing (the paper's train/test split)
-    test_fraction: float
-    #: discount of the controller's return (Table 4)
-    gamma: float
-    #: does the reward vary (so the MDN-RNN must predict it)? Else ``constant_reward`` is used.
-    predict_reward: bool
-    constant_reward: float = 0.0
-    #: the env's solved threshold / episode limit, for reports
-    max_episode_steps: int = 200
-    #: the collect stage's default policy ("mix:P": scripted with probability P per episode, else random)
-    collect_policy: str = "random"
-    #: MDN-RNN defaults (Table 4 and the penetration row: beta2, batch size)
-    mdn_beta_done: float = 1.0
-    mdn_batch_size: int = 64
-    mdn_done_pos_weight: float = 10.0
-    #: MDN-RNN epochs: a first training, and a round's fine-tuning of the previous round's model
-    mdn_epochs: int = 40
-    mdn_round_epochs: int = 20
-    #: a separate MDN-RNN reward head for episode-ending steps (for rewards paid at the end)
+@dataclass(frozen=True, kw_only=True)
+class DataConfig:
+    episodes: int | None = 1000
+    """real episodes to collect (the data budget in episodes; or give --data.steps)"""
+    steps: int | None = None
+    """real env steps to collect (the data budget in steps, MountainCar and Acrobot)"""
+    test_fraction: float = 0.2
+    """share of episodes held out (the paper's train/test split, by episode)"""
+    policy: str = "random"
+    """collecting policy: random, scripted, mix:P (the env's reference with probability P per
+    episode, else random) or controller:CHECKPOINT_DIR[:EPSILON]"""
+    obs: str = ""
+    """observation preset (the env's default when empty)"""
+    size: tuple[int, int] | None = None
+    """override the preset's observation size, H W"""
+    workers: int = 2
+    """collector worker processes (one per core is the sweet spot)"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class VAEConfig:
+    z_dim: int = 32
+    """latent size"""
+    channels: tuple[int, ...] = (16, 32, 64, 128)
+    """conv channels, one stride-2 layer each (fewer if the frame is small)"""
+    epochs: int = 5
+    """passes over the training frames"""
+    batch_size: int = 64
+    """frames per gradient step"""
+    lr: float = 1e-3
+    """RMSProp learning rate"""
+    kl_tolerance: float = 0.5
+    """free bits: the KL term is floored at kl_tolerance * z_dim nats (0 = off)"""
+    colour_weight: float = 0.0
+    """weight each pixel's error by (frequency of its colour) ** -colour_weight, so small rare
+    objects count (0 = the paper's plain sum)"""
+    max_frames_per_epoch: int | None = None
+    """cap on training frames per epoch (None = all)"""
+    val_frames: int = 4096
+    """test-split frames used for validation each epoch"""
+    buffer_frames: int = 65536
+    """shuffle buffer: bounded memory for files larger than RAM"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class MDNConfig:
+    hidden: int = 256
+    """LSTM hidden size"""
+    n_gaussians: int = 5
+    """mixture components"""
+    seq_len: int = 32
+    """steps per training window (the paper's mini-sequences)"""
+    epochs: int = 40
+    """passes over the training windows (a first training)"""
+    round_epochs: int = 20
+    """epochs of an iterative round's fine-tuning of the previous round's model"""
+    batch_size: int = 64
+    """windows per gradient step"""
+    lr: float = 1e-3
+    """Adam learning rate (the paper's CartPole 4.77e-5 barely learns in 40 epochs here)"""
+    beta_gmm: float = 1.0
+    """beta1: weight of the mixture NLL"""
+    beta_done: float = 1.0
+    """beta2: weight of the done BCE"""
+    beta_reward: float = 1.0
+    """weight of the reward MSE (models that predict reward)"""
+    done_pos_weight: float = 10.0
+    """weight of the rare done=1 class in the BCE"""
+    grad_clip: float = 1.0
+    """gradient-norm clip"""
+    predict_reward: bool = False
+    """a reward head (envs whose reward varies); else the env's constant reward is paid"""
     terminal_reward: bool = False
-    #: width of an MLP for the MDN-RNN's done and reward heads (0 = linear heads)
-    mdn_head_hidden: int = 0
-    #: the MDN-RNN's done and reward heads read z_{t+1} as well as h_t
-    mdn_heads_see_next: bool = False
-    #: MDN-RNN trained on z sampled from the VAE's posterior (World Models) or on its mean
-    mdn_sample_z: bool = True
-    #: VAE: passes over the training frames
-    vae_epochs: int = 5
-    #: VAE: power of the colour-rarity weighting of the reconstruction error (0 = the paper's plain sum)
-    vae_colour_weight: float = 0.0
-    #: iterative training (World Models' section 5): rounds of ``round_episodes`` real episodes
-    #: collected by the latest controller (epsilon-random), then M, AVF and C retrained; the
-    #: first collection is shortened so that the budget ``collect_episodes`` stays the paper's
-    rounds: int = 0
-    round_episodes: int = 0
-    round_epsilon: float = 0.2
-    #: PPO defaults: controller hidden width (0 = the paper's single linear layer), dream steps
+    """a second reward head for episode-ending steps (rewards paid at the end)"""
+    head_hidden: int = 0
+    """width of an MLP for the done and reward heads (0 = linear heads)"""
+    heads_see_next: bool = False
+    """the done and reward heads read z_{t+1} as well as h_t"""
+    max_batches_per_epoch: int | None = None
+    """cap on gradient steps per epoch (None = all windows)"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class AVFConfig:
+    window: int = 16
+    """hidden states the AVF attends over (pre-training and PPO's critic)"""
+    n_step: int = 5
+    """n of the n-step returns of pre-training"""
+    epochs: int = 10
+    """passes over the training windows"""
+    batch_size: int = 64
+    """windows per gradient step"""
+    lr: float = 1e-3
+    """Adam learning rate"""
+    max_batches_per_epoch: int | None = None
+    """cap on gradient steps per epoch (None = all windows)"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class PPOConfig:
+    critic: Literal["avf", "mlp"] = "avf"
+    """'avf' (the paper's attention value function) or 'mlp' (a plain value network on [z, h])"""
     controller_width: int = 0
-    ppo_total_steps: int = 1_000_000
-    #: dream steps of a round's controller, which goes on from the previous round's (None = ppo_total_steps)
-    ppo_round_steps: int | None = None
-    #: controllers of the pipeline's last controller stage (>1: an ensemble, PPOConfig.controllers)
+    """0: the paper's single linear layer on [z, h]; >0: one hidden tanh layer of that width"""
+    num_envs: int = 512
+    """dream environments stepped together"""
+    num_steps: int = 32
+    """dream steps per environment per update"""
+    total_steps: int = 1_000_000
+    """dream steps of a controller trained from scratch"""
+    round_steps: int = 1_000_000
+    """dream steps of an iterative round's controller, which goes on from the previous round's"""
     final_controllers: int = 1
-    #: the dream's pessimism about failure endings (DreamVecEnv's failure_hazard; 1 = as fitted)
-    dream_failure_hazard: float = 1.0
-    #: the dream's strictness about success endings (DreamVecEnv's success_hazard; 1 = as fitted)
-    dream_success_hazard: float = 1.0
+    """controllers trained for the run's last controller stage: K > 1 is an ensemble acting by
+    their averaged action probabilities (PPO seeds seed + 1000 j), each member evaluated alone"""
+    gamma: float = 0.99
+    """discount (Table 4; also the AVF pre-training's)"""
+    gae_lambda: float = 0.95
+    """GAE lambda (1: Monte Carlo, 0: one-step TD)"""
+    clip: float = 0.1
+    """PPO clip epsilon (Table 4)"""
+    lr: float = 1e-3
+    """Adam learning rate of actor and critic"""
+    update_epochs: int = 4
+    """passes over each batch"""
+    minibatches: int = 4
+    """minibatches per pass"""
+    ent_coef: float = 0.01
+    """entropy bonus"""
+    vf_coef: float = 0.5
+    """value loss weight"""
+    max_grad_norm: float = 0.5
+    """gradient-norm clip"""
+    checkpoint_seconds: float = 30.0
+    """write the resumable controller_last.pt at most this often (0 = after every update)"""
 
 
-ENV_SETTINGS: dict[str, EnvSettings] = {
-    "cartpole": EnvSettings("cartpole", 2000, None, 0.25, 0.95, False, 1.0, 200),
-    "mountaincar": EnvSettings("mountaincar", None, 20_000, 0.2, 0.99, True, 0.0, 200),
-    "acrobot": EnvSettings("acrobot", None, 30_000, 1 / 6, 0.99, False, -1.0, 500),
-    # half scripted, half random episodes, so that the data shows successes as well as failures;
-    # then 5 rounds of 100 controller episodes show M each controller's own mistakes (measurements
-    # behind each choice: README, "The penetration mission"); the agent's view is preset ego4zt;
-    # the controller's dream is pessimistic about failures (failure_hazard 4: its done head
-    # under-rates the rare shot-downs inside engagement circles, ``make hazard``); the last
-    # controller is an ensemble of 5 trained with their own PPO seeds (one PPO draw moves the
-    # success rate by up to 5 points; the ensemble's is its members' average)
-    "penetration": EnvSettings(
-        "penetration", 1000, None, 0.2, 0.99, True, 0.0, 400, "mix:0.5", mdn_beta_done=2.5, mdn_batch_size=128,
-        mdn_done_pos_weight=1.0, mdn_epochs=200, mdn_round_epochs=60, terminal_reward=True, mdn_head_hidden=128,
-        mdn_heads_see_next=True,
-        vae_colour_weight=0.5, vae_epochs=20,
-        rounds=5, round_episodes=100, controller_width=64,
-        ppo_total_steps=2_000_000, ppo_round_steps=1_000_000, dream_failure_hazard=4.0, final_controllers=5,
-    ),
+@dataclass(frozen=True, kw_only=True)
+class DreamConfig:
+    temperature: float = 1.0
+    """tau of the dream (>1: noisier, harder to exploit)"""
+    done_mode: Literal["sample", "threshold"] = "sample"
+    """'sample' (Bernoulli) or 'threshold' (p > 0.5) dream dones"""
+    failure_hazard: float = 1.0
+    """k >= 1: a dream step's chance of a failure ending (negative terminal reward) becomes
+    1 - (1 - p)^k (1 = as fitted)"""
+    members: tuple[Path, ...] = ()
+    """other MDN-RNN checkpoints (same latents) for an ensemble dream: each dream env draws its
+    outcomes from one member, the controller always sees the main model's h"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RoundsConfig:
+    rounds: int = 0
+    """iterative rounds after the first controller: collect real episodes with it, fine-tune
+    M, retrain the AVF, train C on from the previous round's (World Models' section 5)"""
+    episodes: int = 0
+    """real episodes per round; the first collection is shortened so that the total stays the
+    data budget"""
+    epsilon: float = 0.2
+    """share of uniform-random actions of a round's collecting controller"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class EvalConfig:
+    episodes: int = 100
+    """real evaluation episodes"""
+    seed_offset: int = 1000
+    """evaluation episode i is reset with episode_seed(seed + seed_offset, i)"""
+    video_episodes: int = 3
+    """real episodes recorded to eval_real.gif (real frame | the VAE's view)"""
+    dream_episodes: int = 256
+    """dream episodes for dream_mean_return"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class RunConfig:
+    env: str = "cartpole"
+    """environment (see vmavc.envs.env_names(): cartpole, mountaincar, acrobot, penetration)"""
+    root: Path = Path(".")
+    """folder holding this run's data/ and checkpoints/"""
+    seed: int = 0
+    """random seed of the run"""
+    preset: Literal["default", "smoke"] = "default"
+    """'smoke': tiny settings that run in seconds (tests, quick looks)"""
+    device: str = "auto"
+    """auto, cpu or cuda"""
+    threads: int = 0
+    """torch threads (0 = one per core)"""
+    data: DataConfig = field(default_factory=DataConfig)
+    vae: VAEConfig = field(default_factory=VAEConfig)
+    mdn: MDNConfig = field(default_factory=MDNConfig)
+    avf: AVFConfig = field(default_factory=AVFConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    dream: DreamConfig = field(default_factory=DreamConfig)
+    rounds: RoundsConfig = field(default_factory=RoundsConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+
+    @property
+    def data_dir(self) -> Path:
+        return Path(self.root) / "data" / self.env
+
+    @property
+    def ckpt_dir(self) -> Path:
+        return Path(self.root) / "checkpoints" / self.env
+
+    @property
+    def episodes_path(self) -> Path:
+        return self.data_dir / "episodes.h5"
+
+    @property
+    def latents_path(self) -> Path:
+        return self.data_dir / "latents.h5"
+
+
+SECTIONS = ("data", "vae", "mdn", "avf", "ppo", "dream", "rounds", "eval")
+
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "default": {},
+    "smoke": {
+        "data": {"episodes": 24, "steps": None},
+        "vae": {"epochs": 1, "max_frames_per_epoch": 256, "val_frames": 64, "channels": (8, 16, 32)},
+        "mdn": {"epochs": 2, "round_epochs": 2, "hidden": 32, "max_batches_per_epoch": 4},
+        "avf": {"epochs": 1, "max_batches_per_epoch": 3},
+        "ppo": {"num_envs": 32, "num_steps": 16, "total_steps": 1024, "round_steps": 1024},
+        "rounds": {"episodes": 2},
+        "eval": {"episodes": 3, "dream_episodes": 16},
+    },
 }
 
 
-def env_settings(name: str) -> EnvSettings:
-    return ENV_SETTINGS[check_env_name(name)]
+def overlay(cfg, changes: dict[str, Any], source: str):
+    """``cfg`` with ``changes`` applied: ``{"section": {"field": v}}`` or ``{"field": v}`` for a
+    top-level field; an unknown name is an error naming ``source``."""
+    names = {f.name for f in dataclasses.fields(cfg)}
+    top: dict[str, Any] = {}
+    for key, value in changes.items():
+        if key not in names:
+            raise VmavcError(f"{source}: unknown setting {key!r}")
+        current = getattr(cfg, key)
+        if dataclasses.is_dataclass(current) and isinstance(value, dict):
+            sub = {f.name for f in dataclasses.fields(current)}
+            bad = sorted(set(value) - sub)
+            if bad:
+                raise VmavcError(f"{source}: unknown setting {key}.{bad[0]}")
+            top[key] = dataclasses.replace(current, **value)
+        else:
+            top[key] = value
+    return dataclasses.replace(cfg, **top)
+
+
+def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str, Any] | None = None,
+            cls: type = RunConfig, **top: Any) -> RunConfig:
+    """Defaults, then env ``env``'s overlay, then ``preset``, then ``overrides`` (nested dict);
+    validated. ``cls`` may be a subclass of :class:`RunConfig` (a stage's extra options);
+    ``top`` sets top-level fields (root, seed, ...)."""
+    spec = get_spec(env)
+    if preset not in PRESETS:
+        raise VmavcError(f"unknown --preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    cfg = cls(env=env, preset=preset, **top)
+    cfg = overlay(cfg, {"data": {"obs": spec.default_obs}}, f"env {env}")
+    cfg = overlay(cfg, spec.config, f"env {env}'s config overlay")
+    cfg = overlay(cfg, PRESETS[preset], f"preset {preset}")
+    if overrides:
+        cfg = overlay(cfg, overrides, "overrides")
+    validate(cfg)
+    return cfg
+
+
+# ---- collecting policies by spec string -----------------------------------------------------------
+POLICY_USAGE = "use 'random', 'scripted', 'mix:P' with P in [0, 1] or 'controller:DIR[:EPSILON]' with EPSILON in [0, 1]"
+
+
+def _probability(text: str, spec: str) -> float:
+    try:
+        p = float(text)
+    except ValueError:
+        raise VmavcError(f"bad policy {spec!r}: {text!r} is not a number; {POLICY_USAGE}") from None
+    if not 0 <= p <= 1:
+        raise VmavcError(f"bad policy {spec!r}: {p} is outside [0, 1]; {POLICY_USAGE}")
+    return p
+
+
+def parse_policy(spec: str, env: str) -> tuple[str, float | str | None, float]:
+    """A collecting policy's spec string -> (kind, argument, epsilon): ``("random", None, 0)``,
+    ``("scripted", None, 0)``, ``("mix", P, 0)`` or ``("controller", DIR, EPSILON)``; a clear
+    error for anything else, or for a reference the env has none of."""
+    if spec == "random":
+        return "random", None, 0.0
+    if spec == "scripted" or spec.startswith("mix:"):
+        if get_spec(env).reference is None:
+            raise VmavcError(f"bad policy {spec!r}: {env} has no scripted reference policy; {POLICY_USAGE}")
+        return ("scripted", None, 0.0) if spec == "scripted" else ("mix", _probability(spec[4:], spec), 0.0)
+    if spec.startswith("controller:"):
+        rest = spec[len("controller:"):]
+        folder, sep, eps = rest.rpartition(":")
+        if not sep or not folder:  # no epsilon given
+            folder, eps = rest, "0"
+        if not folder:
+            raise VmavcError(f"bad policy {spec!r}: no checkpoint folder; {POLICY_USAGE}")
+        epsilon = _probability(eps, spec)
+        if not Path(folder).is_dir():
+            raise VmavcError(f"bad policy {spec!r}: {folder} is not a folder of checkpoints; {POLICY_USAGE}")
+        return "controller", folder, epsilon
+    raise VmavcError(f"unknown policy {spec!r}: {POLICY_USAGE}")
+
+
+# ---- validation: every number finite and within what can be run -------------------------------
+_INT, _FLOAT = "int", "float"
+_BOUNDS: dict[str, dict[str, tuple]] = {
+    # name: (kind, low, high, low inclusive, high inclusive)
+    "": {"threads": (_INT, 0, 1024, True, True)},
+    "data": {"episodes": (_INT, 1, 10**8, True, True), "steps": (_INT, 1, 10**10, True, True),
+             "test_fraction": (_FLOAT, 0, 1, True, False), "workers": (_INT, 1, 256, True, True)},
+    "vae": {"z_dim": (_INT, 1, 4096, True, True), "epochs": (_INT, 1, 10**6, True, True),
+            "batch_size": (_INT, 1, 65536, True, True), "lr": (_FLOAT, 0, 10, False, True),
+            "kl_tolerance": (_FLOAT, 0, 1000, True, True), "colour_weight": (_FLOAT, 0, 1, True, True),
+            "max_frames_per_epoch": (_INT, 1, 10**10, True, True), "val_frames": (_INT, 1, 10**7, True, True),
+            "buffer_frames": (_INT, 1, 10**8, True, True)},
+    "mdn": {"hidden": (_INT, 1, 16384, True, True), "n_gaussians": (_INT, 1, 256, True, True),
+            "seq_len": (_INT, 1, 10**5, True, True), "epochs": (_INT, 1, 10**6, True, True),
+            "round_epochs": (_INT, 1, 10**6, True, True), "batch_size": (_INT, 1, 65536, True, True),
+            "lr": (_FLOAT, 0, 10, False, True), "beta_gmm": (_FLOAT, 0, 1e6, True, True),
+            "beta_done": (_FLOAT, 0, 1e6, True, True), "beta_reward": (_FLOAT, 0, 1e6, True, True),
+            "done_pos_weight": (_FLOAT, 0, 1e6, False, True), "grad_clip": (_FLOAT, 0, 1e9, False, True),
+            "head_hidden": (_INT, 0, 16384, True, True), "max_batches_per_epoch": (_INT, 1, 10**9, True, True)},
+    "avf": {"window": (_INT, 1, 4096, True, True), "n_step": (_INT, 1, 4096, True, True),
+            "epochs": (_INT, 1, 10**6, True, True), "batch_size": (_INT, 1, 65536, True, True),
+            "lr": (_FLOAT, 0, 10, False, True), "max_batches_per_epoch": (_INT, 1, 10**9, True, True)},
+    "ppo": {"controller_width": (_INT, 0, 16384, True, True), "num_envs": (_INT, 1, 2**20, True, True),
+            "num_steps": (_INT, 1, 2**16, True, True), "total_steps": (_INT, 1, 10**12, True, True),
+            "round_steps": (_INT, 1, 10**12, True, True), "final_controllers": (_INT, 1, 256, True, True),
+            "gamma": (_FLOAT, 0, 1, False, True), "gae_lambda": (_FLOAT, 0, 1, True, True),
+            "clip": (_FLOAT, 0, 1, False, False), "lr": (_FLOAT, 0, 10, False, True),
+            "update_epochs": (_INT, 1, 10**4, True, True), "minibatches": (_INT, 1, 2**20, True, True),
+            "ent_coef": (_FLOAT, 0, 1e3, True, True), "vf_coef": (_FLOAT, 0, 1e3, True, True),
+            "max_grad_norm": (_FLOAT, 0, 1e9, False, True), "checkpoint_seconds": (_FLOAT, 0, 1e7, True, True)},
+    "dream": {"temperature": (_FLOAT, 0, 100, False, True), "failure_hazard": (_FLOAT, 1, 1e4, True, True)},
+    "rounds": {"rounds": (_INT, 0, 10**4, True, True), "episodes": (_INT, 0, 10**7, True, True),
+               "epsilon": (_FLOAT, 0, 1, True, True)},
+    "eval": {"episodes": (_INT, 1, 10**7, True, True), "seed_offset": (_INT, 0, 2**30, True, True),
+             "video_episodes": (_INT, 0, 1000, True, True), "dream_episodes": (_INT, 1, 2**20, True, True)},
+}
+
+
+def _check_number(option: str, v: Any, kind: str, lo, hi, lo_in: bool, hi_in: bool) -> None:
+    if v is None:
+        return
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or (kind == _INT and not isinstance(v, int)):
+        raise VmavcError(f"{option} must be {'an integer' if kind == _INT else 'a number'}, got {v!r}")
+    if not math.isfinite(v):
+        raise VmavcError(f"{option} must be finite, got {v}")
+    ok = (v >= lo if lo_in else v > lo) and (v <= hi if hi_in else v < hi)
+    if not ok:
+        interval = f"{'[' if lo_in else '('}{lo:g}, {hi:g}{']' if hi_in else ')'}"
+        raise VmavcError(f"{option} must be in {interval}, got {v}")
+
+
+def validate(cfg: RunConfig) -> None:
+    """A clear error for the first setting that cannot run (not finite, out of range,
+    inconsistent); nothing is written before this passes."""
+    spec = get_spec(cfg.env)
+    check_seed(cfg.seed)
+    for section, bounds in _BOUNDS.items():
+        obj = cfg if section == "" else getattr(cfg, section)
+        for name, b in bounds.items():
+            _check_number(f"--{section + '.' if section else ''}{name.replace('_', '-')}", getattr(obj, name), *b)
+    d = cfg.data
+    if (d.episodes is None) == (d.steps is None):
+        raise VmavcError("give the data budget as --data.episodes or --data.steps, exactly one of them "
+                         f"(got episodes={d.episodes}, steps={d.steps})")
+    spec.preset(d.obs or None, d.size)
+    parse_policy(d.policy, cfg.env)
+    if any(not (isinstance(c, int) and 1 <= c <= 4096) for c in cfg.vae.channels) or not cfg.vae.channels:
+        raise VmavcError(f"--vae.channels must be 1 to 8 integers in [1, 4096], got {cfg.vae.channels}")
+    if cfg.mdn.terminal_reward and not cfg.mdn.predict_reward:
+        raise VmavcError("--mdn.terminal-reward needs --mdn.predict-reward")
+    if cfg.dream.failure_hazard != 1 and not cfg.mdn.terminal_reward:
+        raise VmavcError("--dream.failure-hazard needs a world model with a terminal-reward head (--mdn.terminal-reward)")
+    if cfg.ppo.minibatches > cfg.ppo.num_envs * cfg.ppo.num_steps:
+        raise VmavcError(f"--ppo.minibatches {cfg.ppo.minibatches} is more than the {cfg.ppo.num_envs * cfg.ppo.num_steps} "
+                         "dream steps of one update")
+    r = cfg.rounds
+    if r.rounds > 0:
+        if r.episodes < 1:
+            raise VmavcError(f"--rounds.episodes must be positive with --rounds.rounds {r.rounds}, got {r.episodes}")
+        if d.episodes is None:
+            raise VmavcError(f"{cfg.env}'s data budget is in steps; iterative rounds need an episode budget (--data.episodes)")
+        if d.episodes - r.rounds * r.episodes < 1:
+            raise VmavcError(f"{r.rounds} rounds of {r.episodes} episodes leave nothing of the {d.episodes}-episode "
+                             "budget for the first collection")
+    if cfg.device not in ("auto", "cpu") and not cfg.device.startswith("cuda"):
+        raise VmavcError(f"unknown --device {cfg.device!r}: use auto, cpu or cuda")
+
+
+# ---- (de)serialisation ---------------------------------------------------------------------------
+def _plain(v: Any) -> Any:
+    if isinstance(v, Path):
+        return str(v)
+    if isinstance(v, (tuple, list)):
+        return [_plain(x) for x in v]
+    if isinstance(v, dict):
+        return {k: _plain(x) for k, x in v.items()}
+    return v
+
+
+def to_dict(cfg) -> dict[str, Any]:
+    """The config as JSON-ready nested dicts (paths as strings, tuples as lists)."""
+    return {f.name: (to_dict(getattr(cfg, f.name)) if dataclasses.is_dataclass(getattr(cfg, f.name))
+                     else _plain(getattr(cfg, f.name))) for f in dataclasses.fields(cfg)}
+
+
+def first_collection_episodes(cfg: RunConfig) -> int | None:
+    """Episodes of the first collection: the budget less what the rounds collect (None: the
+    budget is in steps and there are no rounds)."""
+    if cfg.rounds.rounds == 0:
+        return cfg.data.episodes
+    return cfg.data.episodes - cfg.rounds.rounds * cfg.rounds.episodes

@@ -1,13 +1,15 @@
 """Evaluation in the real environment (Algorithm 4) and in the dream, written to eval.json.
 
-Real episodes run B at a time in lockstep (one batched VAE/MDN-RNN/controller call per
-step); episode i is reset with ``episode_seed(seed, i)``, so a run is reproducible.
+Real episodes run B at a time in lockstep through the one real-env loop
+(:func:`vmavc.envs.episodes.run_episodes`; one batched VAE/MDN-RNN/controller call per
+step); episode i is reset with ``episode_seed(seed, i)``, so a run is reproducible. The
+env's reference policies (its spec's ``references``: the random floor, a scripted ceiling)
+fly the same episodes at the agent's decision rate.
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
 from pathlib import Path
 
@@ -15,68 +17,84 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vmavc.agents.policy import Agent
-from vmavc.data.collect import episode_seed
+from vmavc.agents.agent import Agent
+from vmavc.agents.policies import make_policy
 from vmavc.data.store import EpisodeStore
 from vmavc.envs.dream import DreamVecEnv
-from vmavc.envs.pixels import ENV_IDS, get_obs_preset, make_pixel_env
+from vmavc.envs.episodes import run_episodes
+from vmavc.envs.registry import EnvSpec, get_spec, make_pixel_env
 from vmavc.errors import VmavcError
+from vmavc.io import atomic_path, atomic_write_json
 from vmavc.models.controller import ControllerEnsemble
+from vmavc.seeding import episode_seed
+
+
+class _VideoRecorder:
+    """Wraps the agent as the loop's policy and keeps, for the first episodes, each frame the
+    agent saw beside the VAE's reconstruction of it."""
+
+    def __init__(self, agent: Agent, videos: dict[int, list]):
+        self.agent, self.videos = agent, videos
+        self.slot_ep = [-1] * agent.batch
+        self.started = 0
+
+    def begin(self, slot: int, seed: int) -> None:
+        self.slot_ep[slot] = self.started
+        self.started += 1
+        self.agent.begin(slot, seed)
+
+    def act(self, frames: np.ndarray, infos: list[dict]) -> np.ndarray:
+        actions = self.agent.act(frames, infos)
+        slots = [s for s, e in enumerate(self.slot_ep) if e in self.videos]
+        if slots:
+            recon = (self.agent.vae.decode(self.agent.last_z).cpu().numpy() * 255).astype(np.uint8)
+            for s in slots:
+                self.videos[self.slot_ep[s]].append((frames[s], recon[s]))
+        return actions
+
+
+def summarise(spec: EnvSpec, returns: list[float], lengths: list[int], final_infos: list[dict]) -> dict:
+    """Mean return and length and, where the env's spec names outcomes, each episode's outcome
+    and the rate of each outcome (its ``outcomes`` keys)."""
+    out = {"mean_return": float(np.mean(returns)), "mean_length": float(np.mean(lengths))}
+    if spec.outcomes:
+        outcomes = [i.get("outcome") for i in final_infos]
+        out["outcomes"] = outcomes  # per episode, in the seeded order
+        for key, name in spec.outcomes.items():
+            out[key] = float(np.mean([o == name for o in outcomes]))
+    return out
 
 
 def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episodes: int = 0,
                   progress: bool = True) -> dict:
-    """Greedy controller in the real pixel env. Returns returns, lengths, outcomes (info)
-    and, for the first ``video_episodes`` episodes, frames and the VAE's view of them."""
-    batch = agent.batch
-    env_name = agent.mdn.checkpoint["extra"]["dream"]["env"]
-    preset = agent.vae.checkpoint["dataset"]["obs_preset"]
-    envs = [make_pixel_env(env_name, preset) for _ in range(batch)]
-    returns, lengths, final_infos = [None] * episodes, [None] * episodes, [None] * episodes
+    """Greedy controller in the real pixel env. Returns returns, lengths, final infos and, for
+    the first ``video_episodes`` episodes, frames and the VAE's view of them."""
+    spec = get_spec(agent.env)
+    envs = [make_pixel_env(agent.env, agent.obs_preset) for _ in range(agent.batch)]
     videos: dict[int, list] = {i: [] for i in range(min(video_episodes, episodes))}
-    slot_ep = [-1] * batch
-    obs = [None] * batch
-    ret, length = np.zeros(batch), np.zeros(batch, int)
-    next_ep = 0
+    policy = _VideoRecorder(agent, videos)
+    returns, lengths, infos = [None] * episodes, [None] * episodes, [None] * episodes
     bar = tqdm(total=episodes, desc="evaluate (real)", disable=not progress, dynamic_ncols=True)
-
-    def start(slot):
-        nonlocal next_ep
-        if next_ep >= episodes:
-            slot_ep[slot] = -1
-            return
-        slot_ep[slot] = next_ep
-        obs[slot], _ = envs[slot].reset(seed=episode_seed(seed, next_ep))
-        ret[slot], length[slot] = 0.0, 0
-        agent.reset(np.array([slot]))
-        next_ep += 1
-
-    for s in range(batch):
-        start(s)
-    while any(e >= 0 for e in slot_ep):
-        frames = np.stack([o if o is not None else np.zeros_like(obs[0]) for o in obs])
-        actions, z = agent.act(frames)
-        if videos:
-            recon = None
-            for s, e in enumerate(slot_ep):
-                if e in videos:
-                    if recon is None:
-                        recon = (agent.vae.decode(z).cpu().numpy() * 255).astype(np.uint8)
-                    videos[e].append((frames[s], recon[s]))
-        for s, e in enumerate(slot_ep):
-            if e < 0:
-                continue
-            obs[s], r, term, trunc, info = envs[s].step(int(actions[s]))
-            ret[s] += r
-            length[s] += 1
-            if term or trunc:
-                returns[e], lengths[e] = float(ret[s]), int(length[s])
-                final_infos[e] = {k: v for k, v in info.items() if k in ("outcome",)}
-                bar.update(1)
-                start(s)
+    for rec in run_episodes(envs, policy, [episode_seed(seed, i) for i in range(episodes)]):
+        returns[rec.index], lengths[rec.index] = rec.ret, rec.length
+        infos[rec.index] = {k: v for k, v in rec.final_info.items() if k == "outcome"}
+        bar.update(1)
     bar.close()
-    return {"returns": returns, "lengths": lengths, "infos": final_infos, "videos": videos, "env": env_name,
-            "action_repeat": get_obs_preset(env_name, preset).action_repeat}
+    for e in envs:
+        e.close()
+    return {"returns": returns, "lengths": lengths, "infos": infos, "videos": videos, "env": agent.env,
+            "action_repeat": spec.preset(agent.obs_preset).action_repeat}
+
+
+def evaluate_policy(env: str, obs: str, policy: str, episodes: int, seed: int) -> dict:
+    """A policy by spec string (``random``, ``scripted``, ...) on the real episodes
+    ``episode_seed(seed, i)``, deciding as often as the agent does; its :func:`summarise`."""
+    e = make_pixel_env(env, obs)
+    pol = make_policy(policy, env, int(e.action_space.n))
+    recs = list(run_episodes([e], pol, [episode_seed(seed, i) for i in range(episodes)]))
+    e.close()
+    return {**summarise(get_spec(env), [r.ret for r in recs], [r.length for r in recs], [r.final_info for r in recs]),
+            "episodes": episodes}
 
 
 @torch.no_grad()
@@ -112,37 +130,24 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
             frames.append(pair.repeat(scale, 0).repeat(scale, 1))
     if not frames:
         return None
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.gif")
-    iio.imwrite(tmp, np.stack(frames), duration=1000 / fps, loop=0)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, np.stack(frames), duration=1000 / fps, loop=0, extension=".gif")
     return path
 
 
-def _summary(real: dict) -> dict:
-    """Mean return and length and, where the env reports outcomes, each episode's outcome
-    and the penetration mission's rates."""
-    out = {"mean_return": float(np.mean(real["returns"])), "mean_length": float(np.mean(real["lengths"]))}
-    outcomes = [i.get("outcome") for i in real["infos"] if i]
-    if any(o is not None for o in outcomes):
-        out["outcomes"] = outcomes  # per episode, in the seeded order
-        for key, name in (("success_rate", "success"), ("shot_down_rate", "shot_down"), ("fuel_out_rate", "fuel_empty")):
-            out[key] = float(np.mean([o == name for o in outcomes]))
-    return out
-
-
-def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
+def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
              dream_episodes: int = 256, progress: bool = True) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
     ``eval_real.gif``) there and returns the report. An ensemble controller's members are also
     evaluated alone on the same real episodes (``members``: each one's summary)."""
     if episodes <= 0:
-        raise VmavcError(f"--episodes must be positive, got {episodes}")
+        raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
     for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):
         if not (ckpt_dir / name).exists():
             raise VmavcError(f"no {name} in {ckpt_dir}: run the training stages first")
+    spec = get_spec(env)
     t0 = time.perf_counter()
-    agent = Agent(ckpt_dir, batch=10)  # 10 real episodes in lockstep
+    agent = Agent(ckpt_dir, batch=10, env=env)  # 10 real episodes in lockstep
     real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress)
     dream = evaluate_dream(agent, dream_episodes, seed=seed)
     members = []
@@ -151,37 +156,49 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, episodes: int = 100, seed: int
         for j, member in enumerate(ensemble.members):
             agent.controller = member
             m = evaluate_real(agent, episodes, seed=seed, progress=progress)
-            members.append({"member": j, **_summary(m)})
+            members.append({"member": j, **summarise(spec, m["returns"], m["lengths"], m["infos"])})
         agent.controller = ensemble
     with EpisodeStore(episodes_path) as store:
         header, real_steps = store.attrs, store.n_steps
     r = np.array(real["returns"], np.float64)
     report = {
-        "env": real["env"], "env_id": ENV_IDS[real["env"]], "episodes": episodes,
+        "env": env, "env_id": spec.gym_id, "episodes": episodes,
         "mean_return": float(r.mean()), "std_return": float(r.std()), "returns": real["returns"],
         "mean_length": float(np.mean(real["lengths"])), "lengths": real["lengths"],
-        "real_env_steps": real_steps, "seed": seed, "action_repeat": real["action_repeat"],
+        "real_env_steps": real_steps, "seed": seed,
+        "reset_seeds": f"episode_seed({seed}, i) for i in 0..{episodes - 1}", "action_repeat": real["action_repeat"],
         "checkpoints": {n: str((ckpt_dir / n).resolve()) for n in ("vae.pt", "mdnrnn.pt", "controller.pt")},
         "dataset": {"path": str(Path(episodes_path).resolve()), "updated": header["updated"],
                     "policies": json.loads(header["policies"])},
         "dream_mean_return": dream["dream_mean_return"], "dream_episodes": dream_episodes,
         "seconds": time.perf_counter() - t0,
     }
-    report.update({k: v for k, v in _summary(real).items() if k not in ("mean_return", "mean_length")})
+    report.update({k: v for k, v in summarise(spec, real["returns"], real["lengths"], real["infos"]).items()
+                   if k not in ("mean_return", "mean_length")})
     if members:
         report["members"] = members
-    if real["env"] == "penetration":
-        from vmavc.envs.penetration import evaluate_reference
-
-        # on the same scale: the random floor and the scripted (true-state) reference, both
-        # deciding as often as the agent does
-        report["references"] = {p: evaluate_reference(p, episodes, seed, real["action_repeat"])
-                                for p in ("random", "scripted")}
-    out = ckpt_dir / "eval.json"
-    tmp = out.with_name(".eval.json.tmp")
-    tmp.write_text(json.dumps(report, indent=2))
-    os.replace(tmp, out)
+    if spec.references:  # on the same episodes, deciding as often as the agent
+        report["references"] = {p: evaluate_policy(env, agent.obs_preset, p, episodes, seed) for p in spec.references}
+    atomic_write_json(ckpt_dir / "eval.json", report)
     if video_episodes:
         write_video(real["videos"], ckpt_dir / "eval_real.gif")
     return report
 
+
+def fly_episodes(ckpt_dir: Path, env: str, episodes: int = 12, seed: int = 0) -> list[dict]:
+    """Greedy real episodes of the agent in ``ckpt_dir``, one at a time: per episode the info
+    after the reset and after each decision (``infos``), the ``actions`` and the ``outcome``
+    (for the env's episode figure, e.g. the penetration mission's routes)."""
+    if episodes < 1:
+        raise VmavcError(f"--episodes must be positive, got {episodes}")
+    agent = Agent(ckpt_dir, batch=1, env=env)
+    e = make_pixel_env(env, agent.obs_preset)
+    out = [{"infos": rec.infos, "actions": rec.actions, "outcome": rec.final_info.get("outcome") or "truncated"}
+           for rec in run_episodes([e], agent, [episode_seed(seed, i) for i in range(episodes)], record=True)]
+    e.close()
+    return out
+
+
+def outcome_counts(episodes: list[dict]) -> dict[str, int]:
+    names, counts = np.unique([r["outcome"] for r in episodes], return_counts=True)
+    return {str(n): int(c) for n, c in zip(names, counts)}

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vmavc.agents.agent import load_world_model
 from vmavc.data.latents import LatentEpisodes
 from vmavc.data.store import EpisodeStore
 from vmavc.models.mdnrnn import MDNRNN
@@ -37,8 +38,6 @@ def replay_in_dream(mdn: MDNRNN, data: LatentEpisodes, episodes: np.ndarray, rep
         acts[i, : lengths[i]] = data.actions[s : s + lengths[i]]
     mu0 = torch.from_numpy(data.mu[data.frame_start[episodes]])
     std0 = torch.from_numpy(data.logstd[data.frame_start[episodes]]).exp()
-    if not dream.get("sample_start", True):
-        std0 = torch.zeros_like(std0)
     z = (mu0 + std0 * torch.randn(mu0.shape, generator=g)).repeat_interleave(R, 0)
     a_all = torch.from_numpy(acts).repeat_interleave(R, 0)
     live = torch.from_numpy(lengths).repeat_interleave(R, 0)
@@ -61,9 +60,9 @@ def replay_in_dream(mdn: MDNRNN, data: LatentEpisodes, episodes: np.ndarray, rep
 
 
 def dream_fidelity(ckpt_dir: Path, data_dir: Path, split: str = "test", repeats: int = 8, max_episodes: int = 200,
-                   temperature: float = 1.0, seed: int = 0) -> dict:
+                   temperature: float = 1.0, seed: int = 0, env: str | None = None) -> dict:
     """Real vs dream return of the held-out episodes' own actions, per collecting policy."""
-    mdn = MDNRNN.load(Path(ckpt_dir) / "mdnrnn.pt")
+    _, mdn = load_world_model(ckpt_dir, env)
     data = LatentEpisodes(Path(data_dir) / "latents.h5", Path(data_dir) / "episodes.h5")
     with EpisodeStore(Path(data_dir) / "episodes.h5") as store:
         policy_ids, policies, real = store.policy, store.policies, store.returns

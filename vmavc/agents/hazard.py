@@ -1,58 +1,37 @@
-"""Is the dream's shot-down hazard where the real one is? (penetration mission)
+"""Is the dream's failure hazard where the real one is? (envs whose spec gives
+``decision_hazard``, e.g. the penetration mission's shot-down probability)
 
 For every decision of the agent's seeded real episodes (the evaluation's own: episode ``i``
-reset with ``episode_seed(seed, i)``), the true probability of being shot down over the
-decision's env steps, from the true state, beside the MDN-RNN's p(done) for that step:
-teacher-forced (its done head given the real next latent, where the head reads z_{t+1}) and
-as the dream draws it (z_{t+1} drawn from the mixture, ``draws`` times, p averaged). A
-controller trained in the dream cuts through engagement circles if the dream's p(done)
-there falls short of the true hazard; ``bins`` shows by how much.
+reset with ``episode_seed(seed, i)``), the true probability of a failure ending over the
+decision, from the true state, beside the MDN-RNN's p(done) for that step: teacher-forced
+(its done head given the real next latent, where the head reads z_{t+1}) and as the dream
+draws it (z_{t+1} drawn from the mixture, ``draws`` times, p averaged). A controller trained
+in the dream cuts through danger if the dream's p(done) there falls short of the true hazard;
+``bins`` shows by how much.
 """
 
 from __future__ import annotations
 
-import math
 from collections import Counter
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from vmavc.agents.policy import Agent
-from vmavc.data.collect import episode_seed
-from vmavc.envs.penetration import MAP_SIZE, SPEED, TARGET_RADIUS, TURN_DEG, shot_probability
-from vmavc.envs.pixels import get_obs_preset, make_pixel_env
+from vmavc.agents.agent import Agent
+from vmavc.envs.episodes import run_episodes
+from vmavc.envs.registry import get_spec, make_pixel_env
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNOutput, sample_next
+from vmavc.seeding import episode_seed
 
 # Bins of the true per-decision hazard: exactly 0 (outside every circle), then these edges.
 HAZARD_EDGES = (0.0, 0.02, 0.05, 0.1, 0.2, 1.0)
 
 
-def decision_hazard(before: dict, action: int, after: dict, repeat: int) -> float:
-    """True probability of being shot down during one decision: the env steps from the true
-    state ``before`` (``info``: x, y, heading, sites, target) with ``action`` repeated, as many
-    as it took to reach ``after``'s position (fewer than ``repeat`` where the episode ended),
-    each step's shot probability at the position it reaches, unless that step reached the
-    target or left the map (the env checks those first)."""
-    x, y, heading = before["x"], before["y"], before["heading"]
-    tx, ty = before["target"]
-    survive = 1.0
-    for _ in range(repeat):
-        heading += (1 - int(action)) * TURN_DEG
-        x += SPEED * math.cos(math.radians(heading))
-        y += SPEED * math.sin(math.radians(heading))
-        if math.hypot(x - tx, y - ty) > TARGET_RADIUS and 0.0 <= x <= MAP_SIZE and 0.0 <= y <= MAP_SIZE:
-            survive *= 1.0 - shot_probability(x, y, before["sites"])
-        if math.hypot(x - after["x"], y - after["y"]) < 1e-6:
-            return 1.0 - survive
-    raise VmavcError(f"decision_hazard: {repeat} steps of action {action} from ({before['x']:.1f}, {before['y']:.1f}) "
-                     f"do not reach ({after['x']:.1f}, {after['y']:.1f})")
-
-
 def hazard_bins(true: np.ndarray, teacher: np.ndarray, dream: np.ndarray, shot: np.ndarray,
                 edges: tuple[float, ...] = HAZARD_EDGES) -> list[dict]:
-    """Mean true hazard, mean p(done) (teacher-forced and dream) and shot-downs per bin of the
+    """Mean true hazard, mean p(done) (teacher-forced and dream) and failures per bin of the
     true hazard: [0, 0] first, then (edges[0], edges[1]), [edges[1], edges[2]), ..., the last
     bin closed."""
     masks = [(0.0, 0.0, true == 0.0)]
@@ -71,51 +50,62 @@ def hazard_bins(true: np.ndarray, teacher: np.ndarray, dream: np.ndarray, shot: 
     return out
 
 
+class _Probe:
+    """The greedy agent as the loop's policy, keeping each decision's MDN-RNN output."""
+
+    def __init__(self, agent: Agent):
+        self.agent, self.out, self.z = agent, None, None
+
+    def begin(self, slot: int, seed: int) -> None:
+        self.agent.reset()
+
+    @torch.no_grad()
+    def act(self, frames: np.ndarray, infos: list[dict]) -> np.ndarray:
+        self.z = self.agent.encode(frames)
+        a = self.agent.decide(self.z)
+        self.out, self.agent.state = self.agent.mdn.step(self.z, a, self.agent.state)
+        return a.cpu().numpy()
+
+
 @torch.no_grad()
-def hazard_calibration(ckpt_dir: Path, episodes: int = 100, seed: int = 1000, draws: int = 16,
-                       temperature: float = 1.0, draw_seed: int = 0) -> dict:
+def hazard_calibration(ckpt_dir: Path, env: str, episodes: int = 100, seed: int = 1000, draws: int = 16,
+                       temperature: float = 1.0, draw_seed: int = 0, failure: str = "shot_down") -> dict:
     """The agent in ``ckpt_dir`` (greedy, as the evaluation flies it) over ``episodes`` seeded
     real episodes; per decision its true hazard and the MDN-RNN's p(done). Decisions that end
-    the episode by success, leaving the map or running dry are left out of the bins (their
-    p(done) is rightly high for another reason)."""
+    the episode otherwise than by ``failure`` are left out of the bins (their p(done) is
+    rightly high for another reason)."""
     if episodes < 1 or draws < 1:
         raise VmavcError(f"--episodes and --draws must be positive, got {episodes} and {draws}")
-    agent = Agent(ckpt_dir, batch=1)
-    env_name = agent.mdn.checkpoint["extra"]["dream"]["env"]
-    if env_name != "penetration":
-        raise VmavcError(f"the hazard calibration is for the penetration mission, not {env_name}")
-    preset = agent.vae.checkpoint["dataset"]["obs_preset"]
-    repeat = get_obs_preset(env_name, preset).action_repeat
-    env = make_pixel_env(env_name, preset)
-    mdn, g = agent.mdn, torch.Generator().manual_seed(draw_seed)
+    spec = get_spec(env)
+    if spec.decision_hazard is None:
+        raise VmavcError(f"{env}'s spec has no decision_hazard: the hazard calibration needs the true failure hazard")
+    agent = Agent(ckpt_dir, batch=1, env=env)
+    repeat = spec.preset(agent.obs_preset).action_repeat
+    e = make_pixel_env(env, agent.obs_preset)
+    mdn, g, probe = agent.mdn, torch.Generator().manual_seed(draw_seed), _Probe(agent)
     true, teacher, dream, shot, other, outcomes = [], [], [], [], [], Counter()
-    for i in range(episodes):
-        obs, info = env.reset(seed=episode_seed(seed, i))
-        state = mdn.initial_state(1)
-        z, _ = agent.vae.encode(obs[None])
-        while True:
-            a = agent.controller.act(z, state[0], greedy=True)
-            out, state = mdn.step(z, a, state)
-            before = info
-            obs, _, term, trunc, info = env.step(int(a[0]))
-            z_next, _ = agent.vae.encode(obs[None])
-            true.append(decision_hazard(before, int(a[0]), info, repeat))
-            teacher.append(float(torch.sigmoid(mdn.scalars(out, z_next).done_logit)[0]))
-            if mdn.heads_see_next:
-                many = MDNOutput(out.logpi.expand(draws, -1), out.mu.expand(draws, -1, -1),
-                                 out.logsigma.expand(draws, -1, -1), None, None, out.h.expand(draws, -1))
-                zs = sample_next(many, temperature, g)
-                dream.append(float(torch.sigmoid(mdn.scalars(many, zs).done_logit).mean()))
-            else:
-                dream.append(teacher[-1])  # p(done) does not depend on the drawn z_{t+1}
-            oc = info.get("outcome")
-            shot.append(oc == "shot_down")
-            other.append(oc is not None and oc != "shot_down")
-            z = z_next
-            if term or trunc:
-                outcomes[oc or "truncated"] += 1
-                break
-    env.close()
+
+    def on_step(slot, index, next_obs, action, reward, term, trunc, before, after) -> None:
+        out = probe.out
+        z_next = agent.encode(next_obs[None])
+        true.append(spec.decision_hazard(before, action, after, repeat))
+        teacher.append(float(torch.sigmoid(mdn.scalars(out, z_next).done_logit)[0]))
+        if mdn.heads_see_next:
+            many = MDNOutput(out.logpi.expand(draws, -1), out.mu.expand(draws, -1, -1),
+                             out.logsigma.expand(draws, -1, -1), None, None, out.h.expand(draws, -1))
+            zs = sample_next(many, temperature, g)
+            dream.append(float(torch.sigmoid(mdn.scalars(many, zs).done_logit).mean()))
+        else:
+            dream.append(teacher[-1])  # p(done) does not depend on the drawn z_{t+1}
+        oc = after.get("outcome")
+        shot.append(oc == failure)
+        other.append(oc is not None and oc != failure)
+        if term or trunc:
+            outcomes[oc or "truncated"] += 1
+
+    for _ in run_episodes([e], probe, [episode_seed(seed, i) for i in range(episodes)], on_step=on_step):
+        pass
+    e.close()
     true_a, teacher_a, dream_a, shot_a = (np.asarray(v, np.float64) for v in (true, teacher, dream, shot))
     keep = ~np.asarray(other, bool)
     return {

@@ -5,12 +5,17 @@ Reads top to bottom like CleanRL's ppo.py, with the pieces tests need pulled out
 (advantages), :class:`HistoryBuffer` (each step's window of MDN-RNN hidden states for the
 AVF, rebuilt at update time from the per-step h instead of being stored n times).
 Every episode here is a **dream episode**; the real env is only touched by evaluation.
+
+A run is resumable: at most every ``checkpoint_seconds`` it writes ``controller_last.pt``
+(weights, optimizer, the dream's state, the rollout's carried state, RNG) at an update
+boundary; a killed run started again goes on from there and ends with the same controller
+as an uninterrupted one.
 """
 
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -18,86 +23,15 @@ import torch
 import torch.nn as nn
 from tqdm import tqdm
 
-from vmavc.checkpoint import load_checkpoint, save_checkpoint
-from vmavc.config import env_settings
-from vmavc.data.latents import file_sha256
+from vmavc.checkpoint import check_env, load_checkpoint, save_checkpoint
+from vmavc.config import DreamConfig, PPOConfig
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.errors import VmavcError
+from vmavc.io import fault_point, file_sha256
 from vmavc.models.avf import AVF, MLPCritic, push_history
 from vmavc.models.controller import Controller, ControllerEnsemble
 from vmavc.models.mdnrnn import MDNRNN
-from vmavc.train.common import TBLogger, check_finite, require_positive, setup_torch
-
-
-@dataclass
-class PPOConfig:
-    critic: str = "avf"
-    """'avf' (the paper's attention value function) or 'mlp' (a plain value network on [z, h])"""
-    window: int = 16
-    """AVF: hidden states attended over"""
-    controller_width: int | None = None
-    """0: the paper's single linear layer on [z, h]; >0: one hidden tanh layer of that width
-    (default: the env's; 0, penetration 64)"""
-    num_envs: int = 512
-    """dream environments stepped together"""
-    num_steps: int = 32
-    """dream steps per environment per update"""
-    total_steps: int | None = None
-    """dream steps in all (default: the env's; 1M, penetration 2M and 1M in a round)"""
-    temperature: float = 1.0
-    """tau of the dream (>1: noisier, harder to exploit)"""
-    done_mode: str = "sample"
-    """'sample' (Bernoulli) or 'threshold' (p > 0.5) dream dones"""
-    dream_members: tuple[Path, ...] = ()
-    """other MDN-RNN checkpoints (same latents) for an ensemble dream: each dream env draws its
-    outcomes from one member, the controller always sees the main model's h"""
-    success_hazard: float | None = None
-    """0 < k <= 1: a dream step's chance of a success ending (positive terminal reward) becomes
-    1 - (1 - p)^k, so near-misses are seldom paid (default: the env's; 1 = as fitted)"""
-    controllers: int = 1
-    """K > 1: train K controllers (PPO seeds seed + 1000 j, member 0 the single controller's),
-    each from the same start, and act by their averaged action probabilities (controller.pt
-    holds the ensemble, controller_member<j>.pt each member)"""
-    failure_hazard: float | None = None
-    """k >= 1: a dream step's chance of a failure ending (negative terminal reward) becomes
-    1 - (1 - p)^k (default: the env's; 1 = as fitted, penetration see the README)"""
-    gamma: float | None = None
-    """discount (default: the env's, Table 4: CartPole 0.95)"""
-    gae_lambda: float = 0.95
-    """GAE lambda (1: Monte Carlo, 0: one-step TD)"""
-    clip: float = 0.1
-    """PPO clip epsilon (Table 4)"""
-    lr: float = 1e-3
-    """Adam learning rate of actor and critic"""
-    update_epochs: int = 4
-    """passes over each batch"""
-    minibatches: int = 4
-    """minibatches per pass"""
-    ent_coef: float = 0.01
-    """entropy bonus"""
-    vf_coef: float = 0.5
-    """value loss weight"""
-    max_grad_norm: float = 0.5
-    """gradient-norm clip"""
-    threads: int = 0
-    """torch threads (0 = one per core)"""
-    device: str = "auto"
-    """auto, cpu or cuda"""
-
-    def validate(self) -> None:
-        if self.critic not in ("avf", "mlp"):
-            raise VmavcError(f"--critic must be 'avf' or 'mlp', got {self.critic!r}")
-        require_positive(self, "controllers", "window", "num_envs", "num_steps", "total_steps", "update_epochs", "minibatches", "lr")
-        if not 0 < self.clip < 1:
-            raise VmavcError(f"--clip must be in (0, 1), got {self.clip}")
-        if self.controller_width is not None and self.controller_width < 0:
-            raise VmavcError(f"--controller-width must be >= 0, got {self.controller_width}")
-        if self.failure_hazard is not None and not self.failure_hazard >= 1:
-            raise VmavcError(f"--failure-hazard must be at least 1, got {self.failure_hazard}")
-        if self.success_hazard is not None and not 0 < self.success_hazard <= 1:
-            raise VmavcError(f"--success-hazard must be in (0, 1], got {self.success_hazard}")
-        if self.gamma is not None and not 0 < self.gamma <= 1:
-            raise VmavcError(f"--gamma must be in (0, 1], got {self.gamma}")
+from vmavc.train.common import TBLogger, check_finite, setup_torch
 
 
 def gae(rewards, values, next_values, dones, gamma: float, lam: float):
@@ -164,44 +98,52 @@ def make_critic(kind: str, z_dim: int, hidden: int, window: int) -> nn.Module:
 MEMBER_SEED_STRIDE = 1000  # member j of an ensemble trains with PPO seed seed + 1000 j
 
 
-def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress: bool = True,
-                     tensorboard: bool = True, fresh: bool = False, init_from: Path | None = None) -> dict:
-    """PPO in the dream; writes ``controller.pt`` and the trained critic (``critic_<kind>.pt``).
+def run_identity(ppo: PPOConfig, dream: DreamConfig, window: int, total_steps: int) -> dict:
+    """What a controller's training depends on (a complete one with the same identity is skipped)."""
+    p = {k: v for k, v in asdict(ppo).items() if k not in ("final_controllers", "total_steps", "round_steps",
+                                                             "checkpoint_seconds")}
+    d = {**asdict(dream), "members": [str(m) for m in dream.members]}
+    return {"ppo": p, "dream": d, "window": window, "total_steps": int(total_steps)}
+
+
+def train_controller(ckpt_dir: Path, ppo: PPOConfig, dream: DreamConfig, *, window: int, total_steps: int,
+                     controllers: int = 1, seed: int = 0, env: str | None = None, progress: bool = True,
+                     tensorboard: bool = True, fresh: bool = False, init_from: Path | None = None, threads: int = 0,
+                     device: str = "auto") -> dict:
+    """PPO in the dream of ``ckpt_dir/mdnrnn.pt`` for ``total_steps`` dream steps; writes
+    ``controller.pt`` and the trained critic (``critic_<kind>.pt``). ``window``: the AVF's.
     ``init_from``: start the actor from that controller checkpoint's weights instead of random
     ones (an iterative round goes on from the previous round's controller; an ensemble's member
     j from member j of an ensemble there, or every member from a single controller).
-    ``cfg.controllers`` K > 1: K controllers trained one after another (member j with seed
+    ``controllers`` K > 1: K controllers trained one after another (member j with seed
     ``seed + 1000 j``, written to ``controller_member<j>.pt``; a complete member is not trained
     again), and ``controller.pt`` holds their ensemble; the critic kept is member 0's."""
-    cfg.validate()
-    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt")  # for its env's settings; each training reloads it
-    settings = env_settings(mdn.checkpoint["extra"]["dream"]["env"])
-    cfg.controller_width = settings.controller_width if cfg.controller_width is None else cfg.controller_width
-    cfg.total_steps = settings.ppo_total_steps if cfg.total_steps is None else cfg.total_steps
-    cfg.dream_members = tuple(str(p) for p in cfg.dream_members)
-    if cfg.failure_hazard is None:
-        cfg.failure_hazard = settings.dream_failure_hazard
-    if cfg.success_hazard is None:
-        cfg.success_hazard = settings.dream_success_hazard
-    out_path, K = ckpt_dir / "controller.pt", cfg.controllers
-    mdn_sha = file_sha256(ckpt_dir / "mdnrnn.pt")
+    mdn_path = ckpt_dir / "mdnrnn.pt"
+    mdn = MDNRNN.load(mdn_path)  # for its sizes; each training reloads it on its device
+    if env is not None:
+        check_env(mdn.checkpoint, env, mdn_path)
+    dream_env = mdn.checkpoint.get("extra", {}).get("dream", {}).get("env")
+    for p in dream.members:
+        other = MDNRNN.load(Path(p)).checkpoint.get("extra", {}).get("dream", {}).get("env")
+        if other != dream_env:
+            raise VmavcError(f"dream member {p} is a model of {other!r}, not {dream_env!r}")
+    out_path, K = ckpt_dir / "controller.pt", controllers
+    mdn_sha = file_sha256(mdn_path)
     init_sha = file_sha256(init_from) if init_from is not None else None
-    shape = {"z_dim": mdn.z_dim, "hidden": mdn.hidden, "n_actions": mdn.n_actions, "width": cfg.controller_width}
-
-    def without_k(ppo_config: dict) -> dict:  # a member's training does not depend on K
-        return {k: v for k, v in ppo_config.items() if k != "controllers"}
+    shape = {"z_dim": mdn.z_dim, "hidden": mdn.hidden, "n_actions": mdn.n_actions, "width": ppo.controller_width}
+    identity = run_identity(ppo, dream, window, total_steps)
 
     def complete(path: Path, kind: str, **state) -> dict | None:
         if fresh or not path.exists():
             return None
         done = load_checkpoint(path)
-        ts = {**done["train_state"], "ppo_config": without_k(done["train_state"].get("ppo_config", {}))}
+        ts = done["train_state"]
         ok = (done["kind"] == kind and ts.get("complete") and done["dataset"].get("mdnrnn_sha256") == mdn_sha
-              and all(ts.get(k) == v for k, v in state.items()))
+              and ts.get("identity") == identity and all(ts.get(k) == v for k, v in state.items()))
         return done if ok else None
 
-    if (done := complete(out_path, "controller" if K == 1 else "controller_ensemble")) is not None and \
-            done["config"].get("members", 1) == K:
+    if (done := complete(out_path, "controller" if K == 1 else "controller_ensemble", seed=seed, init_sha256=init_sha)) \
+            is not None and done["config"].get("members", 1) == K:
         return {"skipped": True, **done["metrics"]}
     inits: list[dict | None] = [None] * K
     if init_from is not None:
@@ -215,17 +157,21 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
         else:
             raise VmavcError(f"--init-from {init_from} is another controller ({init['kind']} {init['config']}), "
                              f"not {shape}" + (f" x {K}" if K > 1 else ""))
-    common = dict(progress=progress, tensorboard=tensorboard, init_sha=init_sha, mdn_sha=mdn_sha, gamma_default=settings.gamma)
+    common = dict(ppo=ppo, dream=dream, window=window, total_steps=total_steps, identity=identity, progress=progress,
+                  tensorboard=tensorboard, init_sha=init_sha, mdn_sha=mdn_sha, threads=threads, device=device,
+                  fresh=fresh)
     if K == 1:
-        return {"skipped": False, **_train_one(ckpt_dir, cfg, seed, inits[0], out_path, save_critic=True, tb_name="", **common)}
+        return {"skipped": False, **_train_one(ckpt_dir, seed=seed, init=inits[0], out_path=out_path, save_critic=True,
+                                               tb_name="", **common)}
     members, member_seeds = [], [seed + MEMBER_SEED_STRIDE * j for j in range(K)]
     for j, member_seed in enumerate(member_seeds):
         path = ckpt_dir / f"controller_member{j}.pt"
-        done = complete(path, "controller", seed=member_seed, init_sha256=init_sha, ppo_config=without_k(asdict(cfg)))
+        done = complete(path, "controller", seed=member_seed, init_sha256=init_sha)
         if done is not None:
             members.append({"state_dict": done["state_dict"], **done["metrics"]})
             continue
-        m = _train_one(ckpt_dir, cfg, member_seed, inits[j], path, save_critic=j == 0, tb_name=f"_member{j}", **common)
+        m = _train_one(ckpt_dir, seed=member_seed, init=inits[j], out_path=path, save_critic=j == 0,
+                       tb_name=f"_member{j}", **common)
         members.append({"state_dict": load_checkpoint(path, "controller")["state_dict"], **m})
     ens = ControllerEnsemble(**shape, members=K)
     for mod, m in zip(ens.members, members):
@@ -235,27 +181,27 @@ def train_controller(ckpt_dir: Path, cfg: PPOConfig, *, seed: int = 0, progress:
                "member_dream_returns": [m["dream_return"] for m in members],
                "dream_steps": sum(m["dream_steps"] for m in members), "seconds": seconds,
                "steps_per_s": sum(m["dream_steps"] for m in members) / max(seconds, 1e-9),
-               "critic": cfg.critic, "gamma": members[0]["gamma"]}
+               "critic": ppo.critic, "gamma": ppo.gamma}
     save_checkpoint(out_path, "controller_ensemble", ens.config, ens.state_dict(),
                     dataset={**mdn.checkpoint["dataset"], "mdnrnn_sha256": mdn_sha}, metrics=metrics,
-                    train_state={"complete": True, "ppo_config": asdict(cfg), "seed": seed, "init_sha256": init_sha,
+                    train_state={"complete": True, "identity": identity, "seed": seed, "init_sha256": init_sha,
                                  "member_seeds": member_seeds})
     return {"skipped": False, **metrics, "curve": members[0].get("curve", [])}
 
 
-def _train_one(ckpt_dir: Path, cfg: PPOConfig, seed: int, init: dict | None, out_path: Path, *, save_critic: bool,
-               tb_name: str, progress: bool, tensorboard: bool, init_sha: str | None, mdn_sha: str,
-               gamma_default: float) -> dict:
-    """One controller's PPO run (``cfg`` resolved by :func:`train_controller`) -> ``out_path``."""
-    device = setup_torch(cfg.threads, cfg.device, seed)
+def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: int, total_steps: int, identity: dict,
+               seed: int, init: dict | None, out_path: Path, save_critic: bool, tb_name: str, progress: bool,
+               tensorboard: bool, init_sha: str | None, mdn_sha: str, threads: int, device: str, fresh: bool) -> dict:
+    """One controller's PPO run -> ``out_path``, resumable from ``<out_path stem>_last.pt``."""
+    cfg = ppo
+    device = setup_torch(threads, device, seed)
     mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", map_location=device)
-    gamma = cfg.gamma if cfg.gamma is not None else gamma_default
-    env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=cfg.temperature, device=str(device),
-                      done_mode=cfg.done_mode, as_tensors=True, seed=seed, failure_hazard=cfg.failure_hazard,
-                      success_hazard=cfg.success_hazard,
-                      members=[MDNRNN.load(Path(p), map_location=device) for p in cfg.dream_members])
+    gamma = cfg.gamma
+    env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=dream.temperature, device=str(device),
+                      done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
+                      members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members])
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
-    window = cfg.window if cfg.critic == "avf" else 1
+    window = window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)
     if init is not None:
         actor.load_state_dict(init)
@@ -281,11 +227,45 @@ def _train_one(ckpt_dir: Path, cfg: PPOConfig, seed: int, init: dict | None, out
     hist, count, mask = push_history(hist, count, h)
     ep_ret = torch.zeros(N, device=device)
     finished_returns: list[float] = []
-    n_updates = max(1, cfg.total_steps // (N * T))
+    n_updates = max(1, total_steps // (N * T))
     t0, global_step, curve = time.perf_counter(), 0, []
-    bar = tqdm(range(n_updates), desc=f"ppo[{cfg.critic}] in the dream", disable=not progress, dynamic_ncols=True)
     stats: dict = {}
+    start_update = 0
+    last_path = out_path.with_name(f"{out_path.stem}_last.pt")
+    resume_id = {"identity": identity, "seed": seed, "init_sha256": init_sha, "mdnrnn_sha256": mdn_sha}
+    if fresh:
+        last_path.unlink(missing_ok=True)
+    elif last_path.exists():
+        ck = load_checkpoint(last_path, "controller")
+        r = ck["train_state"]
+        if r.get("resume") == resume_id:
+            actor.load_state_dict(ck["state_dict"])
+            critic.load_state_dict(r["critic"])
+            opt.load_state_dict(r["optimizer"])
+            env.set_state(r["dream"])
+            z, h, hist, count, mask, ep_ret = (v.to(device) for v in (r["z"], r["h"], r["hist"], r["count"], r["mask"],
+                                                                       r["ep_ret"]))
+            hb.h[T : T + window - 1] = r["carried_h"].to(device)
+            finished_returns, curve, stats = list(r["finished_returns"]), list(r["curve"]), dict(r["stats"])
+            global_step, start_update = r["global_step"], r["update"]
+            torch.set_rng_state(r["torch_rng"])
+    last_save = time.monotonic()
+
+    def save_resume_point(update: int) -> None:
+        save_checkpoint(last_path, "controller", actor.config, actor.state_dict(), dataset=mdn.checkpoint["dataset"],
+                        train_state={"resume": resume_id, "critic": critic.state_dict(), "optimizer": opt.state_dict(),
+                                     "dream": env.get_state(), "z": z, "h": h, "hist": hist, "count": count, "mask": mask,
+                                     "ep_ret": ep_ret, "carried_h": hb.h[T : T + window - 1].clone(),
+                                     "finished_returns": finished_returns, "curve": curve, "stats": stats,
+                                     "global_step": global_step, "update": update, "torch_rng": torch.get_rng_state()})
+        fault_point(last_path.stem)
+
+    bar = tqdm(range(start_update, n_updates), desc=f"ppo[{cfg.critic}] in the dream", disable=not progress,
+               dynamic_ncols=True, initial=start_update, total=n_updates)
     for update in bar:
+        if update > start_update and time.monotonic() - last_save >= cfg.checkpoint_seconds:
+            save_resume_point(update)
+            last_save = time.monotonic()
         hb.carry_over(T)
         with torch.no_grad():
             for t in range(T):
@@ -357,6 +337,7 @@ def _train_one(ckpt_dir: Path, cfg: PPOConfig, seed: int, init: dict | None, out
         save_checkpoint(ckpt_dir / f"critic_{cfg.critic}.pt", "avf" if cfg.critic == "avf" else "critic",
                         critic.config, critic.state_dict(), dataset=dataset, metrics=metrics)
     save_checkpoint(out_path, "controller", actor.config, actor.state_dict(), dataset=dataset, metrics=metrics,
-                    train_state={"complete": True, "ppo_config": asdict(cfg), "curve": curve, "seed": seed,
+                    train_state={"complete": True, "identity": identity, "curve": curve, "seed": seed,
                                  "init_sha256": init_sha})
+    last_path.unlink(missing_ok=True)
     return {**metrics, "curve": curve}

@@ -10,16 +10,15 @@ reward, where the model has one) over time.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from vmavc.agents.agent import Agent, load_world_model
 from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
-from vmavc.models.mdnrnn import MDNRNN
-from vmavc.models.vae import VAE
+from vmavc.io import atomic_path
 
 
 def _to_u8(x: torch.Tensor) -> np.ndarray:
@@ -41,8 +40,8 @@ def _compose(panels: list[np.ndarray], p_done: float, scale: int) -> np.ndarray:
 
 @torch.no_grad()
 def compare(ckpt_dir: Path, episodes_path: Path, episode: int | None = None, temperature: float = 1.0,
-            seed: int = 0) -> dict:
-    vae, mdn = VAE.load(ckpt_dir / "vae.pt"), MDNRNN.load(ckpt_dir / "mdnrnn.pt")
+            seed: int = 0, env: str | None = None) -> dict:
+    vae, mdn = load_world_model(ckpt_dir, env)
     g = torch.Generator().manual_seed(seed)
     with EpisodeStore(episodes_path) as store:
         ids = store.episode_ids("test")
@@ -68,15 +67,17 @@ def compare(ckpt_dir: Path, episodes_path: Path, episode: int | None = None, tem
 
 @torch.no_grad()
 def free(ckpt_dir: Path, episodes_path: Path, policy: str = "random", steps: int = 200, temperature: float = 1.0,
-         seed: int = 0) -> dict:
-    vae, mdn = VAE.load(ckpt_dir / "vae.pt"), MDNRNN.load(ckpt_dir / "mdnrnn.pt")
+         seed: int = 0, env: str | None = None) -> dict:
+    if policy not in ("random", "controller"):
+        raise VmavcError(f"--policy must be 'random' or 'controller', got {policy!r}")
+    if steps < 1:
+        raise VmavcError(f"--steps must be positive, got {steps}")
     controller = None
     if policy == "controller":
-        from vmavc.models.controller import load_controller
-
-        controller = load_controller(ckpt_dir / "controller.pt")
-    elif policy != "random":
-        raise VmavcError(f"--policy must be 'random' or 'controller', got {policy!r}")
+        agent = Agent(ckpt_dir, env=env)
+        vae, mdn, controller = agent.vae, agent.mdn, agent.controller
+    else:
+        vae, mdn = load_world_model(ckpt_dir, env)
     g = torch.Generator().manual_seed(seed)
     with EpisodeStore(episodes_path) as store:
         e = int(np.random.default_rng(seed).choice(store.episode_ids(None)))
@@ -108,10 +109,8 @@ def write_outputs(result: dict, out_gif: Path, fps: int = 15, scale: int = 3) ->
 
     n = min(len(p) for p in result["panels"])
     frames = np.stack([_compose([p[t] for p in result["panels"]], result["p_done"][t], scale) for t in range(n)])
-    out_gif.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out_gif.with_name(f".{out_gif.name}.tmp.gif")
-    iio.imwrite(tmp, frames, duration=1000 / fps, loop=0)
-    os.replace(tmp, out_gif)
+    with atomic_path(out_gif) as tmp:
+        iio.imwrite(tmp, frames, duration=1000 / fps, loop=0, extension=".gif")
     fig, ax = plt.subplots(figsize=(7, 2.6))
     ax.plot(result["p_done"], label="dream P(done)")
     if not np.all(np.isnan(result["reward"])):
@@ -121,13 +120,15 @@ def write_outputs(result: dict, out_gif: Path, fps: int = 15, scale: int = 3) ->
     ax.legend(loc="upper left")
     fig.tight_layout()
     png = out_gif.with_suffix(".png")
-    fig.savefig(png, dpi=100)
+    with atomic_path(png) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
     return out_gif, png
 
 
 @torch.no_grad()
-def attention_figure(ckpt_dir: Path, episodes_path: Path, out: Path, episode: int | None = None) -> Path:
+def attention_figure(ckpt_dir: Path, episodes_path: Path, out: Path, episode: int | None = None,
+                     env: str | None = None) -> Path:
     """The AVF's attention weights over its window of hidden states, step by step along one
     real test episode (the paper's Fig. 8): a heat map (window position x time) and the
     value estimate. Uses the critic trained with the controller (``critic_avf.pt``), else the
@@ -142,7 +143,8 @@ def attention_figure(ckpt_dir: Path, episodes_path: Path, out: Path, episode: in
 
     path = ckpt_dir / "critic_avf.pt"
     path = path if path.exists() else ckpt_dir / "avf.pt"
-    avf, vae, mdn = AVF.load(path), VAE.load(ckpt_dir / "vae.pt"), MDNRNN.load(ckpt_dir / "mdnrnn.pt")
+    avf = AVF.load(path)
+    vae, mdn = load_world_model(ckpt_dir, env)
     with EpisodeStore(episodes_path) as store:
         ids = store.episode_ids("test")
         ids = ids if len(ids) else store.episode_ids(None)
@@ -163,7 +165,7 @@ def attention_figure(ckpt_dir: Path, episodes_path: Path, out: Path, episode: in
     a2.set_xlabel("step t")
     a2.set_ylabel("V(s_t)")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=100)
+    with atomic_path(out) as tmp:
+        fig.savefig(tmp, dpi=100, format="png")
     plt.close(fig)
     return out

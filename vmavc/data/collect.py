@@ -6,230 +6,133 @@ give the same frames, actions and rewards whatever the number of workers. Episod
 written in index order, so a file always holds episodes ``0..k-1`` of the collection and a
 rerun resumes at ``k``.
 
-Policies are named by a spec string, built inside each worker by :func:`make_policy`:
-``random`` (uniform actions), ``scripted`` and ``mix:P`` (the penetration mission's
-reference, or per episode the reference with probability P and random otherwise), or
-``controller:<checkpoint dir>[:<epsilon>]`` (a trained VMAV-C controller acting on its own
-view, with probability ``epsilon`` of a random action), for iterative collection.
+The policy is given as a spec string (recorded in the file) and a picklable factory
+``make_policy(spec, env, n_actions) -> BatchPolicy`` that each worker calls (the package's is
+:func:`vmavc.agents.policies.make_policy`). Workers die with the collector: they ask the
+kernel for SIGKILL when their parent dies, so a killed collector leaves no process behind.
 """
 
 from __future__ import annotations
 
+import ctypes
 import multiprocessing as mp
+import os
 import queue
+import signal
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Protocol
+from typing import Callable
 
 import numpy as np
 from tqdm import tqdm
 
-from vmavc.config import env_settings
 from vmavc.data.store import Episode, EpisodeWriter
-from vmavc.envs.pixels import ENV_IDS, get_obs_preset, make_pixel_env
+from vmavc.envs.episodes import BatchPolicy, EpisodeRecord, run_episodes
+from vmavc.envs.registry import get_spec, make_pixel_env
 from vmavc.errors import VmavcError
+from vmavc.seeding import episode_seed
+
+PolicyFactory = Callable[[str, str, int], BatchPolicy]
 
 
-class Policy(Protocol):
-    """What the collector needs of a policy: reseed per episode, then act on what the agent
-    sees (``obs``); ``info`` is passed for scripted references only."""
-
-    def reset(self, seed: int) -> None: ...
-
-    def act(self, obs: np.ndarray, info: dict) -> int: ...
-
-
-class RandomPolicy:
-    def __init__(self, n_actions: int):
-        self.n_actions = n_actions
-        self.rng = np.random.default_rng(0)
-
-    def reset(self, seed: int) -> None:
-        self.rng = np.random.default_rng(seed)
-
-    def act(self, obs, info) -> int:
-        return int(self.rng.integers(self.n_actions))
-
-
-class ScriptedPolicy:
-    """The penetration mission's scripted reference: it reads the true state in ``info``."""
-
-    def reset(self, seed: int) -> None:
-        pass
-
-    def act(self, obs, info) -> int:
-        from vmavc.envs.penetration import scripted_policy
-
-        return scripted_policy(info)
-
-
-class MixPolicy:
-    """Per episode, the scripted reference with probability ``p``, else uniform random; the
-    choice is seeded by the episode's seed."""
-
-    def __init__(self, p: float, n_actions: int):
-        self.p, self.scripted, self.random = p, ScriptedPolicy(), RandomPolicy(n_actions)
-        self.current: Policy = self.random
-
-    def reset(self, seed: int) -> None:
-        self.current = self.scripted if np.random.default_rng([seed, 1]).random() < self.p else self.random
-        self.current.reset(seed)
-
-    def act(self, obs, info) -> int:
-        return self.current.act(obs, info)
-
-
-def make_policy(spec: str, env_name: str, n_actions: int) -> Policy:
-    """Build a policy from its spec string (see the module docstring)."""
-    if spec == "random":
-        return RandomPolicy(n_actions)
-    if spec.startswith("mix:"):
-        if env_name != "penetration":
-            raise VmavcError("the mix policy (scripted/random) exists for the penetration env only")
-        try:
-            p = float(spec.split(":", 1)[1])
-        except ValueError:
-            raise VmavcError(f"bad policy {spec!r}: use mix:P with P in [0, 1]") from None
-        if not 0 <= p <= 1:
-            raise VmavcError(f"bad policy {spec!r}: use mix:P with P in [0, 1]")
-        return MixPolicy(p, n_actions)
-    if spec == "scripted":
-        if env_name != "penetration":
-            raise VmavcError("the scripted policy exists for the penetration env only")
-        return ScriptedPolicy()
-    if spec.startswith("controller:"):
-        from vmavc.agents.policy import ControllerPolicy
-
-        parts = spec.split(":")
-        eps = float(parts[2]) if len(parts) > 2 else 0.0
-        return ControllerPolicy(parts[1], epsilon=eps, n_actions=n_actions)
-    raise VmavcError(f"unknown policy {spec!r}: use 'random', 'scripted', 'mix:P' or 'controller:DIR[:EPS]'")
-
-
-def episode_seed(seed: int, index: int) -> int:
-    """The reset seed of episode ``index`` of a collection seeded with ``seed``."""
-    return int(np.random.SeedSequence([seed, index]).generate_state(1)[0])
-
-
-def _state_of(info: dict) -> np.ndarray:
-    if "state" in info:
-        return np.asarray(info["state"], np.float32)
-    # The penetration env reports its true state as named fields.
-    return np.array([info["x"], info["y"], info["heading"], info["fuel"]], np.float32)
-
-
-def _extras_of(env_name: str, state: np.ndarray) -> dict[str, np.ndarray]:
-    if env_name == "mountaincar":
-        # The paper stores a distance term `dis` for its shaped reward abs(position + 0.5) * 0.1.
-        return {"dis": np.abs(state[..., :1] + 0.5)}
-    return {}
-
-
-def extras_shapes(env_name: str, state_dim: int) -> dict[str, tuple]:
-    """Per-frame shapes of the env's extras, derived from :func:`_extras_of` itself."""
-    return {k: v.shape[1:] for k, v in _extras_of(env_name, np.zeros((1, state_dim), np.float32)).items()}
-
-
-def run_episode(env, policy: Policy, seed: int, env_name: str) -> Episode:
-    """Play one real episode to its end (termination or truncation)."""
-    obs, info = env.reset(seed=seed)
-    policy.reset(seed)
-    frames, states, actions, rewards, terms, truncs = [obs], [_state_of(info)], [], [], [], []
-    while True:
-        a = policy.act(obs, info)
-        obs, r, term, trunc, info = env.step(a)
-        frames.append(obs)
-        states.append(_state_of(info))
-        actions.append(a)
-        rewards.append(r)
-        terms.append(term)
-        truncs.append(trunc)
-        if term or trunc:
-            break
-    state = np.stack(states)
+def to_episode(rec: EpisodeRecord, extras: Callable[[np.ndarray], dict]) -> Episode:
+    """A recorded real episode as the store's :class:`Episode` (true states from ``info["state"]``)."""
+    state = np.stack([np.asarray(i["state"], np.float32) for i in rec.infos])
     return Episode(
-        frames=np.stack(frames), state=state, actions=np.array(actions, np.int64),
-        rewards=np.array(rewards, np.float32), terminated=np.array(terms, bool),
-        truncated=np.array(truncs, bool), seed=seed, extras=_extras_of(env_name, state),
+        frames=np.stack(rec.obs), state=state, actions=np.array(rec.actions, np.int64),
+        rewards=np.array(rec.rewards, np.float32), terminated=np.array(rec.terminated, bool),
+        truncated=np.array(rec.truncated, bool), seed=rec.seed, extras=extras(state),
     )
 
 
 @dataclass(frozen=True)
-class _EnvSpec:
+class _Job:
     env: str
     obs: str
     size: tuple[int, int] | None
     policy: str
+    make_policy: PolicyFactory
     seed: int
 
 
-def _make(spec: _EnvSpec):
-    env = make_pixel_env(spec.env, spec.obs, spec.size)
-    return env, make_policy(spec.policy, spec.env, int(env.action_space.n))
+def _make(job: _Job):
+    env = make_pixel_env(job.env, job.obs, job.size)
+    return env, job.make_policy(job.policy, job.env, int(env.action_space.n))
 
 
-def _worker(spec: _EnvSpec, tasks: mp.Queue, results: mp.Queue) -> None:
-    if spec.policy.startswith("controller:"):
+def _play(env, policy, job: _Job, i: int) -> Episode:
+    rec = next(run_episodes([env], policy, [episode_seed(job.seed, i)], record=True))
+    return to_episode(rec, get_spec(job.env).episode_extras)
+
+
+def _die_with_parent(parent: int) -> None:
+    if sys.platform.startswith("linux"):
+        PR_SET_PDEATHSIG = 1
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+
+def _worker(job: _Job, tasks: mp.Queue, results: mp.Queue, parent: int) -> None:
+    _die_with_parent(parent)
+    if job.policy.startswith("controller:"):
         import torch
 
         torch.set_num_threads(1)  # one thread per worker process: the workers share the cores
-    env, policy = _make(spec)
+    env, policy = _make(job)
     while True:
         i = tasks.get()
         if i is None:
             return
-        results.put((i, run_episode(env, policy, episode_seed(spec.seed, i), spec.env)))
+        results.put((i, _play(env, policy, job, i)))
 
 
 def collect(
     env: str,
     out: str | Path,
     *,
+    make_policy: PolicyFactory,
+    policy: str = "random",
     episodes: int | None = None,
     steps: int | None = None,
     obs: str | None = None,
     size: tuple[int, int] | None = None,
     workers: int = 1,
     seed: int = 0,
-    policy: str | None = None,
+    test_fraction: float = 0.2,
     progress: bool = True,
     commit_interval: float = 1.0,
 ) -> dict:
-    """Collect until the file at ``out`` holds ``episodes`` episodes or ``steps`` steps
-    (default: the env's paper budget), resuming whatever is already there.
-
-    Returns a summary: episodes, steps, new episodes, frames/s of this run, path.
-    """
-    settings = env_settings(env)
-    if episodes is not None and steps is not None:
-        raise VmavcError("give --episodes or --steps, not both")
-    if episodes is None and steps is None:
-        episodes, steps = settings.collect_episodes, settings.collect_steps
+    """Collect until the file at ``out`` holds ``episodes`` episodes or ``steps`` steps,
+    resuming whatever is already there. Returns a summary: episodes, steps, new episodes,
+    frames/s of this run, path."""
+    spec = get_spec(env)
+    if (episodes is None) == (steps is None):
+        raise VmavcError("give the budget as episodes or steps, exactly one of them")
     for name, v in (("episodes", episodes), ("steps", steps)):
         if v is not None and v <= 0:
-            raise VmavcError(f"--{name} must be positive, got {v}")
+            raise VmavcError(f"--data.{name} must be positive, got {v}")
     if workers < 1:
-        raise VmavcError(f"--workers must be at least 1, got {workers}")
-    preset = get_obs_preset(env, obs, size)
+        raise VmavcError(f"--data.workers must be at least 1, got {workers}")
+    preset = spec.preset(obs, size)
     out = Path(out)
     if out.exists() and out.is_dir():
-        raise VmavcError(f"--out {out} is a directory; give a file path such as {out / 'episodes.h5'}")
-    policy = policy or settings.collect_policy
+        raise VmavcError(f"{out} is a directory; give a file path such as {out / 'episodes.h5'}")
     probe = make_pixel_env(env, preset.name, preset.size)
     probe_obs, probe_info = probe.reset(seed=0)
     n_actions = int(probe.action_space.n)
-    state_dim = len(_state_of(probe_info))
+    state_dim = len(probe_info["state"])
     probe.close()
     make_policy(policy, env, n_actions)  # validate the spec (and load a controller) before any file is made
 
     writer = EpisodeWriter(
-        out, env=env, env_id=ENV_IDS[env], obs_preset=preset.name, obs_shape=probe_obs.shape,
+        out, env=env, env_id=spec.gym_id, obs_preset=preset.name, obs_shape=probe_obs.shape,
         state_dim=state_dim, n_actions=n_actions, policy=policy, seed=seed,
-        test_fraction=settings.test_fraction, extras=extras_shapes(env, state_dim), commit_interval=commit_interval,
+        test_fraction=test_fraction, extras=spec.extras_shapes(state_dim), commit_interval=commit_interval,
     )
-    spec = _EnvSpec(env, preset.name, preset.size, policy, seed)
+    job = _Job(env, preset.name, preset.size, policy, make_policy, seed)
 
     def done() -> bool:
         if episodes is not None:
@@ -254,13 +157,13 @@ def collect(
         if done():
             pass
         elif workers == 1:
-            e, pol = _make(spec)
+            e, pol = _make(job)
             i = start_index
             while not done():
-                take(run_episode(e, pol, episode_seed(seed, i), env))
+                take(_play(e, pol, job, i))
                 i += 1
         else:
-            _collect_parallel(spec, workers, start_index, take, done)
+            _collect_parallel(job, workers, start_index, take, done)
     finally:
         writer.close()
         bar.close()
@@ -272,13 +175,13 @@ def collect(
     }
 
 
-def _collect_parallel(spec: _EnvSpec, workers: int, start: int, take, done) -> None:
+def _collect_parallel(job: _Job, workers: int, start: int, take, done) -> None:
     # fork starts workers in milliseconds (spawn re-imports everything: about a second); but
     # forking a process whose torch already started its thread pools is unsafe, so spawn then.
     fork_ok = "fork" in mp.get_all_start_methods() and "torch" not in sys.modules
     ctx = mp.get_context("fork" if fork_ok else "spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
-    procs = [ctx.Process(target=_worker, args=(spec, tasks, results), daemon=True) for _ in range(workers)]
+    procs = [ctx.Process(target=_worker, args=(job, tasks, results, os.getpid()), daemon=True) for _ in range(workers)]
     for p in procs:
         p.start()
     next_index, next_write, ready = start, start, {}

@@ -20,8 +20,6 @@ its episode file and VAE (so the encode stage can skip work).
 
 from __future__ import annotations
 
-import hashlib
-import os
 from pathlib import Path
 
 import h5py
@@ -31,17 +29,17 @@ from tqdm import tqdm
 
 from vmavc.data.store import EpisodeStore, read_header
 from vmavc.errors import VmavcError
+from vmavc.io import atomic_path, file_sha256
+
+__all__ = ["FORMAT", "SCHEMA_VERSION", "LatentEpisodes", "encode_episodes", "file_sha256", "latents_valid", "latents_vae_sha256"]
 
 FORMAT = "vmavc-latents"
 SCHEMA_VERSION = 1
 
 
-def file_sha256(path: str | Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
+def latents_vae_sha256(latents_path: Path) -> str:
+    with h5py.File(latents_path, "r") as f:
+        return str(f.attrs.get("vae_sha256", ""))
 
 
 def latents_valid(latents_path: Path, episodes_path: Path, vae_path: Path) -> bool:
@@ -70,15 +68,14 @@ def encode_episodes(episodes_path: Path, vae, vae_path: Path, out: Path, batch: 
             f"the VAE at {vae_path} takes frames of {tuple(vae.obs_shape)}, {episodes_path} holds "
             f"{tuple(header['obs_shape'])}: train the VAE on this dataset (stages/02_train_vae.py)"
         )
-    tmp = out.with_name(f".{out.name}.tmp")
-    with EpisodeStore(episodes_path) as store, h5py.File(tmp, "w") as f:
+    with EpisodeStore(episodes_path) as store, atomic_path(out) as tmp, h5py.File(tmp, "w") as f:
         n, z = store.n_frames, vae.z_dim
-        mu_ds = f.create_dataset("mu", (n, z), np.float32)
-        ls_ds = f.create_dataset("logstd", (n, z), np.float32)
+        mu_ds = f.create_dataset("mu", (n, z), np.float32, chunks=(min(max(n, 1), 4096), z), fletcher32=True)
+        ls_ds = f.create_dataset("logstd", (n, z), np.float32, chunks=(min(max(n, 1), 4096), z), fletcher32=True)
         chunk = store.frames.chunks[0]
         step = max(chunk, (batch // chunk) * chunk)
         for i in tqdm(range(0, n, step), desc="encode", unit="batch", disable=not progress, dynamic_ncols=True):
-            mu, logstd = vae.encode(store.frames[i : i + step])
+            mu, logstd = vae.encode(store.read("frames", slice(i, i + step)))
             mu_ds[i : i + len(mu)] = mu.cpu().numpy()
             ls_ds[i : i + len(mu)] = logstd.cpu().numpy()
         f.attrs.update(
@@ -87,7 +84,6 @@ def encode_episodes(episodes_path: Path, vae, vae_path: Path, out: Path, batch: 
             vae_path=str(Path(vae_path).resolve()), vae_sha256=file_sha256(vae_path),
             created=datetime.now(timezone.utc).isoformat(timespec="seconds"),
         )
-    os.replace(tmp, out)
     return {"path": str(out), "frames": n, "z_dim": z}
 
 
@@ -98,18 +94,27 @@ class LatentEpisodes:
     def __init__(self, latents_path: Path, episodes_path: Path):
         if not Path(latents_path).exists():
             raise VmavcError(f"no latents at {latents_path}: run stages/03_encode.py first")
-        with h5py.File(latents_path, "r") as f:
-            if f.attrs.get("format") != FORMAT:
-                raise VmavcError(f"{latents_path} is not a vmavc latents file")
-            if f.attrs["episodes_updated"] != read_header(episodes_path)["updated"]:
-                raise VmavcError(f"{latents_path} is stale (the episode file changed): rerun stages/03_encode.py")
-            self.mu, self.logstd = f["mu"][:], f["logstd"][:]
+        try:
+            with h5py.File(latents_path, "r") as f:
+                if f.attrs.get("format") != FORMAT:
+                    raise VmavcError(f"{latents_path} is not a vmavc latents file")
+                if f.attrs["episodes_updated"] != read_header(episodes_path)["updated"]:
+                    raise VmavcError(f"{latents_path} is stale (the episode file changed): rerun stages/03_encode.py")
+                self.mu, self.logstd = f["mu"][:], f["logstd"][:]
+                self.vae_sha256 = str(f.attrs.get("vae_sha256", ""))
+        except (OSError, KeyError) as e:
+            raise VmavcError(f"{latents_path} is damaged ({e}); rerun stages/03_encode.py --fresh") from e
         with EpisodeStore(episodes_path) as s:
             self.frame_start, self.step_start, self.lengths = s.frame_start, s.step_start, s.lengths
             self.split, self.n_actions, self.env = s.split, s.n_actions, s.env
-            self.actions = s._f["actions"][:]
-            self.rewards = s._f["rewards"][:]
-            self.terminated = s._f["terminated"][:]
+            self.actions = s.read("actions")
+            self.rewards = s.read("rewards")
+            self.terminated = s.read("terminated")
+            n_frames = s.n_frames
+        if self.mu.shape != self.logstd.shape or len(self.mu) != n_frames or not np.isfinite(self.mu).all() \
+                or not np.isfinite(self.logstd).all():
+            raise VmavcError(f"{latents_path} does not match {episodes_path} ({len(self.mu)} latents for {n_frames} frames, "
+                             "or non-finite values); rerun stages/03_encode.py --fresh")
         self.z_dim = self.mu.shape[1]
 
     def episode_ids(self, split: str | None) -> np.ndarray:

@@ -53,7 +53,6 @@ copying costs a bounded share of collection time (see :class:`EpisodeWriter`).
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -65,6 +64,7 @@ import h5py
 import numpy as np
 
 from vmavc.errors import VmavcError
+from vmavc.io import atomic_path, require_writable
 
 FORMAT = "vmavc-episodes"
 SCHEMA_VERSION = 1
@@ -139,6 +139,10 @@ def read_header(path: str | Path) -> dict:
     return attrs
 
 
+def damaged(path: Path, why) -> VmavcError:
+    return VmavcError(f"{path} is damaged ({why}); move it away and collect again (stages/01_collect.py)")
+
+
 def _attr(v):
     if isinstance(v, bytes):
         v = v.decode()
@@ -206,6 +210,7 @@ class EpisodeWriter:
                         f"{self.path} holds {k}={attrs.get(k)!r}, not {v!r}: refusing to mix datasets; "
                         "choose another --out or move the file away"
                     )
+            require_writable(self.path.parent)
             self.policies = json.loads(attrs["policies"])
             self.test_fraction = float(attrs["test_fraction"])
             self.split_seed = int(attrs["split_seed"])
@@ -213,12 +218,7 @@ class EpisodeWriter:
                 self.n_episodes = len(f["episodes/length"])
                 self.n_steps = len(f["actions"])
         else:
-            try:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-            except OSError as e:
-                raise VmavcError(f"cannot create {self.path.parent} ({e.strerror}); choose another --out") from e
-            if not os.access(self.path.parent, os.W_OK):
-                raise VmavcError(f"{self.path.parent} is not writable; choose another --out")
+            require_writable(self.path.parent)
             self.policies = []
             self.test_fraction = test_fraction
             self.split_seed = seed
@@ -231,27 +231,28 @@ class EpisodeWriter:
 
     # ----------------------------------------------------------------- writing
     def _create(self, attrs: dict) -> None:
-        tmp = self.path.with_name(self.path.name + ".tmp")
         h, w, c = self.obs_shape
-        with h5py.File(tmp, "w") as f:
+        # fletcher32: every chunk carries a checksum, so a damaged file fails loudly wherever it is damaged
+        with atomic_path(self.path) as tmp, h5py.File(tmp, "w") as f:
             f.create_dataset(
                 "frames", (0, h, w, c), np.uint8, maxshape=(None, h, w, c),
                 chunks=(self.chunk_frames, h, w, c), compression="gzip",
-                compression_opts=self.compression_level, shuffle=False,
+                compression_opts=self.compression_level, shuffle=False, fletcher32=True,
             )
-            f.create_dataset("state", (0, self.state_dim), np.float32, maxshape=(None, self.state_dim), chunks=(1024, self.state_dim))
+            f.create_dataset("state", (0, self.state_dim), np.float32, maxshape=(None, self.state_dim),
+                             chunks=(1024, self.state_dim), fletcher32=True)
             for k in _STEP_KEYS:
-                f.create_dataset(k, (0,), _STEP_DTYPES[k], maxshape=(None,), chunks=(4096,))
+                f.create_dataset(k, (0,), _STEP_DTYPES[k], maxshape=(None,), chunks=(4096,), fletcher32=True)
             for k in _EPISODE_KEYS:
-                f.create_dataset(f"episodes/{k}", (0,), _EPISODE_DTYPES[k], maxshape=(None,), chunks=(1024,))
+                f.create_dataset(f"episodes/{k}", (0,), _EPISODE_DTYPES[k], maxshape=(None,), chunks=(1024,), fletcher32=True)
             for k, shape in self.extras_shapes.items():
-                f.create_dataset(f"extras/{k}", (0, *shape), np.float32, maxshape=(None, *shape), chunks=(1024, *shape))
+                f.create_dataset(f"extras/{k}", (0, *shape), np.float32, maxshape=(None, *shape), chunks=(1024, *shape),
+                                 fletcher32=True)
             f.attrs.update(
                 format=FORMAT, schema_version=SCHEMA_VERSION, policies=json.dumps([]),
                 test_fraction=self.test_fraction, split_seed=self.split_seed, created=_now(), updated=_now(),
                 **{k: (np.array(v) if isinstance(v, tuple) else v) for k, v in attrs.items()},
             )
-        os.replace(tmp, self.path)
 
     def add(self, episode: Episode) -> None:
         if episode.frames.shape[1:] != self.obs_shape:
@@ -270,9 +271,18 @@ class EpisodeWriter:
         if not self._pending:
             return
         t0 = time.monotonic()
-        tmp = self.path.with_name(self.path.name + ".tmp")
-        shutil.copyfile(self.path, tmp)
         eps = [e for e, _ in self._pending]
+        with atomic_path(self.path) as tmp:
+            shutil.copyfile(self.path, tmp)
+            self._append_episodes(tmp, eps)
+        lengths = np.array([e.length for e in eps], np.int64)
+        self.n_episodes += len(eps)
+        self.n_steps += int(lengths.sum())
+        self._pending.clear()
+        self._last_commit = time.monotonic()
+        self._last_cost = self._last_commit - t0
+
+    def _append_episodes(self, tmp: Path, eps: list[Episode]) -> None:
         with h5py.File(tmp, "r+") as f:
             n_f, n_s, n_e = len(f["frames"]), len(f["actions"]), len(f["episodes/length"])
             lengths = np.array([e.length for e in eps], np.int64)
@@ -298,14 +308,6 @@ class EpisodeWriter:
             f.attrs["policies"] = json.dumps(self.policies)
             f.attrs["updated"] = _now()
             f.flush()
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, self.path)
-        self.n_episodes += len(eps)
-        self.n_steps += int(lengths.sum())
-        self._pending.clear()
-        self._last_commit = time.monotonic()
-        self._last_cost = self._last_commit - t0
 
     def close(self) -> None:
         self.commit()
@@ -339,18 +341,40 @@ class EpisodeStore:
         self.attrs = read_header(self.path)
         self._f = h5py.File(self.path, "r")
         f = self._f
-        self.frames = f["frames"]
-        self.obs_shape = tuple(self.frames.shape[1:])
-        self.frame_start = f["episodes/frame_start"][:]
-        self.step_start = f["episodes/step_start"][:]
-        self.lengths = f["episodes/length"][:]
-        self.split = f["episodes/split"][:]
-        self.returns = f["episodes/return"][:]
-        self.seeds = f["episodes/seed"][:]
-        self.policy = f["episodes/policy"][:]  # index into self.policies
+        try:
+            self.frames = f["frames"]
+            self.obs_shape = tuple(self.frames.shape[1:])
+            self.frame_start = f["episodes/frame_start"][:]
+            self.step_start = f["episodes/step_start"][:]
+            self.lengths = f["episodes/length"][:]
+            self.split = f["episodes/split"][:]
+            self.returns = f["episodes/return"][:]
+            self.seeds = f["episodes/seed"][:]
+            self.policy = f["episodes/policy"][:]  # index into self.policies
+            n_actions_ds = len(f["actions"])
+        except (OSError, KeyError) as e:
+            self._f.close()
+            raise damaged(self.path, e) from e
         self.policies: list[str] = json.loads(self.attrs["policies"])
         self.env = self.attrs["env"]
         self.n_actions = int(self.attrs["n_actions"])
+        lengths = self.lengths.astype(np.int64)
+        consistent = (
+            len({len(self.frame_start), len(self.step_start), len(self.split), len(self.returns)}) == 1
+            and len(self.lengths) == len(self.frame_start)
+            and n_actions_ds == int(lengths.sum()) and len(self.frames) == int(lengths.sum()) + len(lengths)
+            and np.array_equal(self.frame_start, np.concatenate([[0], np.cumsum(lengths + 1)[:-1]]).astype(np.int64)[: len(lengths)])
+        )
+        if not consistent:
+            self._f.close()
+            raise damaged(self.path, "its episode index does not match its frames and steps")
+
+    def read(self, name: str, sel=slice(None)) -> np.ndarray:
+        """``dataset[sel]``; a damaged chunk is a clear error, not a traceback."""
+        try:
+            return self._f[name][sel]
+        except OSError as e:
+            raise damaged(self.path, e) from e
 
     def close(self) -> None:
         self._f.close()
@@ -387,11 +411,11 @@ class EpisodeStore:
         if not 0 <= e < self.n_episodes:
             raise IndexError(f"episode {e} out of range ({self.n_episodes} episodes)")
         fs, ss, t = int(self.frame_start[e]), int(self.step_start[e]), int(self.lengths[e])
-        out = {"frames": self.frames[fs : fs + t + 1], "state": self._f["state"][fs : fs + t + 1]}
+        out = {"frames": self.read("frames", slice(fs, fs + t + 1)), "state": self.read("state", slice(fs, fs + t + 1))}
         for k in _STEP_KEYS:
-            out[k] = self._f[k][ss : ss + t]
+            out[k] = self.read(k, slice(ss, ss + t))
         for k in self._f.get("extras", {}):
-            out[k] = self._f[f"extras/{k}"][fs : fs + t + 1]
+            out[k] = self.read(f"extras/{k}", slice(fs, fs + t + 1))
         return out
 
 
@@ -429,7 +453,7 @@ class EpisodeStore:
                 lo, hi = c * chunk, min((c + 1) * chunk, self.n_frames)
                 m = mask[lo:hi]
                 if m.any():
-                    parts.append(self.frames[lo:hi][m])
+                    parts.append(self.read("frames", slice(lo, hi))[m])
             if not parts:
                 continue
             buf = np.concatenate([carry, *parts])
@@ -465,8 +489,8 @@ class EpisodeStore:
             start = int(rng.integers(0, max(t - seq_len, 0) + 1))
             m = min(seq_len, t - start)
             fs, ss = int(self.frame_start[e]) + start, int(self.step_start[e]) + start
-            out["frames"][i, : m + 1] = self.frames[fs : fs + m + 1]
+            out["frames"][i, : m + 1] = self.read("frames", slice(fs, fs + m + 1))
             out["mask"][i, :m] = True
             for k in _STEP_KEYS:
-                out[k][i, :m] = self._f[k][ss : ss + m]
+                out[k][i, :m] = self.read(k, slice(ss, ss + m))
         return out

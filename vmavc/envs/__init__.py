@@ -1,42 +1,39 @@
-"""Environments: pixel wrappers over gymnasium's classic control, the penetration mission,
-and the learned dream (VAE + MDN-RNN as a vector environment)."""
+"""Environments: the env registry (one :class:`EnvSpec` per env), pixel observations, the
+classic-control envs, the penetration mission, and the learned dream (a VAE + MDN-RNN as a
+gymnasium vector environment, ``vmavc/Dream-v0``)."""
 
 from __future__ import annotations
 
 import gymnasium as gym
 
-from vmavc.envs.penetration import ENV_ID as PENETRATION_ID
-from vmavc.envs.penetration import register_envs as _register_penetration
-from vmavc.envs.pixels import (
-    DEFAULT_OBS,
-    ENV_IDS,
-    OBS_PRESETS,
-    ObsPreset,
-    PixelObservation,
-    get_obs_preset,
-    make_pixel_env,
-)
+from vmavc.envs import classic  # noqa: F401  (registers cartpole, mountaincar, acrobot)
+from vmavc.envs.penetration import spec as _penetration_spec  # noqa: F401  (registers penetration)
+from vmavc.envs.penetration.env import register_envs as _register_penetration
+from vmavc.envs.pixels import ObsPreset, PixelObservation, resize_view
+from vmavc.envs.registry import EnvSpec, agent_steps, env_names, get_spec, make_pixel_env, register_env, unregister_env
 
 DREAM_ID = "vmavc/Dream-v0"
 
 
 def register_envs() -> None:
-    """Register vmavc's environments with gymnasium (idempotent; called on ``import vmavc``
-    and through the ``gymnasium.envs`` entry point)."""
+    """Register vmavc's gymnasium ids (idempotent; called on ``import vmavc`` and through the
+    ``gymnasium.envs`` entry point)."""
     _register_penetration()
     if DREAM_ID not in gym.registry:
         gym.register(id=DREAM_ID, vector_entry_point="vmavc.envs.dream:make_dream_vec_env")
 
 
 __all__ = [
-    "DEFAULT_OBS",
     "DREAM_ID",
-    "ENV_IDS",
-    "OBS_PRESETS",
+    "EnvSpec",
     "ObsPreset",
-    "PENETRATION_ID",
     "PixelObservation",
-    "get_obs_preset",
+    "agent_steps",
+    "env_names",
+    "get_spec",
     "make_pixel_env",
+    "register_env",
     "register_envs",
+    "resize_view",
+    "unregister_env",
 ]

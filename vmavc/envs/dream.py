@@ -18,9 +18,6 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
   prediction is below 0: shot down, off the map, out of fuel), the chance of ending becomes
   ``1 - (1 - p)^k``, as if the step's danger were faced k times; successes are left as fitted.
   For a done head that under-rates rare, dangerous endings (``make hazard``).
-  ``success_hazard=k`` (0 < k <= 1, default 1) is its counterpart for successes (the ending
-  would be paid a positive reward): ``1 - (1 - p)^k`` with k < 1 makes the dream strict about
-  them, so a near-miss that the done head rates as a possible arrival is seldom paid as one.
 - ``members`` (other MDN-RNNs trained on the same latents): an ensemble dream. Sub-environment
   ``i`` draws its next z, done and reward from member ``i % (1 + len(members))`` (0: ``model``),
   while the observation's h is always ``model``'s, the one the real agent runs: a controller
@@ -28,6 +25,8 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
 - Finished sub-environments reset in the same step (``AutoresetMode.SAME_STEP``): the
   returned observation is the new episode's first, and ``info["final_obs"]`` /
   ``info["_final_obs"]`` hold the last observation of the finished ones.
+- ``step()`` before ``reset()`` is an error, and so are actions of the wrong shape, dtype
+  or range (one integer action per sub-environment, in ``[0, n_actions)``).
 - The whole batch lives in torch tensors on ``device`` (CPU or CUDA): no Python loop over
   sub-environments. ``step`` takes numpy or torch actions and returns numpy arrays unless
   ``as_tensors=True``, which returns torch tensors (the fast path for our PPO).
@@ -35,6 +34,7 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
 
 from __future__ import annotations
 
+import math
 from dataclasses import fields
 from pathlib import Path
 
@@ -63,32 +63,33 @@ class DreamVecEnv(VectorEnv):
         model: MDNRNN | None = None,
         seed: int | None = None,
         failure_hazard: float = 1.0,
-        success_hazard: float = 1.0,
         members: tuple[MDNRNN, ...] | list[MDNRNN] = (),
     ):
         if model is None:
             if checkpoint_dir is None:
                 raise VmavcError("the dream needs checkpoint_dir (holding mdnrnn.pt) or a model")
             model = MDNRNN.load(Path(checkpoint_dir) / "mdnrnn.pt")
-        if temperature <= 0:
-            raise VmavcError(f"temperature must be positive, got {temperature}")
+        if not isinstance(model, MDNRNN):
+            raise VmavcError(f"model must be an MDNRNN, got {type(model).__name__}")
+        _number("temperature", temperature, 0, 100, low_open=True)
         if done_mode not in ("sample", "threshold"):
             raise VmavcError(f"done_mode must be 'sample' or 'threshold', got {done_mode!r}")
-        if not failure_hazard >= 1:
-            raise VmavcError(f"failure_hazard must be at least 1, got {failure_hazard}")
+        _number("failure_hazard", failure_hazard, 1, 1e4)
         if failure_hazard != 1 and not model.terminal_reward:
             raise VmavcError("failure_hazard needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
-        if not 0 < success_hazard <= 1:
-            raise VmavcError(f"success_hazard must be in (0, 1], got {success_hazard}")
-        if success_hazard != 1 and not model.terminal_reward:
-            raise VmavcError("success_hazard needs an MDN-RNN with a terminal-reward head (which endings are successes?)")
-        self.failure_hazard, self.success_hazard = float(failure_hazard), float(success_hazard)
+        if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or not 1 <= num_envs <= 2**20:
+            raise VmavcError(f"num_envs must be an integer in [1, {2**20}], got {num_envs!r}")
+        if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or not isinstance(
+                max_episode_steps, (int, np.integer)) or not 1 <= max_episode_steps <= 10**9):
+            raise VmavcError(f"max_episode_steps must be an integer in [1, 1e9], got {max_episode_steps!r}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
+            raise VmavcError(f"seed must be a non-negative integer, got {seed!r}")
+        self.failure_hazard = float(failure_hazard)
         for m in members:
             if (m.z_dim, m.n_actions, m.predict_reward, m.terminal_reward) != (
                     model.z_dim, model.n_actions, model.predict_reward, model.terminal_reward):
                 raise VmavcError("every dream member must have the main MDN-RNN's z size, actions and reward heads")
-        if num_envs < 1:
-            raise VmavcError(f"num_envs must be at least 1, got {num_envs}")
+        num_envs = int(num_envs)
         dream = getattr(model, "checkpoint", {}).get("extra", {}).get("dream")
         if dream is None:
             raise VmavcError("the MDN-RNN checkpoint holds no dream start states; retrain it with stages/04_train_mdnrnn.py")
@@ -102,8 +103,6 @@ class DreamVecEnv(VectorEnv):
         self.constant_reward = float(dream["constant_reward"])
         self.start_mu = dream["start_mu"].to(self.device)
         self.start_std = dream["start_logstd"].to(self.device).exp()
-        if not dream.get("sample_start", True):  # M was trained on latent means: start from them
-            self.start_std = torch.zeros_like(self.start_std)
         self.env_name = dream["env"]
         d = self.z_dim + self.hidden
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, (d,), np.float32)
@@ -121,6 +120,7 @@ class DreamVecEnv(VectorEnv):
         self.state = model.initial_state(num_envs, self.device)
         self.member_state = [m.initial_state(len(s), self.device) for m, s in zip(self.members[1:], self.slots[1:])]
         self.t = torch.zeros(num_envs, dtype=torch.long, device=self.device)
+        self._needs_reset = True
 
     # ------------------------------------------------------------------ internals
     def _start_z(self, n: int) -> torch.Tensor:
@@ -166,11 +166,33 @@ class DreamVecEnv(VectorEnv):
         self.state = self.model.initial_state(self.num_envs, self.device)
         self.member_state = [m.initial_state(len(s), self.device) for m, s in zip(self.members[1:], self.slots[1:])]
         self.t.zero_()
+        self._needs_reset = False
         return self._out(self._obs()), {}
+
+    def _actions(self, actions) -> torch.Tensor:
+        if self._needs_reset:
+            raise VmavcError("DreamVecEnv.step() called before reset(); call reset() first")
+        if isinstance(actions, torch.Tensor):
+            a = actions.to(self.device)
+        else:
+            arr = np.asarray(actions)
+            if arr.dtype.kind not in "biuf":
+                raise VmavcError(f"actions must be integers, got {actions!r}")
+            a = torch.as_tensor(arr, device=self.device)
+        if a.dtype.is_floating_point or a.dtype.is_complex or a.dtype == torch.bool:
+            if not (a.dtype.is_floating_point and torch.equal(a, a.round())):
+                raise VmavcError(f"actions must be integers in [0, {self.model.n_actions}), got dtype {a.dtype}")
+        if a.numel() != self.num_envs or a.dim() > 1:
+            raise VmavcError(f"step() takes one action per sub-environment, shape ({self.num_envs},), got shape {tuple(a.shape)}")
+        a = a.long().reshape(self.num_envs)
+        bad = (a < 0) | (a >= self.model.n_actions)
+        if bad.any():
+            raise VmavcError(f"actions must be in [0, {self.model.n_actions}), got {a[bad][:3].tolist()}")
+        return a
 
     @torch.no_grad()
     def step(self, actions):
-        a = torch.as_tensor(actions, device=self.device).long().reshape(self.num_envs)
+        a = self._actions(actions)
         if len(self.members) == 1:
             out, self.z, self.state = self.model.sample_step(self.z, a, self.state, self.temperature, self.generator)
         else:
@@ -179,9 +201,6 @@ class DreamVecEnv(VectorEnv):
         if self.failure_hazard != 1:
             p_fail = 1 - (1 - p_done).pow(self.failure_hazard)
             p_done = torch.where(out.terminal_reward < 0, p_fail, p_done)
-        if self.success_hazard != 1:
-            p_success = 1 - (1 - p_done).pow(self.success_hazard)
-            p_done = torch.where(out.terminal_reward > 0, p_success, p_done)
         if self.done_mode == "sample":
             terminated = torch.rand(self.num_envs, generator=self.generator, device=self.device) < p_done
         else:
@@ -203,6 +222,28 @@ class DreamVecEnv(VectorEnv):
                 st[1][done[s]] = 0.0
             self.t[done] = 0
         return self._out(self._obs()), self._out(reward), self._out(terminated), self._out(truncated), info
+
+
+    # ---------------------------------------------------------------- resume
+    def get_state(self) -> dict:
+        """Everything that the next steps depend on (a resumable PPO run saves it)."""
+        return {"z": self.z.clone(), "state": tuple(s.clone() for s in self.state), "t": self.t.clone(),
+                "member_state": [tuple(s.clone() for s in ms) for ms in self.member_state],
+                "generator": self.generator.get_state(), "needs_reset": self._needs_reset}
+
+    def set_state(self, st: dict) -> None:
+        self.z, self.t = st["z"].to(self.device), st["t"].to(self.device)
+        self.state = tuple(s.to(self.device) for s in st["state"])
+        self.member_state = [tuple(s.to(self.device) for s in ms) for ms in st["member_state"]]
+        self.generator.set_state(st["generator"])
+        self._needs_reset = st["needs_reset"]
+
+
+def _number(name: str, v, lo: float, hi: float, low_open: bool = False) -> None:
+    ok = not isinstance(v, bool) and isinstance(v, (int, float, np.number)) and math.isfinite(v) and \
+        (v > lo if low_open else v >= lo) and v <= hi
+    if not ok:
+        raise VmavcError(f"{name} must be a finite number in {'(' if low_open else '['}{lo:g}, {hi:g}], got {v!r}")
 
 
 def make_dream_vec_env(num_envs: int = 64, **kwargs) -> DreamVecEnv:

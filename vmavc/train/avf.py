@@ -13,42 +13,20 @@ Real rewards come from the episode file; terminations end the sum, truncations b
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from vmavc.checkpoint import save_checkpoint
-from vmavc.config import env_settings
-from vmavc.data.latents import LatentEpisodes, file_sha256
+from vmavc.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
+from vmavc.config import AVFConfig
+from vmavc.data.latents import LatentEpisodes
+from vmavc.io import fault_point, file_sha256
 from vmavc.models.avf import AVF
 from vmavc.models.mdnrnn import MDNRNN
-from vmavc.train.common import TBLogger, check_finite, require_positive, setup_torch
-
-
-@dataclass
-class AVFTrainConfig:
-    window: int = 16
-    """hidden states the AVF attends over"""
-    n_step: int = 5
-    """n of the n-step returns"""
-    epochs: int = 10
-    """passes over the training windows"""
-    batch_size: int = 64
-    """windows per gradient step"""
-    lr: float = 1e-3
-    """Adam learning rate"""
-    gamma: float | None = None
-    """discount (default: the env's)"""
-    threads: int = 0
-    """torch threads (0 = one per core)"""
-    device: str = "auto"
-    """auto, cpu or cuda"""
-
-    def validate(self) -> None:
-        require_positive(self, "window", "n_step", "epochs", "batch_size", "lr")
+from vmavc.train.common import TBLogger, check_finite, setup_torch
 
 
 def hidden_windows(h_seq: torch.Tensor, window: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -88,25 +66,49 @@ def nstep_targets(rewards, done, mask, values, gamma: float, n: int) -> torch.Te
     return y
 
 
-def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: AVFTrainConfig, *, seed: int = 0,
-                 progress: bool = True, tensorboard: bool = True, max_batches_per_epoch: int | None = None) -> dict:
-    cfg.validate()
-    device = setup_torch(cfg.threads, cfg.device, seed)
-    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", map_location=device).to(device)
+def avf_complete(ckpt_dir: Path, cfg: AVFConfig, gamma: float) -> bool:
+    """Is ``avf.pt`` a finished pre-training of this config on the current ``mdnrnn.pt``?"""
+    out, mdn_path = ckpt_dir / "avf.pt", ckpt_dir / "mdnrnn.pt"
+    if not (out.exists() and mdn_path.exists()):
+        return False
+    done = load_checkpoint(out, "avf")
+    return (done["dataset"].get("mdnrnn_sha256") == file_sha256(mdn_path)
+            and done["train_state"].get("avf_config") == {**asdict(cfg), "gamma": gamma})
+
+
+def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: AVFConfig, *, gamma: float, seed: int = 0,
+                 progress: bool = True, tensorboard: bool = True, threads: int = 0, device: str = "auto") -> dict:
+    """Pre-train the AVF on the MDN-RNN in ``ckpt_dir`` -> ``avf.pt``. ``avf_last.pt`` after every
+    epoch is the resume point (a killed run goes on from its last epoch, as if uninterrupted)."""
+    device = setup_torch(threads, device, seed)
+    mdn_path = ckpt_dir / "mdnrnn.pt"
+    mdn = MDNRNN.load(mdn_path, map_location=device).to(device)
+    mdn_sha = file_sha256(mdn_path)
     data = LatentEpisodes(latents_path, episodes_path)
-    gamma = cfg.gamma if cfg.gamma is not None else env_settings(data.env).gamma
     avf = AVF(mdn.z_dim, mdn.hidden, cfg.window).to(device)
     opt = torch.optim.Adam(avf.parameters(), lr=cfg.lr)
+    identity = {**asdict(cfg), "gamma": gamma}
+    dataset = {**mdn.checkpoint["dataset"], "mdnrnn_sha256": mdn_sha}
+    last = ckpt_dir / "avf_last.pt"
+    start, losses = 0, []
+    if last.exists():
+        ck = load_checkpoint(last, "avf")
+        if ck["dataset"].get("mdnrnn_sha256") == mdn_sha and ck["train_state"].get("avf_config") == identity:
+            avf.load_state_dict(ck["state_dict"])
+            opt.load_state_dict(ck["train_state"]["optimizer"])
+            set_rng_state(ck["train_state"]["rng"])
+            start, losses = ck["train_state"]["epoch"] + 1, list(ck["train_state"]["losses"])
     tb = TBLogger(ckpt_dir / "tb" / "avf_pretrain", tensorboard)
-    seq_len, t0, losses = 32, time.perf_counter(), []
+    seq_len, t0 = 32, time.perf_counter()
     step = 0
-    for epoch in range(cfg.epochs):
+    for epoch in range(start, cfg.epochs):
         rng = np.random.default_rng([seed, epoch])
         w = data.windows("train", seq_len, rng)
         w = w[rng.permutation(len(w))]
         nb = -(-len(w) // cfg.batch_size)
-        if max_batches_per_epoch:
-            nb = min(nb, max_batches_per_epoch)
+        if cfg.max_batches_per_epoch:
+            nb = min(nb, cfg.max_batches_per_epoch)
+        step = epoch * nb
         ep_losses = []
         for j in tqdm(range(nb), desc=f"avf pre-train {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False):
             b = {k: torch.from_numpy(v).to(device) for k, v in
@@ -122,7 +124,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
             rewards = b["rewards"]
             y = nstep_targets(rewards, b["done"], b["mask"], values.detach(), gamma, cfg.n_step)
             loss = ((values[:, :-1] - y).pow(2) * b["mask"]).sum() / b["mask"].sum().clamp_min(1)
-            check_finite(loss.item(), f"AVF loss at epoch {epoch + 1}", ckpt_dir / "avf.pt")
+            check_finite(loss.item(), f"AVF loss at epoch {epoch + 1}", last)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
@@ -130,9 +132,13 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
             step += 1
             tb.scalars(step, **{"avf_pretrain/loss": loss.item()})
         losses.append(float(np.mean(ep_losses)))
+        save_checkpoint(last, "avf", avf.config, avf.state_dict(), dataset=dataset, metrics={"loss": losses[-1]},
+                        train_state={"epoch": epoch, "optimizer": opt.state_dict(), "rng": rng_state(), "losses": losses,
+                                     "avf_config": identity})
+        fault_point("avf_last")
     tb.close()
     metrics = {"loss": losses[-1], "losses": losses, "gamma": gamma, "seconds": time.perf_counter() - t0}
-    save_checkpoint(ckpt_dir / "avf.pt", "avf", avf.config, avf.state_dict(),
-                    dataset={**mdn.checkpoint["dataset"], "mdnrnn_sha256": file_sha256(ckpt_dir / "mdnrnn.pt")},
-                    metrics=metrics)
+    save_checkpoint(ckpt_dir / "avf.pt", "avf", avf.config, avf.state_dict(), dataset=dataset, metrics=metrics,
+                    train_state={"complete": True, "avf_config": identity})
+    last.unlink(missing_ok=True)
     return metrics

@@ -13,14 +13,7 @@ import torch
 from vmavc.checkpoint import load_checkpoint, resolve_device, rng_state, save_checkpoint, set_rng_state
 from vmavc.data.store import read_header
 from vmavc.errors import VmavcError
-
-
-def require_positive(cfg, *names: str) -> None:
-    """A clear error for each settings field in ``names`` that is set but not positive."""
-    for k in names:
-        v = getattr(cfg, k)
-        if v is not None and not v > 0:
-            raise VmavcError(f"--{k.replace('_', '-')} must be positive, got {v}")
+from vmavc.io import fault_point
 
 
 def setup_torch(threads: int, device: str, seed: int) -> torch.device:
@@ -137,4 +130,5 @@ class EpochCheckpointer:
             train_state={"epoch": epoch, "optimizer": optimizer.state_dict(), "rng": rng_state(),
                          "best_metric": self.best_metric, "history": self.history},
         )
+        fault_point(f"{self.last.stem}")  # tests: VMAVC_KILL_AT=vae_last:1 kills here after epoch 1
         return is_best

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -14,58 +14,12 @@ import torch
 from tqdm import tqdm
 
 from vmavc.checkpoint import load_checkpoint
-from vmavc.config import env_settings
+from vmavc.config import MDNConfig
 from vmavc.data.latents import LatentEpisodes
-from vmavc.envs.pixels import agent_steps, get_obs_preset
+from vmavc.envs.registry import agent_steps, get_spec
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, mdn_loss
-from vmavc.train.common import (
-    EpochCheckpointer,
-    TBLogger,
-    check_finite,
-    dataset_identity,
-    require_positive,
-    setup_torch,
-)
-
-
-@dataclass
-class MDNTrainConfig:
-    hidden: int = 256
-    """LSTM hidden size"""
-    n_gaussians: int = 5
-    """mixture components"""
-    seq_len: int = 32
-    """steps per training window (the paper's mini-sequences)"""
-    epochs: int | None = None
-    """passes over the training windows (default: the env's; 40, penetration 200 and 60 in a round)"""
-    batch_size: int | None = None
-    """windows per gradient step (default: the env's; 64, penetration 128)"""
-    lr: float = 1e-3
-    """Adam learning rate (the paper's CartPole 4.77e-5 barely learns in 40 epochs here)"""
-    sample_z: bool | None = None
-    """train on z drawn from the VAE's N(mu, std) (World Models) or on mu itself, as the agent
-    sees it in the real env (default: the env's; sampled everywhere: on the penetration
-    mission mu gave a worse model, held-out NLL no better than "next z = z", done AUC 0.80
-    against 0.875)"""
-    beta_gmm: float = 1.0
-    """beta1: weight of the mixture NLL"""
-    beta_done: float | None = None
-    """beta2: weight of the done BCE (default: the env's; 1, penetration 2.5)"""
-    beta_reward: float = 1.0
-    """weight of the reward MSE (envs whose reward varies)"""
-    done_pos_weight: float | None = None
-    """weight of the rare done=1 class in the BCE (default: the env's; 10, penetration 1: its
-    dream draws shot-downs from these probabilities, so they must stay calibrated)"""
-    grad_clip: float = 1.0
-    """gradient-norm clip"""
-    threads: int = 0
-    """torch threads (0 = one per core)"""
-    device: str = "auto"
-    """auto, cpu or cuda"""
-
-    def validate(self) -> None:
-        require_positive(self, "hidden", "n_gaussians", "seq_len", "epochs", "batch_size", "lr")
+from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
 
 
 def _to(batch: dict, device) -> dict[str, torch.Tensor]:
@@ -90,11 +44,11 @@ def roc_auc(scores: np.ndarray, labels: np.ndarray) -> float:
 
 @torch.no_grad()
 def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, device, baseline_sigma: np.ndarray,
-             reward_scale: bool, sample_z: bool = True) -> dict[str, float]:
+             reward_scale: bool) -> dict[str, float]:
     """Held-out metrics on whole windows of ``split``, z sampled from the VAE's N(mu, std) as
-    in training (a fixed seed, so every epoch sees the same targets), or mu."""
+    in training (a fixed seed, so every epoch sees the same targets)."""
     model.eval()
-    rng = np.random.default_rng(12345) if sample_z else None
+    rng = np.random.default_rng(12345)
     w = data.windows(split, seq_len)
     nll, base, n, scores, labels, r_err = 0.0, 0.0, 0, [], [], 0.0
     sig = torch.as_tensor(baseline_sigma, device=device)
@@ -127,46 +81,43 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
     return out
 
 
-def baseline_sigma(data: LatentEpisodes, seed: int = 0, sample_z: bool = True) -> np.ndarray:
-    """Per-dimension std of z_{t+1} - z_t (z sampled from N(mu, std), or mu) over the train
-    split: the "next z = this z" baseline's only fitted parameter."""
+def baseline_sigma(data: LatentEpisodes, seed: int = 0) -> np.ndarray:
+    """Per-dimension std of z_{t+1} - z_t (z sampled from N(mu, std)) over the train split:
+    the "next z = this z" baseline's only fitted parameter."""
     rng, diffs = np.random.default_rng(seed), []
     for e in data.episode_ids("train"):
         fs, t = int(data.frame_start[e]), int(data.lengths[e])
         mu, ls = data.mu[fs : fs + t + 1], data.logstd[fs : fs + t + 1]
-        diffs.append(np.diff(mu + np.exp(ls) * rng.standard_normal(mu.shape, np.float32) if sample_z else mu, axis=0))
+        diffs.append(np.diff(mu + np.exp(ls) * rng.standard_normal(mu.shape, np.float32), axis=0))
     return np.concatenate(diffs).std(0).clip(1e-4).astype(np.float32)
 
 
 def train_mdnrnn(
-    episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: MDNTrainConfig, *, seed: int = 0,
-    fresh: bool = False, progress: bool = True, tensorboard: bool = True, predict_reward: bool | None = None,
-    max_batches_per_epoch: int | None = None, init_from: Path | None = None,
+    episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: MDNConfig, *, epochs: int | None = None, seed: int = 0,
+    fresh: bool = False, progress: bool = True, tensorboard: bool = True, init_from: Path | None = None,
+    threads: int = 0, device: str = "auto",
 ) -> dict:
-    """Train (or resume) M. ``init_from``: a fresh run starts from that checkpoint's weights
-    instead of random ones (an iterative round fine-tunes the previous round's model)."""
-    cfg.validate()
-    device = setup_torch(cfg.threads, cfg.device, seed)
+    """Train (or resume) M for ``epochs`` (default ``cfg.epochs``). ``init_from``: a fresh run
+    starts from that checkpoint's weights instead of random ones (an iterative round fine-tunes
+    the previous round's model for ``cfg.round_epochs``). The checkpoint carries the dream's
+    start latents, step limit and constant reward (``extra["dream"]``)."""
+    epochs = cfg.epochs if epochs is None else epochs
+    device = setup_torch(threads, device, seed)
     dataset = dataset_identity(episodes_path)
     data = LatentEpisodes(latents_path, episodes_path)
-    settings = env_settings(data.env)
-    cfg.epochs = settings.mdn_epochs if cfg.epochs is None else cfg.epochs
-    cfg.batch_size = cfg.batch_size or settings.mdn_batch_size
-    cfg.beta_done = settings.mdn_beta_done if cfg.beta_done is None else cfg.beta_done
-    cfg.done_pos_weight = settings.mdn_done_pos_weight if cfg.done_pos_weight is None else cfg.done_pos_weight
-    cfg.sample_z = settings.mdn_sample_z if cfg.sample_z is None else cfg.sample_z
-    predict_reward = settings.predict_reward if predict_reward is None else predict_reward
-    terminal = predict_reward and settings.terminal_reward
+    dataset["vae_sha256"] = data.vae_sha256  # M belongs to the VAE whose latents it learnt
+    spec = get_spec(data.env)
+    predict_reward = cfg.predict_reward
+    terminal = predict_reward and cfg.terminal_reward
     model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward, terminal,
-                   settings.mdn_head_hidden, settings.mdn_heads_see_next).to(device)
+                   cfg.head_hidden, cfg.heads_see_next).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start_mu, start_logstd = data.start_latents("train")
     # the dream's step is the agent's: a preset with action repeat k caps it at limit / k decisions
-    repeat = get_obs_preset(data.env, dataset["obs_preset"]).action_repeat
+    repeat = spec.preset(dataset["obs_preset"]).action_repeat
     dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
-             "sample_start": cfg.sample_z,
-             "constant_reward": settings.constant_reward,
-             "max_episode_steps": agent_steps(settings.max_episode_steps, repeat), "action_repeat": repeat,
+             "constant_reward": spec.constant_reward,
+             "max_episode_steps": agent_steps(spec.max_episode_steps, repeat), "action_repeat": repeat,
              "real_env_steps": int(data.lengths.sum())}
     ck = EpochCheckpointer(ckpt_dir, "mdnrnn", "mdnrnn", dataset, fresh, extra={"dream": dream})
     if ck.resumed is not None and ck.resumed["dataset"].get("updated") != dataset["updated"]:
@@ -176,32 +127,31 @@ def train_mdnrnn(
             f"has changed since ({dataset['updated']}): use --fresh to retrain on the current data"
         )
     ck.restore(model, opt, model.config)
-    if ck.start_epoch >= cfg.epochs:
+    if ck.start_epoch >= epochs:
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
     if init_from is not None and ck.start_epoch == 0:
         init = load_checkpoint(init_from, "mdnrnn")
         if init["config"] != model.config:
             raise VmavcError(f"--init-from {init_from} has another architecture {init['config']}, not {model.config}")
         model.load_state_dict(init["state_dict"])
-    sigma0 = baseline_sigma(data, sample_z=cfg.sample_z)
+    sigma0 = baseline_sigma(data)
     val_split = "test" if len(data.episode_ids("test")) else "train"
     scales = {"gmm": cfg.beta_gmm, "done": cfg.beta_done, **({"reward": cfg.beta_reward} if predict_reward else {})}
     tb = TBLogger(ckpt_dir / "tb" / "mdnrnn", tensorboard)
     t0, seqs, metrics = time.perf_counter(), 0, {}
     step = 0
-    for epoch in range(ck.start_epoch, cfg.epochs):
+    for epoch in range(ck.start_epoch, epochs):
         rng = np.random.default_rng([seed, epoch])
         w = data.windows("train", cfg.seq_len, rng)
         w = w[rng.permutation(len(w))]
         n_batches = -(-len(w) // cfg.batch_size)
-        if max_batches_per_epoch:
-            n_batches = min(n_batches, max_batches_per_epoch)
+        if cfg.max_batches_per_epoch:
+            n_batches = min(n_batches, cfg.max_batches_per_epoch)
         step = epoch * n_batches
-        bar = tqdm(range(n_batches), desc=f"mdnrnn epoch {epoch + 1}/{cfg.epochs}", unit="batch",
+        bar = tqdm(range(n_batches), desc=f"mdnrnn epoch {epoch + 1}/{epochs}", unit="batch",
                    disable=not progress, dynamic_ncols=True, leave=False)
         for j in bar:
-            b = _to(data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], cfg.seq_len,
-                               rng if cfg.sample_z else None), device)
+            b = _to(data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], cfg.seq_len, rng), device)
             out, _ = model(b["z"][:, :-1], b["actions"], z_next=b["z"][:, 1:])
             parts = mdn_loss(out, b["z"][:, 1:], b["done"], b["mask"], b["rewards"] if predict_reward else None,
                              scales, cfg.done_pos_weight)
@@ -216,7 +166,7 @@ def train_mdnrnn(
             if step % 10 == 0:
                 tb.scalars(step, **{f"train/{k}": v.item() for k, v in parts.items()})
             bar.set_postfix(loss=f"{loss:.2f}", seq_s=f"{seqs / (time.perf_counter() - t0):.0f}")
-        metrics = evaluate(model, data, val_split, cfg.seq_len, device, sigma0, predict_reward, cfg.sample_z)
+        metrics = evaluate(model, data, val_split, cfg.seq_len, device, sigma0, predict_reward)
         metrics["sequences_per_s"] = seqs / (time.perf_counter() - t0)
         tb.scalars(step, **{f"val/{k}": v for k, v in metrics.items()})
         ck.end_epoch(epoch, model, opt, model.config, metrics["nll"], metrics)
@@ -224,5 +174,5 @@ def train_mdnrnn(
             tqdm.write(f"mdnrnn epoch {epoch + 1}: val nll {metrics['nll']:.2f} (baseline {metrics['baseline_nll']:.2f}), "
                        f"done auc {metrics['done_auc']:.3f} f1 {metrics['done_f1']:.3f}")
     tb.close()
-    return {"skipped": False, "epochs": cfg.epochs, **metrics, "seconds": time.perf_counter() - t0,
+    return {"skipped": False, "epochs": epochs, **metrics, "seconds": time.perf_counter() - t0,
             "config": asdict(cfg)}

@@ -4,68 +4,26 @@ each epoch, keep the best checkpoint, save a reconstruction grid."""
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from vmavc.config import env_settings
-from vmavc.data.store import EpisodeStore, read_header
+from vmavc.config import VAEConfig
+from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
+from vmavc.io import atomic_path
 from vmavc.models.vae import VAE, colour_bins, colour_weights, vae_loss
-from vmavc.train.common import (
-    EpochCheckpointer,
-    TBLogger,
-    check_finite,
-    dataset_identity,
-    require_positive,
-    setup_torch,
-)
-
-
-@dataclass
-class VAETrainConfig:
-    z_dim: int = 32
-    """latent size"""
-    channels: tuple[int, ...] = (16, 32, 64, 128)
-    """conv channels, one stride-2 layer each (fewer if the frame is small)"""
-    epochs: int | None = None
-    """passes over the training frames (default: the env's; 5, penetration 16)"""
-    batch_size: int = 64
-    """frames per gradient step"""
-    lr: float = 1e-3
-    """RMSProp learning rate"""
-    kl_tolerance: float = 0.5
-    """free bits: the KL term is floored at kl_tolerance * z_dim nats (0 = off)"""
-    colour_weight: float | None = None
-    """weight each pixel's error by (frequency of its colour) ** -colour_weight, so small rare
-    objects count (0 = the paper's plain sum; default: the env's, 0.5 for penetration, else 0)"""
-    max_frames_per_epoch: int | None = None
-    """cap on training frames per epoch (None = all)"""
-    val_frames: int = 4096
-    """test-split frames used for validation each epoch"""
-    buffer_frames: int = 65536
-    """shuffle buffer: bounded memory for files larger than RAM"""
-    threads: int = 0
-    """torch threads (0 = one per core)"""
-    device: str = "auto"
-    """auto, cpu or cuda"""
-
-    def validate(self) -> None:
-        require_positive(self, "z_dim", "epochs", "batch_size", "val_frames", "lr")
-        if self.kl_tolerance < 0:
-            raise VmavcError(f"--kl-tolerance must be >= 0, got {self.kl_tolerance}")
-        if self.colour_weight is not None and not 0 <= self.colour_weight <= 1:
-            raise VmavcError(f"--colour-weight must be in [0, 1], got {self.colour_weight}")
+from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
 
 
 def _val_frames(store: EpisodeStore, n: int, seed: int) -> np.ndarray:
     split = "test" if len(store.episode_ids("test")) else "train"
     idx = np.flatnonzero(store.frame_mask(split))
     idx = np.sort(np.random.default_rng(seed).choice(idx, size=min(n, len(idx)), replace=False))
-    return store.frames[idx]
+    return store.read("frames", idx)
 
 
 @torch.no_grad()
@@ -97,33 +55,28 @@ def save_recon_grid(model: VAE, frames: np.ndarray, path: Path, device, n: int =
     top, bottom = np.concatenate(list(frames), axis=1), np.concatenate(list(recon), axis=1)
     grid = np.concatenate([top, np.full((2, top.shape[1], 3), 128, np.uint8), bottom], axis=0)
     img = Image.fromarray(grid).resize((grid.shape[1] * scale, grid.shape[0] * scale), Image.NEAREST)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    img.save(tmp)
-    tmp.replace(path)
+    with atomic_path(path) as tmp:
+        img.save(tmp, format="PNG")
 
 
 def train_vae(
-    episodes_path: Path, ckpt_dir: Path, cfg: VAETrainConfig, *, seed: int = 0, fresh: bool = False,
-    progress: bool = True, tensorboard: bool = True,
+    episodes_path: Path, ckpt_dir: Path, cfg: VAEConfig, *, seed: int = 0, fresh: bool = False,
+    progress: bool = True, tensorboard: bool = True, threads: int = 0, device: str = "auto",
 ) -> dict:
     """Train (or resume training) the VAE; returns the final metrics. Writes ``vae.pt`` (best),
-    ``vae_last.pt`` (resume point), ``vae_recon.png`` and TensorBoard logs under ``ckpt_dir``."""
-    if cfg.epochs is None:
-        cfg.epochs = env_settings(read_header(episodes_path)["env"]).vae_epochs
-    cfg.validate()
-    device = setup_torch(cfg.threads, cfg.device, seed)
+    ``vae_last.pt`` (resume point, after every epoch), ``vae_recon.png`` and TensorBoard logs
+    under ``ckpt_dir``."""
+    device = setup_torch(threads, device, seed)
     dataset = dataset_identity(episodes_path)
     store = EpisodeStore(episodes_path)
     if store.n_episodes == 0:
+        store.close()
         raise VmavcError(f"{episodes_path} holds no episodes; run stages/01_collect.py")
-    if cfg.colour_weight is None:
-        cfg.colour_weight = env_settings(store.env).vae_colour_weight
     model = VAE(store.obs_shape, cfg.z_dim, cfg.channels).to(device)
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
     ck = EpochCheckpointer(ckpt_dir, "vae", "vae", dataset, fresh, extra={"colour_weight": cfg.colour_weight})
     if ck.resumed is not None and ck.resumed["extra"].get("colour_weight", 0.0) != cfg.colour_weight:
-        raise VmavcError(f"{ck.last} was trained with --colour-weight {ck.resumed['extra'].get('colour_weight', 0.0)}, "
+        raise VmavcError(f"{ck.last} was trained with --vae.colour-weight {ck.resumed['extra'].get('colour_weight', 0.0)}, "
                          f"not {cfg.colour_weight}; pass that or use --fresh to start over")
     ck.restore(model, opt, model.config)
     if ck.start_epoch >= cfg.epochs:
@@ -133,7 +86,7 @@ def train_vae(
     if cfg.colour_weight > 0:  # colour frequencies of a fixed sample of training frames
         idx = np.flatnonzero(store.frame_mask("train"))
         idx = np.sort(np.random.default_rng([seed, 7]).choice(idx, size=min(4096, len(idx)), replace=False))
-        weights = colour_weights(store.frames[idx], cfg.colour_weight).to(device)
+        weights = colour_weights(store.read("frames", idx), cfg.colour_weight).to(device)
     ck.extra["colour_weights"] = None if weights is None else weights.cpu()
     val = _val_frames(store, cfg.val_frames, seed)
     tb = TBLogger(ckpt_dir / "tb" / "vae", tensorboard)

@@ -1,0 +1,105 @@
+"""The resolved run config: defaults, the env's overlay, a preset, overrides; validation of
+every number; the command line (one-line errors, --print-config, config.json)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from conftest import one_error_line, run_script
+
+from vmavc import VmavcError
+from vmavc.config import RunConfig, resolve, to_dict
+
+
+def test_resolution_order():
+    base = RunConfig()
+    assert base.mdn.epochs == 40 and base.ppo.gamma == 0.99
+    pen = resolve("penetration")
+    assert pen.mdn.epochs == 200 and pen.data.policy == "mix:0.5" and pen.dream.failure_hazard == 4.0
+    assert pen.data.obs == "ego4zt" and pen.rounds.rounds == 5 and pen.ppo.final_controllers == 5
+    assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole").data.episodes == 2000
+    mc = resolve("mountaincar")
+    assert mc.data.steps == 20_000 and mc.data.episodes is None and mc.mdn.predict_reward
+    smoke = resolve("penetration", "smoke")
+    assert smoke.mdn.epochs == 2 and smoke.mdn.heads_see_next and smoke.data.episodes == 24  # preset over the env
+    over = resolve("penetration", "smoke", {"mdn": {"epochs": 7}, "seed": 3})
+    assert over.mdn.epochs == 7 and over.seed == 3  # overrides over the preset
+
+
+@pytest.mark.parametrize("overrides,msg", [
+    ({"seed": -1}, r"--seed must be an integer in \[0,"),
+    ({"seed": 2**40}, r"--seed must be an integer"),
+    ({"vae": {"lr": float("nan")}}, r"--vae.lr must be finite"),
+    ({"mdn": {"hidden": 10**7}}, r"--mdn.hidden must be in \[1, 16384\]"),
+    ({"mdn": {"hidden": 0}}, r"--mdn.hidden must be in"),
+    ({"ppo": {"num_envs": 2**30}}, r"--ppo.num-envs must be in"),
+    ({"ppo": {"gamma": 1.5}}, r"--ppo.gamma must be in \(0, 1\]"),
+    ({"ppo": {"clip": 1.0}}, r"--ppo.clip must be in \(0, 1\)"),
+    ({"ppo": {"total_steps": 0}}, r"--ppo.total-steps must be in"),
+    ({"ppo": {"lr": float("inf")}}, r"--ppo.lr must be finite"),
+    ({"ppo": {"minibatches": 10**6}}, r"--ppo.minibatches"),
+    ({"dream": {"temperature": 0.0}}, r"--dream.temperature must be in \(0"),
+    ({"dream": {"failure_hazard": 2.0}}, "terminal-reward head"),
+    ({"eval": {"episodes": 0}}, r"--eval.episodes must be in \[1"),
+    ({"data": {"episodes": 5, "steps": 10}}, "exactly one of them"),
+    ({"data": {"test_fraction": 1.0}}, r"--data.test-fraction must be in \[0, 1\)"),
+    ({"data": {"obs": "nope"}}, "unknown observation preset"),
+    ({"data": {"policy": "mix:2"}}, "no scripted reference"),
+    ({"data": {"policy": "controller:.:2"}}, "outside"),
+    ({"vae": {"channels": ()}}, "--vae.channels"),
+    ({"rounds": {"rounds": 3, "episodes": 0}}, "--rounds.episodes must be positive"),
+    ({"rounds": {"rounds": 30, "episodes": 100}}, "leave nothing"),
+    ({"threads": -1}, r"--threads must be in"),
+    ({"device": "tpu"}, "unknown --device"),
+    ({"vae": {"epochs": 2.5}}, "--vae.epochs must be an integer"),
+    ({"vae": {"nope": 1}}, "unknown setting vae.nope"),
+])
+def test_bad_settings(overrides, msg):
+    with pytest.raises(VmavcError, match=msg):
+        resolve("cartpole", "default", overrides)
+
+
+def test_unknown_env_and_preset():
+    with pytest.raises(VmavcError, match="unknown env 'pong'"):
+        resolve("pong")
+    with pytest.raises(VmavcError, match="unknown --preset"):
+        resolve("cartpole", "huge")
+
+
+def test_print_config_and_cli_overrides(tmp_path):
+    out = run_script("run_pipeline.py", "--env", "penetration", "--preset", "smoke", "--mdn.epochs", "3",
+                     "--root", tmp_path, "--print-config")
+    assert out.returncode == 0, out.stderr
+    cfg = json.loads(out.stdout)
+    assert cfg["env"] == "penetration" and cfg["mdn"]["epochs"] == 3 and cfg["mdn"]["heads_see_next"] is True
+    assert cfg["vae"]["channels"] == [8, 16, 32] and cfg["data"]["obs"] == "ego4zt"
+    assert cfg == to_dict(resolve("penetration", "smoke", {"mdn": {"epochs": 3}}, root=tmp_path))
+    assert not (tmp_path / "checkpoints").exists()  # printing writes nothing
+    # a budget given in another unit replaces the env's
+    out = run_script("run_pipeline.py", "--data.steps", "500", "--print-config")
+    cfg = json.loads(out.stdout)
+    assert cfg["data"]["steps"] == 500 and cfg["data"]["episodes"] is None
+
+
+@pytest.mark.parametrize("args,want", [
+    (["--vae.epochs", "abc"], "--vae.epochs"),
+    (["--ppo.critic", "transformer"], "--ppo.critic"),
+    (["--ppo.gamma", "2"], "--ppo.gamma must be in"),
+    (["--no-such-option"], "--no-such-option"),
+])
+def test_bad_option_is_one_line(tmp_path, args, want):
+    assert want in one_error_line(run_script("02_train_vae.py", "--root", tmp_path, *args))
+    assert not (tmp_path / "checkpoints").exists()
+
+
+def test_stage_writes_its_resolved_config(tiny_cartpole, tmp_path):
+    import shutil
+
+    root = tmp_path / "r"
+    shutil.copytree(tiny_cartpole, root)
+    out = run_script("03_encode.py", "--root", root, "--preset", "smoke", "--seed", "4")
+    assert "no checkpoint" in one_error_line(out)  # no VAE yet: the config was written before the stage failed
+    saved = json.loads((root / "checkpoints" / "cartpole" / "config.json").read_text())
+    assert saved["command"] == "03_encode" and saved["config"]["seed"] == 4 and saved["config"]["preset"] == "smoke"
+    assert {"vmavc", "torch", "python"} <= set(saved["versions"])

@@ -1,0 +1,127 @@
+"""A trained VMAV-C agent acting in the real environment (the paper's Algorithm 4).
+
+:class:`Agent` holds V, M and C and a batch of B memories; as a policy of the real-env loop
+(:func:`vmavc.envs.episodes.run_episodes`) it encodes the frames, picks actions from
+[z, h] and advances the MDN-RNN with (z, a). :class:`ControllerPolicy` is the collector's
+``controller:DIR[:EPS]`` policy: one agent whose action is replaced by a uniform random one
+with probability ``epsilon``, its memory advanced with the action it really took.
+
+The three checkpoints must belong together: M trained on latents of this V, C trained in the
+dream of this M, all for the same env; :func:`load_world_model` and :class:`Agent` refuse
+anything else with a clear error.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vmavc.checkpoint import check_env
+from vmavc.errors import VmavcError
+from vmavc.io import file_sha256
+from vmavc.models.controller import load_controller
+from vmavc.models.mdnrnn import MDNRNN
+from vmavc.models.vae import VAE
+
+
+def load_world_model(ckpt_dir: str | Path, env: str | None = None, device: str | torch.device = "cpu"
+                     ) -> tuple[VAE, MDNRNN]:
+    """V and M of ``ckpt_dir``, checked to be of ``env`` (when given) and to belong together."""
+    ckpt_dir = Path(ckpt_dir)
+    vae = VAE.load(ckpt_dir / "vae.pt", device)
+    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", device)
+    env = env or vae.checkpoint["dataset"].get("env")
+    check_env(vae.checkpoint, env, ckpt_dir / "vae.pt")
+    check_env(mdn.checkpoint, env, ckpt_dir / "mdnrnn.pt")
+    want = mdn.checkpoint["dataset"].get("vae_sha256")
+    if want is not None and want != file_sha256(ckpt_dir / "vae.pt"):
+        raise VmavcError(f"{ckpt_dir / 'mdnrnn.pt'} was trained on the latents of another VAE than {ckpt_dir / 'vae.pt'}: "
+                         "rerun stages 3-4 (encode, train M) or restore the matching vae.pt")
+    return vae, mdn
+
+
+class Agent:
+    def __init__(self, ckpt_dir: str | Path, device: str | torch.device = "cpu", batch: int = 1, env: str | None = None,
+                 controller: str = "controller.pt"):
+        ckpt_dir = Path(ckpt_dir)
+        self.device = torch.device(device)
+        self.vae, self.mdn = load_world_model(ckpt_dir, env, self.device)
+        self.vae, self.mdn = self.vae.to(self.device), self.mdn.to(self.device)
+        self.env = self.vae.checkpoint["dataset"]["env"]
+        path = ckpt_dir / controller
+        self.controller = load_controller(path, self.device).to(self.device)
+        check_env(self.controller.checkpoint, self.env, path)
+        if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(ckpt_dir / "mdnrnn.pt"):
+            raise VmavcError(f"{path} was trained in the dream of another MDN-RNN than {ckpt_dir / 'mdnrnn.pt'}: "
+                             "retrain the controller (stage 6) or restore the matching mdnrnn.pt")
+        self.batch = batch
+        self.last_z: torch.Tensor | None = None
+        self.reset()
+
+    @property
+    def obs_preset(self) -> str:
+        return self.vae.checkpoint["dataset"]["obs_preset"]
+
+    def reset(self, rows: np.ndarray | None = None) -> None:
+        """Fresh memory (h = 0) for all rows, or for ``rows`` only."""
+        if rows is None:
+            self.state = self.mdn.initial_state(self.batch, self.device)
+        else:
+            for s in self.state:
+                s[torch.as_tensor(rows, device=self.device)] = 0.0
+
+    # the real-env loop's policy protocol
+    def begin(self, slot: int, seed: int) -> None:
+        self.reset(np.array([slot]))
+
+    @torch.no_grad()
+    def encode(self, frames: np.ndarray) -> torch.Tensor:
+        """frames uint8 (B, H, W, 3) -> z (B, Z): the latent mean, as in the paper's test procedure."""
+        z, _ = self.vae.encode(frames)
+        return z
+
+    @torch.no_grad()
+    def decide(self, z: torch.Tensor, greedy: bool = True) -> torch.Tensor:
+        return self.controller.act(z, self.state[0], greedy=greedy)
+
+    @torch.no_grad()
+    def advance(self, z: torch.Tensor, a: torch.Tensor) -> None:
+        """Advance the memory with what happened: the latent seen and the action taken."""
+        _, self.state = self.mdn.step(z, a, self.state)
+
+    @torch.no_grad()
+    def act(self, frames: np.ndarray, infos: list[dict] | None = None, greedy: bool = True) -> np.ndarray:
+        """frames uint8 (B, H, W, 3) -> actions (B,); advances the memory (``last_z`` keeps z)."""
+        z = self.encode(frames)
+        a = self.decide(z, greedy)
+        self.advance(z, a)
+        self.last_z = z
+        return a.cpu().numpy()
+
+
+class ControllerPolicy:
+    """Collector policy (one slot): the trained agent's greedy action with probability
+    ``1 - epsilon``, else a uniform random one; either way M's memory advances with the action
+    taken, so the agent's memory always matches what it did."""
+
+    def __init__(self, ckpt_dir: str | Path, epsilon: float = 0.0, n_actions: int = 2, env: str | None = None):
+        self.agent = Agent(ckpt_dir, env=env)
+        if self.agent.mdn.n_actions != n_actions:
+            raise VmavcError(f"the controller in {ckpt_dir} has {self.agent.mdn.n_actions} actions, the env {n_actions}")
+        self.epsilon, self.n_actions = epsilon, n_actions
+        self.rng = np.random.default_rng(0)
+
+    def begin(self, slot: int, seed: int) -> None:
+        self.rng = np.random.default_rng(seed)
+        self.agent.reset()
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, infos: list[dict]) -> np.ndarray:
+        z = self.agent.encode(obs[:1])
+        a = self.agent.decide(z)
+        if self.rng.random() < self.epsilon:
+            a = torch.full_like(a, int(self.rng.integers(self.n_actions)))
+        self.agent.advance(z, a)
+        return a.cpu().numpy()

@@ -1,0 +1,281 @@
+"""The pipeline: every stage of VMAV-C for one env, in order, as package code.
+
+=====  =====================  =================================  ==========================================
+stage  function               reads                              writes
+=====  =====================  =================================  ==========================================
+1      :func:`collect`        the real env                       ``data/<env>/episodes.h5``
+2      :func:`train_v`        episodes                           ``checkpoints/<env>/vae.pt``, ``vae_recon.png``
+3      :func:`encode`         episodes, V                        ``data/<env>/latents.h5``
+4      :func:`train_m`        latents                            ``mdnrnn.pt``
+5      :func:`train_avf`      latents, M                         ``avf.pt``
+6      :func:`train_c`        M, AVF                             ``controller.pt``, ``critic_<kind>.pt``
+7      :func:`evaluate`       V, M, C, the real env              ``eval.json``, ``eval_real.gif``, ``attention.png``
+-      :func:`dream_video`    episodes, V, M                     ``dream_compare.gif`` + ``.png``
+-      :func:`episode_figure` V, M, C, the real env              the env's figure (penetration: ``routes.png``)
+=====  =====================  =================================  ==========================================
+
+:func:`main` runs them in order, then the iterative rounds the config asks for (collect real
+episodes with the latest controller, re-encode, fine-tune M, retrain the AVF, train C on from
+the previous round's controller, evaluate: ``eval_round<r>.json``). Every stage skips work
+whose output is complete and valid and resumes work that was interrupted, so a rerun after a
+kill picks up where it stopped. Each stage reads the resolved config and what the previous
+stage wrote, and checks that it belongs to this env and run.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+from vmavc.agents.evaluate import evaluate as evaluate_agent
+from vmavc.agents.evaluate import fly_episodes, outcome_counts
+from vmavc.agents.policies import make_policy
+from vmavc.agents.ppo import train_controller
+from vmavc.agents.visualize import attention_figure, compare, write_outputs
+from vmavc.checkpoint import load_checkpoint, resolve_device, versions
+from vmavc.config import RunConfig, first_collection_episodes, to_dict
+from vmavc.data.collect import collect as collect_episodes
+from vmavc.data.latents import encode_episodes, latents_valid
+from vmavc.data.store import EpisodeStore, read_header
+from vmavc.envs.registry import get_spec
+from vmavc.errors import VmavcError
+from vmavc.io import atomic_copy, atomic_write_json, clean_stale_temps, require_writable
+from vmavc.models.vae import VAE
+from vmavc.train.avf import avf_complete, pretrain_avf
+from vmavc.train.common import check_same_data, dataset_identity, setup_torch
+from vmavc.train.mdnrnn import train_mdnrnn
+from vmavc.train.vae import train_vae
+
+
+def prepare(cfg: RunConfig, command: str) -> None:
+    """Before any work: the run's folders must be writable (checked by a real write), stale
+    temporary files of killed writers are removed, and the resolved config is saved as
+    ``checkpoints/<env>/config.json``."""
+    require_writable(cfg.data_dir)
+    require_writable(cfg.ckpt_dir)
+    clean_stale_temps(cfg.data_dir)
+    clean_stale_temps(cfg.ckpt_dir)
+    atomic_write_json(cfg.ckpt_dir / "config.json", {"command": command, "config": to_dict(cfg), "versions": versions()})
+
+
+def check_data(cfg: RunConfig) -> dict:
+    """The episode file's header, checked to be of this env."""
+    header = read_header(cfg.episodes_path)
+    if header["env"] != cfg.env:
+        raise VmavcError(f"{cfg.episodes_path} holds episodes of {header['env']!r}, not {cfg.env!r}: move it away "
+                         "or point --root/--env at the matching run")
+    return header
+
+
+# ---- the stages ------------------------------------------------------------------------------------
+def collect(cfg: RunConfig, *, episodes: int | None = None, policy: str | None = None, out: Path | None = None,
+            progress: bool = True) -> dict:
+    """Stage 1: collect real episodes until the file holds the budget (``episodes``: another
+    episode budget, e.g. a round's); resumes what is there."""
+    d = cfg.data
+    if episodes is not None:
+        budget = {"episodes": episodes, "steps": None}
+    else:
+        budget = {"episodes": d.episodes, "steps": d.steps}
+    s = collect_episodes(cfg.env, out or cfg.episodes_path, make_policy=make_policy, policy=policy or d.policy,
+                         obs=d.obs, size=d.size, workers=d.workers, seed=cfg.seed, test_fraction=d.test_fraction,
+                         progress=progress, **budget)
+    print(f"{s['path']}: {s['episodes']} episodes, {s['steps']} steps ({s['new_episodes']} new, "
+          f"{s['frames_per_s']:.0f} frames/s)")
+    return s
+
+
+def train_v(cfg: RunConfig, *, fresh: bool = False) -> dict:
+    """Stage 2: train the VAE on the episodes' frames (resumes from ``vae_last.pt``)."""
+    check_data(cfg)
+    m = train_vae(cfg.episodes_path, cfg.ckpt_dir, cfg.vae, seed=cfg.seed, fresh=fresh, threads=cfg.threads,
+                  device=cfg.device)
+    if m["skipped"]:
+        print(f"vae: already trained for {m['epochs']} epochs in {cfg.ckpt_dir} (use --fresh to retrain)")
+    else:
+        print(f"vae: val loss {m['loss']:.2f} (recon {m['recon']:.2f}, kl {m['kl']:.2f}, "
+              f"mse/pixel {m['mse_per_pixel']:.5f}); {m['images_per_s']:.0f} img/s; {m['seconds']:.0f} s")
+    return m
+
+
+def encode(cfg: RunConfig, *, fresh: bool = False, batch: int = 512) -> dict:
+    """Stage 3: encode every frame with the VAE (skipped when the latents are up to date)."""
+    check_data(cfg)
+    episodes, vae_path, out = cfg.episodes_path, cfg.ckpt_dir / "vae.pt", cfg.latents_path
+    device = setup_torch(cfg.threads, cfg.device, cfg.seed)
+    dataset = dataset_identity(episodes)
+    if not fresh and vae_path.exists() and latents_valid(out, episodes, vae_path):
+        print(f"encode: {out} is up to date")
+        return {"skipped": True, "path": str(out)}
+    vae = VAE.load(vae_path, map_location=resolve_device(cfg.device)).to(device)
+    check_same_data(vae.checkpoint, dataset, vae_path)
+    summary = encode_episodes(episodes, vae, vae_path, out, batch)
+    print(f"encode: {summary['frames']} frames -> {out} (z={summary['z_dim']})")
+    return summary
+
+
+def train_m(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = None, epochs: int | None = None) -> dict:
+    """Stage 4: train the MDN-RNN on the latents (resumes from ``mdnrnn_last.pt``)."""
+    check_data(cfg)
+    m = train_mdnrnn(cfg.episodes_path, cfg.latents_path, cfg.ckpt_dir, cfg.mdn, epochs=epochs, seed=cfg.seed,
+                     fresh=fresh, init_from=init_from, threads=cfg.threads, device=cfg.device)
+    if m["skipped"]:
+        print(f"mdnrnn: already trained for {m['epochs']} epochs in {cfg.ckpt_dir} (use --fresh to retrain)")
+    else:
+        print(f"mdnrnn: val nll {m['nll']:.2f} vs baseline 'next z = z' {m['baseline_nll']:.2f}; "
+              f"done auc {m['done_auc']:.4f}, f1 {m['done_f1']:.3f}; {m['sequences_per_s']:.0f} seq/s; {m['seconds']:.0f} s")
+    return m
+
+
+def train_avf(cfg: RunConfig, *, fresh: bool = False) -> dict:
+    """Stage 5: pre-train the AVF on the real encoded sequences (skipped when complete for this M)."""
+    check_data(cfg)
+    mdn_path = cfg.ckpt_dir / "mdnrnn.pt"
+    from vmavc.checkpoint import check_env
+
+    check_env(load_checkpoint(mdn_path, "mdnrnn"), cfg.env, mdn_path)
+    if not fresh and avf_complete(cfg.ckpt_dir, cfg.avf, cfg.ppo.gamma):
+        print(f"avf: {cfg.ckpt_dir / 'avf.pt'} is up to date (use --fresh to retrain)")
+        return {"skipped": True}
+    if fresh:
+        (cfg.ckpt_dir / "avf_last.pt").unlink(missing_ok=True)
+    m = pretrain_avf(cfg.episodes_path, cfg.latents_path, cfg.ckpt_dir, cfg.avf, gamma=cfg.ppo.gamma, seed=cfg.seed,
+                     threads=cfg.threads, device=cfg.device)
+    print(f"avf: n-step TD loss {m['losses'][0]:.3f} -> {m['loss']:.3f} over {len(m['losses'])} epochs; {m['seconds']:.0f} s")
+    return m
+
+
+def train_c(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = None, total_steps: int | None = None,
+            controllers: int | None = None) -> dict:
+    """Stage 6: PPO in the dream (the AVF as critic by default); skipped when complete for this
+    M, resumed from ``controller_last.pt`` when interrupted. Defaults: ``ppo.total_steps`` and
+    ``ppo.final_controllers`` (a run's last controller)."""
+    m = train_controller(cfg.ckpt_dir, cfg.ppo, cfg.dream, window=cfg.avf.window,
+                         total_steps=cfg.ppo.total_steps if total_steps is None else total_steps,
+                         controllers=cfg.ppo.final_controllers if controllers is None else controllers,
+                         seed=cfg.seed, env=cfg.env, fresh=fresh, init_from=init_from, threads=cfg.threads,
+                         device=cfg.device)
+    if m["skipped"]:
+        print(f"controller: complete in {cfg.ckpt_dir} (use --fresh to retrain)")
+    else:
+        print(f"controller: dream return {m['dream_return']:.1f} after {m['dream_steps']} dream steps "
+              f"({m['steps_per_s']:.0f} steps/s, critic {m['critic']}); {m['seconds']:.0f} s")
+    return m
+
+
+def evaluate(cfg: RunConfig) -> dict:
+    """Stage 7: the controller in the real env (Algorithm 4; reset seeds
+    ``episode_seed(seed + eval.seed_offset, i)``) and in the dream -> ``eval.json``."""
+    check_data(cfg)
+    e = cfg.eval
+    r = evaluate_agent(cfg.ckpt_dir, cfg.episodes_path, env=cfg.env, episodes=e.episodes, seed=cfg.seed + e.seed_offset,
+                       video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes)
+    if (cfg.ckpt_dir / "critic_avf.pt").exists() or (cfg.ckpt_dir / "avf.pt").exists():
+        attention_figure(cfg.ckpt_dir, cfg.episodes_path, cfg.ckpt_dir / "attention.png", env=cfg.env)
+    spec = get_spec(cfg.env)
+    extra = "".join(f", {k} {r[k]:.2f}" for k in spec.outcomes if k in r)
+    print(f"evaluate: {r['env_id']} real return {r['mean_return']:.1f} +- {r['std_return']:.1f} over {r['episodes']} "
+          f"episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")
+    if "members" in r:  # an ensemble controller: each member alone on the same episodes
+        key = next(iter(spec.outcomes), "mean_return")
+        print(f"evaluate: the ensemble's {len(r['members'])} members alone, {key}: "
+              + ", ".join(f"{m[key]:.2f}" for m in r["members"]) + f" (the ensemble {r[key]:.2f})")
+    return r
+
+
+def dream_video(cfg: RunConfig, *, mode: str = "compare", episode: int | None = None, policy: str = "random",
+                steps: int = 200, temperature: float = 1.0, out: Path | None = None) -> tuple[Path, Path]:
+    """Real frames | VAE reconstructions | the open-loop dream (``compare``), or a policy acting
+    in the dream only (``free``) -> ``dream_<mode>.gif`` and a PNG plot."""
+    from vmavc.agents.visualize import free
+
+    check_data(cfg)
+    if mode == "compare":
+        r = compare(cfg.ckpt_dir, cfg.episodes_path, episode, temperature, cfg.seed, env=cfg.env)
+    elif mode == "free":
+        r = free(cfg.ckpt_dir, cfg.episodes_path, policy, steps, temperature, cfg.seed, env=cfg.env)
+    else:
+        raise VmavcError(f"--mode must be 'compare' or 'free', got {mode!r}")
+    gif, png = write_outputs(r, out or cfg.ckpt_dir / f"dream_{mode}.gif")
+    print(f"dream: {gif} and {png}")
+    return gif, png
+
+
+def episode_figure(cfg: RunConfig, *, episodes: int = 12, out: Path | None = None) -> Path | None:
+    """The env's figure of the agent's first evaluation episodes (its spec's ``episode_figure``)."""
+    spec = get_spec(cfg.env)
+    if spec.episode_figure is None:
+        return None
+    name, draw = spec.episode_figure
+    flown = fly_episodes(cfg.ckpt_dir, cfg.env, episodes, seed=cfg.seed + cfg.eval.seed_offset)
+    path = draw(flown, out or cfg.ckpt_dir / name)
+    print(f"{name}: {path} ({', '.join(f'{k} {v}' for k, v in outcome_counts(flown).items())})")
+    return path
+
+
+# ---- the whole pipeline ------------------------------------------------------------------------------
+def main(cfg: RunConfig) -> dict:
+    """Every stage in order, then the rounds; returns stage times, the last evaluation and each round's."""
+    prepare(cfg, "pipeline")
+    times: dict[str, float] = {}
+    t_all = time.perf_counter()
+    rounds, k, eps = cfg.rounds.rounds, cfg.rounds.episodes, cfg.rounds.epsilon
+    first = first_collection_episodes(cfg)
+    ckpt = cfg.ckpt_dir
+
+    def run(name: str, fn, *args, **kwargs):
+        t0 = time.perf_counter()
+        out = fn(*args, **kwargs)
+        times[name] = times.get(name, 0.0) + time.perf_counter() - t0
+        return out
+
+    def keep(src: str, dst: str) -> Path:
+        """Keep a copy of ``src`` (a round's model or evaluation) as ``dst``, atomically."""
+        return atomic_copy(ckpt / src, ckpt / dst)
+
+    run("collect", collect, cfg, episodes=first)
+    with EpisodeStore(cfg.episodes_path) as store:
+        rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
+    result = None
+    run("vae", train_v, cfg)
+    run("encode", encode, cfg)
+    if not rounds_begun:
+        run("mdnrnn", train_m, cfg)
+        run("avf", train_avf, cfg)
+        run("controller", train_c, cfg, controllers=1 if rounds else None)
+        result = run("evaluate", evaluate, cfg)
+    if rounds and not rounds_begun:
+        keep("eval.json", "eval_round0.json")
+    for r in range(1, rounds + 1):
+        print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps})")
+        run("collect", collect, cfg, episodes=first + r * k, policy=f"controller:{ckpt}:{eps}")
+        run("encode", encode, cfg)
+        trained_on = load_checkpoint(ckpt / "mdnrnn_last.pt", "mdnrnn")["dataset"].get("updated")
+        stale = trained_on != read_header(cfg.episodes_path)["updated"]
+        prev = ckpt / f"mdnrnn_round{r - 1}.pt"
+        if stale:  # keep the previous round's model, and fine-tune it on the grown file
+            keep("mdnrnn.pt", prev.name)
+        run("mdnrnn", train_m, cfg, fresh=stale, init_from=prev if prev.exists() else None, epochs=cfg.mdn.round_epochs)
+        run("avf", train_avf, cfg)
+        prev_c = ckpt / f"controller_round{r - 1}.pt"
+        if not prev_c.exists():  # keep the previous round's controller; this round's goes on from it
+            keep("controller.pt", prev_c.name)
+        run("controller", train_c, cfg, init_from=prev_c, total_steps=cfg.ppo.round_steps,
+            controllers=cfg.ppo.final_controllers if r == rounds else 1)
+        result = run("evaluate", evaluate, cfg)
+        keep("eval.json", f"eval_round{r}.json")
+    run("dream video", dream_video, cfg)
+    run("episode figure", episode_figure, cfg)
+    evals = [json.loads((ckpt / f"eval_round{r}.json").read_text()) for r in range(rounds + 1)] if rounds else []
+    if result is None:
+        result = json.loads((ckpt / "eval.json").read_text())
+    total = time.perf_counter() - t_all
+    print("pipeline times: " + ", ".join(f"{key} {v:.0f}s" for key, v in times.items()) + f"; total {total:.0f}s")
+    if evals:
+        key = next(iter(get_spec(cfg.env).outcomes), None)
+        print("pipeline rounds: " + "; ".join(
+            f"{i}: return {e['mean_return']:.2f}" + (f", {key} {e[key]:.2f}" if key in e else "")
+            for i, e in enumerate(evals)))
+    return {"times": times, "total_seconds": total, "eval": result, "rounds": evals,
+            "obs_preset": str(read_header(cfg.episodes_path)["obs_preset"])}
