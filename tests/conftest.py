@@ -58,3 +58,16 @@ def tiny_cartpole(tmp_path_factory) -> Path:
     root = tmp_path_factory.mktemp("tiny")
     collect("cartpole", root / "data" / "cartpole" / "episodes.h5", episodes=24, seed=0)
     return root
+
+
+SMOKE = ("--preset", "smoke", "--data.workers", "1", "--threads", "1")
+
+
+@pytest.fixture(scope="session")
+def smoke_run(tmp_path_factory) -> Path:
+    """The whole CartPole pipeline on smoke settings (a root folder), shared by the tests that
+    read a finished run; tests that change a run work on a copy."""
+    root = tmp_path_factory.mktemp("smoke") / "run"
+    out = run_script("run_pipeline.py", "--root", root, *SMOKE, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return root

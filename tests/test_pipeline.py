@@ -11,19 +11,15 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
-from conftest import one_error_line, run_script
+from conftest import SMOKE, one_error_line, run_script
 
 EVAL_KEYS = {"env", "episodes", "mean_return", "std_return", "returns", "real_env_steps", "seed", "checkpoints",
              "dream_mean_return", "reset_seeds"}
-SMOKE = ("--preset", "smoke", "--data.workers", "1")
 
 
-@pytest.fixture(scope="module")
-def smoke_root(tmp_path_factory):
-    root = tmp_path_factory.mktemp("smoke")
-    out = run_script("run_pipeline.py", "--root", root, *SMOKE, timeout=300)
-    assert out.returncode == 0, out.stderr[-3000:]
-    return root
+@pytest.fixture
+def smoke_root(smoke_run):
+    return smoke_run
 
 
 def _replay_greedy(ck, env: str, seed: int, episodes: int) -> list[tuple[float, int]]:
@@ -154,6 +150,15 @@ def test_iterative_rounds(tmp_path):
     assert again.returncode == 0, again.stderr[-3000:]
     for msg in ("already trained", "is up to date", "controller: complete", "(0 new"):
         assert msg in again.stdout, again.stdout
+    with h5py.File(ep) as f:
+        assert f.attrs["updated"] == updated
+    # killed inside round 1 after M was fine-tuned, before C: the rerun trains C on from round 0's
+    # controller (it no longer belongs to M, but the round's collection is complete and needs no agent)
+    (ck / "controller_round0.pt").replace(ck / "controller.pt")
+    (ck / "eval_round1.json").unlink()
+    resumed = run_script("run_pipeline.py", *args, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert (ck / "controller_round0.pt").exists() and (ck / "eval_round1.json").exists()
     with h5py.File(ep) as f:
         assert f.attrs["updated"] == updated
 

@@ -54,12 +54,18 @@ def test_reader_api(tiny_cartpole):
         rng = np.random.default_rng(0)
         seen = sum(len(b) for b in s.iter_frames(50, "train", rng, buffer_frames=64))
         assert seen == s.frame_mask("train").sum()  # each train frame exactly once per epoch
-        seq = s.sample_sequences(8, 16, "test", rng)
-        assert seq["frames"].shape == (8, 17, *s.obs_shape) and seq["mask"].shape == (8, 16)
+        seq = s.sample_sequences(64, 16, "test", rng)
+        assert seq["frames"].shape == (64, 17, *s.obs_shape) and seq["mask"].shape == (64, 16)
         # padding after an episode's end is masked; the last real step of an ending window is a done
-        for i in range(8):
+        ended = 0
+        for i in range(64):
             m = seq["mask"][i].sum()
-            assert not seq["mask"][i, m:].any()
+            assert seq["mask"][i, :m].all() and not seq["mask"][i, m:].any()
+            assert not seq["terminated"][i, m:].any()  # padding is never a done
+            if m < 16:  # an episode shorter than the window: its last real step ends it (CartPole terminates)
+                assert seq["terminated"][i, m - 1] and not seq["terminated"][i, : m - 1].any()
+                ended += 1
+        assert ended > 0  # some random CartPole episodes are shorter than 16 steps
         with pytest.raises(VmavcError, match="split"):
             s.episode_ids("validation")
 

@@ -9,10 +9,9 @@ Importing ``vmavc`` registers its gymnasium environments (``vmavc/Penetration-v0
 ``vmavc/Dream-v0``).
 """
 
-__version__ = "0.1.0"
-
-from vmavc.envs import register_envs  # noqa: E402
-from vmavc.errors import VmavcError  # noqa: E402
+from vmavc.envs import register_envs
+from vmavc.errors import VmavcError
+from vmavc.version import __version__
 
 register_envs()
 

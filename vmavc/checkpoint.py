@@ -28,7 +28,7 @@ from vmavc.io import atomic_path
 
 
 def versions() -> dict[str, str]:
-    from vmavc import __version__
+    from vmavc.version import __version__
 
     return {"vmavc": __version__, "torch": torch.__version__, "python": platform.python_version()}
 

@@ -28,7 +28,7 @@ from typing import Callable
 import numpy as np
 from tqdm import tqdm
 
-from vmavc.data.store import Episode, EpisodeWriter
+from vmavc.data.store import Episode, EpisodeStore, EpisodeWriter
 from vmavc.envs.episodes import BatchPolicy, EpisodeRecord, run_episodes
 from vmavc.envs.registry import get_spec, make_pixel_env
 from vmavc.errors import VmavcError
@@ -120,6 +120,11 @@ def collect(
     out = Path(out)
     if out.exists() and out.is_dir():
         raise VmavcError(f"{out} is a directory; give a file path such as {out / 'episodes.h5'}")
+    if out.exists():  # already complete: nothing to collect, so the policy is never built
+        with EpisodeStore(out) as have:
+            if have.env == env and have.attrs["obs_preset"] == preset.name and (have.n_episodes >= episodes if episodes is not None else have.n_steps >= steps):
+                return {"path": str(out), "episodes": have.n_episodes, "steps": have.n_steps, "new_episodes": 0,
+                        "new_frames": 0, "seconds": 0.0, "frames_per_s": 0.0}
     probe = make_pixel_env(env, preset.name, preset.size)
     probe_obs, probe_info = probe.reset(seed=0)
     n_actions = int(probe.action_space.n)

@@ -186,7 +186,7 @@ class EpisodeWriter:
         commit_interval: float = 1.0,
         cost_factor: float = 20.0,
     ):
-        from vmavc import __version__
+        from vmavc.version import __version__
 
         if not 0.0 <= test_fraction < 1.0:
             raise VmavcError(f"test fraction must be in [0, 1), got {test_fraction}")

@@ -1,0 +1,160 @@
+"""Every failure a clear one, nothing lost: damaged data and latents anywhere in the file,
+another env's checkpoints, checkpoints that do not belong together, unwritable folders,
+absurd numbers, and the temporary files of killed writers."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+
+import h5py
+import numpy as np
+import pytest
+import torch
+from conftest import SMOKE, one_error_line, run_script
+
+from vmavc import VmavcError
+from vmavc.data import EpisodeStore
+from vmavc.data.latents import LatentEpisodes
+
+
+@pytest.fixture
+def run(smoke_run, tmp_path):
+    root = tmp_path / "run"
+    shutil.copytree(smoke_run, root)
+    return root
+
+
+def _flip_chunk(path, dataset: str, which: str = "middle") -> None:
+    """Overwrite bytes inside one stored chunk of ``dataset`` (not its first), as a bad disk would."""
+    with h5py.File(path, "r") as f:
+        ds = f[dataset]
+        n = ds.id.get_num_chunks()
+        info = ds.id.get_chunk_info(n // 2 if which == "middle" else n - 1)
+    with open(path, "r+b") as fh:
+        fh.seek(info.byte_offset + info.size // 2)
+        fh.write(bytes(b ^ 0x5A for b in fh.read(8)))
+
+
+def test_damaged_frames_in_the_middle(run):
+    ep = run / "data" / "cartpole" / "episodes.h5"
+    _flip_chunk(ep, "frames")
+    with EpisodeStore(ep) as s:  # the index is intact: the file opens
+        with pytest.raises(VmavcError, match="is damaged"):
+            for _ in s.iter_frames(64, "train", np.random.default_rng(0)):
+                pass
+    line = one_error_line(run_script("02_train_vae.py", "--root", run, *SMOKE, "--fresh"))
+    assert "is damaged" in line and "collect again" in line
+
+
+def test_damaged_actions_at_the_end(run):
+    ep = run / "data" / "cartpole" / "episodes.h5"
+    _flip_chunk(ep, "actions", which="last")
+    with pytest.raises(VmavcError, match="is damaged"):
+        EpisodeStore(ep).read("actions")
+    assert "is damaged" in one_error_line(run_script("04_train_mdnrnn.py", "--root", run, *SMOKE, "--fresh"))
+
+
+def test_truncated_data_file(run):
+    ep = run / "data" / "cartpole" / "episodes.h5"
+    data = ep.read_bytes()
+    ep.write_bytes(data[: len(data) // 2])
+    assert "not a readable HDF5" in one_error_line(run_script("02_train_vae.py", "--root", run, *SMOKE, "--fresh"))
+    assert len(ep.read_bytes()) == len(data) // 2  # left as it was for the user to look at
+
+
+def test_damaged_latents(run):
+    lat = run / "data" / "cartpole" / "latents.h5"
+    _flip_chunk(lat, "mu", which="last")
+    with pytest.raises(VmavcError, match="latents.h5 is damaged"):
+        LatentEpisodes(lat, run / "data" / "cartpole" / "episodes.h5")
+    assert "is damaged" in one_error_line(run_script("04_train_mdnrnn.py", "--root", run, *SMOKE, "--fresh"))
+
+
+def _relabel(path, env: str) -> None:
+    ck = torch.load(path, weights_only=False)
+    ck["dataset"]["env"] = env
+    if "dream" in ck.get("extra", {}):
+        ck["extra"]["dream"]["env"] = env
+    torch.save(ck, path)
+
+
+@pytest.mark.parametrize("script,name", [
+    ("06_train_controller.py", "mdnrnn.pt"), ("05_train_avf.py", "mdnrnn.pt"), ("03_encode.py", "vae.pt"),
+    ("07_evaluate.py", "controller.pt"), ("07_evaluate.py", "vae.pt"),
+])
+def test_another_envs_checkpoint(run, script, name):
+    ck = run / "checkpoints" / "cartpole"
+    _relabel(ck / name, "acrobot")
+    extra = ("--fresh",) if script != "07_evaluate.py" else ()
+    line = one_error_line(run_script(script, "--root", run, *SMOKE, *extra))
+    assert "'acrobot'" in line and "cartpole" in line
+
+
+def test_another_envs_dataset(run):
+    ep = run / "data" / "cartpole" / "episodes.h5"
+    with h5py.File(ep, "r+") as f:
+        f.attrs["env"] = "acrobot"
+    assert "holds episodes of 'acrobot', not 'cartpole'" in one_error_line(
+        run_script("02_train_vae.py", "--root", run, *SMOKE, "--fresh"))
+
+
+def test_checkpoints_that_do_not_belong_together(run):
+    ck = run / "checkpoints" / "cartpole"
+    other = run.parent / "other"
+    shutil.copytree(run, other)
+    assert run_script("02_train_vae.py", "--root", other, *SMOKE, "--fresh", "--seed", "5").returncode == 0
+    shutil.copyfile(other / "checkpoints" / "cartpole" / "vae.pt", ck / "vae.pt")  # V of another training
+    assert "latents of another VAE" in one_error_line(run_script("07_evaluate.py", "--root", run, *SMOKE))
+    assert "latents of another VAE" in one_error_line(run_script("visualize_dream.py", "--root", run, *SMOKE))
+
+
+def test_controller_of_another_world_model(run):
+    ck = run / "checkpoints" / "cartpole"
+    before = (ck / "eval.json").read_bytes()
+    assert run_script("04_train_mdnrnn.py", "--root", run, *SMOKE, "--fresh", "--seed", "9").returncode == 0
+    assert "dream of another MDN-RNN" in one_error_line(run_script("07_evaluate.py", "--root", run, *SMOKE))
+    assert (ck / "eval.json").read_bytes() == before  # the old report is not replaced by a wrong one
+
+
+def test_unwritable_checkpoint_folder_is_found_before_the_work(run):
+    ck = run / "checkpoints" / "cartpole"
+    shutil.rmtree(ck)
+    ck.write_text("a file where the checkpoints should go")
+    line = one_error_line(run_script("02_train_vae.py", "--root", run, *SMOKE))
+    assert "cannot write to" in line and "checkpoints/cartpole" in line
+    assert ck.read_text() == "a file where the checkpoints should go"
+
+
+def test_stale_temp_files_are_cleaned(run):
+    ck = run / "checkpoints" / "cartpole"
+    dead = ck / ".vae.pt.tmp999999999"  # a writer that was killed (no such process)
+    dead.write_bytes(b"half a checkpoint")
+    mine = ck / f".eval.json.tmp{os.getpid()}"  # a live writer's file is left alone
+    mine.write_bytes(b"in progress")
+    assert run_script("02_train_vae.py", "--root", run, *SMOKE).returncode == 0
+    assert not dead.exists() and mine.exists()
+
+
+@pytest.mark.parametrize("args,want", [
+    (["--vae.lr", "nan"], "--vae.lr must be finite"),
+    (["--dream.temperature", "inf"], "--dream.temperature must be finite"),
+    (["--mdn.hidden", "100000000"], "--mdn.hidden must be in"),
+    (["--ppo.num-envs", "0"], "--ppo.num-envs must be in"),
+    (["--eval.episodes", "-5"], "--eval.episodes must be in"),
+    (["--ppo.total-steps", "1e99"], "--ppo.total-steps"),
+])
+def test_absurd_numbers(run, args, want):
+    before = sorted(p.name for p in (run / "checkpoints" / "cartpole").iterdir())
+    assert want in one_error_line(run_script("06_train_controller.py", "--root", run, *SMOKE, *args))
+    assert sorted(p.name for p in (run / "checkpoints" / "cartpole").iterdir()) == before
+
+
+def test_eval_json_is_written_whole(run):
+    """eval.json is replaced atomically: a reader sees the old report or the new one."""
+    ck = run / "checkpoints" / "cartpole"
+    old = json.loads((ck / "eval.json").read_text())
+    assert run_script("07_evaluate.py", "--root", run, *SMOKE, "--eval.episodes", "2").returncode == 0
+    new = json.loads((ck / "eval.json").read_text())
+    assert old["episodes"] == 3 and new["episodes"] == 2 and not list(ck.glob(".eval.json.tmp*"))
