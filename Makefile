@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream fidelity routes hazard smoke bench bench-collect bench-dream experiment clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream fidelity routes hazard probe smoke bench bench-collect bench-dream experiment clean-venv
 
 venv: .venv/.installed
 
@@ -46,6 +46,10 @@ fidelity: venv
 
 routes: venv
 	$(PY) tools/episode_figure.py $(STAGE) $(ARGS)
+
+# Does V see the state? A linear probe z -> true state on held-out frames: checkpoints/ENV/probe.json
+probe: venv
+	$(PY) tools/probe.py $(STAGE) $(ARGS)
 
 hazard: venv
 	$(PY) tools/hazard.py $(STAGE) $(ARGS)

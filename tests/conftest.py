@@ -31,6 +31,36 @@ def run_script(script: str, *args: str, timeout: float = 180, folder: str = "sta
     )
 
 
+def run_inproc(script: str, *args, folder: str = "stages") -> subprocess.CompletedProcess:
+    """``stages/<script>`` run inside this process (its ``main`` through the same command-line
+    code as the script), for tests that only read its exit status and output: no interpreter
+    start-up per call. Returns what :func:`run_script` returns."""
+    import contextlib
+    import io
+
+    from vmavc import pipeline
+    from vmavc.cli import run_stage
+    from vmavc.config import RunConfig
+
+    name = f"{folder}_{Path(script).stem}"
+    if name not in sys.modules:
+        import importlib.util
+
+        spec = importlib.util.spec_from_file_location(name, REPO / folder / script)
+        mod = importlib.util.module_from_spec(spec)
+        sys.modules[name] = mod
+        spec.loader.exec_module(mod)
+    mod = sys.modules[name]
+    main, cls = getattr(mod, "main", pipeline.main), getattr(mod, "Config", RunConfig)
+    out, err, code = io.StringIO(), io.StringIO(), 0
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        try:
+            run_stage(main, cls, [str(a) for a in args])
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else 1
+    return subprocess.CompletedProcess([script, *map(str, args)], code, out.getvalue(), err.getvalue())
+
+
 def collect(env: str, out, **kw) -> dict:
     """The collector with the package's policy factory, the env's test split and quiet progress."""
     from vmavc.agents.policies import make_policy

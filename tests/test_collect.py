@@ -9,7 +9,7 @@ import time
 
 import numpy as np
 import pytest
-from conftest import REPO, collect, one_error_line, run_script
+from conftest import REPO, collect, one_error_line, run_inproc, run_script
 
 from vmavc.data import EpisodeStore
 
@@ -61,7 +61,7 @@ def test_penetration_scripted_collect(tmp_path):
     ],
 )
 def test_cli_bad_input(tmp_path, args, match):
-    out = run_script("01_collect.py", "--root", tmp_path, *args)
+    out = run_inproc("01_collect.py", "--root", tmp_path, *args)
     assert match in one_error_line(out)
     assert not (tmp_path / "data" / "cartpole" / "episodes.h5").exists()
     assert not (tmp_path / "checkpoints").exists()  # nothing written before the input is checked
@@ -70,7 +70,7 @@ def test_cli_bad_input(tmp_path, args, match):
 @pytest.mark.parametrize("eps", ["abc", "1.5", "-0.1"])
 def test_controller_policy_epsilon_checked(tmp_path, eps):
     (tmp_path / "ck").mkdir()
-    out = run_script("01_collect.py", "--root", tmp_path, "--data.policy", f"controller:{tmp_path / 'ck'}:{eps}")
+    out = run_inproc("01_collect.py", "--root", tmp_path, "--data.policy", f"controller:{tmp_path / 'ck'}:{eps}")
     line = one_error_line(out)
     assert "bad policy" in line and ("not a number" in line or "outside [0, 1]" in line)
 
@@ -78,14 +78,14 @@ def test_controller_policy_epsilon_checked(tmp_path, eps):
 def test_cli_unwritable_and_foreign(tmp_path):
     foreign = tmp_path / "notes.h5"
     foreign.write_text("my thesis")
-    out = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "2", "--out", foreign)
+    out = run_inproc("01_collect.py", "--root", tmp_path, "--data.episodes", "2", "--out", foreign)
     assert "not a readable HDF5" in one_error_line(out)
     assert foreign.read_text() == "my thesis"
     # a root whose data/ is a file cannot be written by anyone, root included
     blocked = tmp_path / "blocked"
     blocked.mkdir()
     (blocked / "data").write_text("not a folder")
-    out = run_script("01_collect.py", "--root", blocked, "--data.episodes", "2")
+    out = run_inproc("01_collect.py", "--root", blocked, "--data.episodes", "2")
     assert "cannot write to" in one_error_line(out)
     assert (blocked / "data").read_text() == "not a folder"
 

@@ -6,7 +6,7 @@ from __future__ import annotations
 import json
 
 import pytest
-from conftest import one_error_line, run_script
+from conftest import one_error_line, run_inproc, run_script
 
 from vmavc import VmavcError
 from vmavc.config import RunConfig, resolve, to_dict
@@ -77,7 +77,7 @@ def test_print_config_and_cli_overrides(tmp_path):
     assert cfg == to_dict(resolve("penetration", "smoke", {"mdn": {"epochs": 3}}, root=tmp_path))
     assert not (tmp_path / "checkpoints").exists()  # printing writes nothing
     # a budget given in another unit replaces the env's
-    out = run_script("run_pipeline.py", "--data.steps", "500", "--print-config")
+    out = run_inproc("run_pipeline.py", "--data.steps", "500", "--print-config")
     cfg = json.loads(out.stdout)
     assert cfg["data"]["steps"] == 500 and cfg["data"]["episodes"] is None
 
@@ -89,7 +89,7 @@ def test_print_config_and_cli_overrides(tmp_path):
     (["--no-such-option"], "--no-such-option"),
 ])
 def test_bad_option_is_one_line(tmp_path, args, want):
-    assert want in one_error_line(run_script("02_train_vae.py", "--root", tmp_path, *args))
+    assert want in one_error_line(run_inproc("02_train_vae.py", "--root", tmp_path, *args))
     assert not (tmp_path / "checkpoints").exists()
 
 
@@ -98,7 +98,7 @@ def test_stage_writes_its_resolved_config(tiny_cartpole, tmp_path):
 
     root = tmp_path / "r"
     shutil.copytree(tiny_cartpole, root)
-    out = run_script("03_encode.py", "--root", root, "--preset", "smoke", "--seed", "4")
+    out = run_inproc("03_encode.py", "--root", root, "--preset", "smoke", "--seed", "4")
     assert "no checkpoint" in one_error_line(out)  # no VAE yet: the config was written before the stage failed
     saved = json.loads((root / "checkpoints" / "cartpole" / "config.json").read_text())
     assert saved["command"] == "03_encode" and saved["config"]["seed"] == 4 and saved["config"]["preset"] == "smoke"

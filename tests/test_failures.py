@@ -12,7 +12,8 @@ import h5py
 import numpy as np
 import pytest
 import torch
-from conftest import SMOKE, one_error_line, run_script
+from conftest import SMOKE, one_error_line
+from conftest import run_inproc as run_script
 
 from vmavc import VmavcError
 from vmavc.data import EpisodeStore

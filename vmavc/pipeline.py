@@ -6,6 +6,7 @@ stage  function               reads                              writes
 1      :func:`collect`        the real env                       ``data/<env>/episodes.h5``
 2      :func:`train_v`        episodes                           ``checkpoints/<env>/vae.pt``, ``vae_recon.png``
 3      :func:`encode`         episodes, V                        ``data/<env>/latents.h5``
+-      :func:`probe`          latents, true states, V            ``probe.json``, ``probe.png``
 4      :func:`train_m`        latents                            ``mdnrnn.pt``
 5      :func:`train_avf`      latents, M                         ``avf.pt``
 6      :func:`train_c`        M, AVF                             ``controller.pt``, ``critic_<kind>.pt``
@@ -45,6 +46,7 @@ from vmavc.models.vae import VAE
 from vmavc.train.avf import avf_complete, pretrain_avf
 from vmavc.train.common import check_same_data, dataset_identity, setup_torch
 from vmavc.train.mdnrnn import train_mdnrnn
+from vmavc.train.probe import probe_figure, state_probe
 from vmavc.train.vae import train_vae
 
 
@@ -113,6 +115,19 @@ def encode(cfg: RunConfig, *, fresh: bool = False, batch: int = 512) -> dict:
     summary = encode_episodes(episodes, vae, vae_path, out, batch)
     print(f"encode: {summary['frames']} frames -> {out} (z={summary['z_dim']})")
     return summary
+
+
+def probe(cfg: RunConfig) -> dict:
+    """Does V see the state? A linear probe from the latent means to the true state (the
+    spec's features) on the training frames, R^2 per feature on the held-out frames, and V's
+    held-out reconstruction error beside the mean training frame's -> ``probe.json``, ``probe.png``."""
+    check_data(cfg)
+    r = state_probe(cfg.episodes_path, cfg.latents_path, cfg.ckpt_dir / "vae.pt", seed=cfg.seed)
+    atomic_write_json(cfg.ckpt_dir / "probe.json", r)
+    probe_figure(r, cfg.ckpt_dir / "probe.png")
+    print("probe: held-out R^2 " + ", ".join(f"{k} {v:.3f}" for k, v in r["r2"].items())
+          + f"; recon mse/pixel {r['recon_mse_per_pixel']:.5f} (mean frame {r['mean_frame_mse_per_pixel']:.5f})")
+    return r
 
 
 def train_m(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = None, epochs: int | None = None) -> dict:
@@ -240,6 +255,7 @@ def main(cfg: RunConfig) -> dict:
     result = None
     run("vae", train_v, cfg)
     run("encode", encode, cfg)
+    run("probe", probe, cfg)
     if not rounds_begun:
         run("mdnrnn", train_m, cfg)
         run("avf", train_avf, cfg)

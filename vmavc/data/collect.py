@@ -122,7 +122,8 @@ def collect(
         raise VmavcError(f"{out} is a directory; give a file path such as {out / 'episodes.h5'}")
     if out.exists():  # already complete: nothing to collect, so the policy is never built
         with EpisodeStore(out) as have:
-            if have.env == env and have.attrs["obs_preset"] == preset.name and (have.n_episodes >= episodes if episodes is not None else have.n_steps >= steps):
+            full = have.n_episodes >= episodes if episodes is not None else have.n_steps >= steps
+            if have.env == env and have.attrs["obs_preset"] == preset.name and full:
                 return {"path": str(out), "episodes": have.n_episodes, "steps": have.n_steps, "new_episodes": 0,
                         "new_frames": 0, "seconds": 0.0, "frames_per_s": 0.0}
     probe = make_pixel_env(env, preset.name, preset.size)

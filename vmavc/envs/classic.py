@@ -99,6 +99,19 @@ def _mountaincar_dis(states: np.ndarray) -> dict[str, np.ndarray]:
     return {"dis": np.abs(states[..., :1] + 0.5)}
 
 
+def _cartpole_features(s: np.ndarray) -> dict[str, np.ndarray]:
+    return {"x": s[:, 0], "x_dot": s[:, 1], "cos_theta": np.cos(s[:, 2]), "sin_theta": np.sin(s[:, 2]),
+            "theta_dot": s[:, 3]}
+
+
+def _acrobot_features(s: np.ndarray) -> dict[str, np.ndarray]:  # its observation is already cos/sin
+    return {"cos_1": s[:, 0], "sin_1": s[:, 1], "cos_2": s[:, 2], "sin_2": s[:, 3], "omega_1": s[:, 4], "omega_2": s[:, 5]}
+
+
+def _mountaincar_features(s: np.ndarray) -> dict[str, np.ndarray]:
+    return {"position": s[:, 0], "velocity": s[:, 1]}
+
+
 CARTPOLE = EnvSpec(
     name="cartpole", gym_id="CartPole-v0", max_episode_steps=200, make=_make_cartpole,
     presets={
@@ -110,6 +123,7 @@ CARTPOLE = EnvSpec(
         "full64": ObsPreset("full64", (64, 64), resize_view(), description="whole frame at 64x64"),
     },
     default_obs="strip", constant_reward=1.0,
+    state_features=_cartpole_features, position_like=("x", "cos_theta", "sin_theta"),
     config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25}, "ppo": {"gamma": 0.95},
             "mdn": {"predict_reward": False}},
     description="CartPole-v0: balance the pole (+1 per step, 200 steps)",
@@ -117,7 +131,7 @@ CARTPOLE = EnvSpec(
 
 MOUNTAINCAR = EnvSpec(
     name="mountaincar", gym_id="MountainCar-v0", max_episode_steps=200, presets=_whole_frame(), default_obs="paper",
-    extras=_mountaincar_dis,
+    extras=_mountaincar_dis, state_features=_mountaincar_features, position_like=("position",),
     config={"data": {"episodes": None, "steps": 20_000, "test_fraction": 0.2}, "ppo": {"gamma": 0.99},
             "mdn": {"predict_reward": True}},
     description="MountainCar-v0: drive up to the flag (-1 per step, 200 steps)",
@@ -125,7 +139,7 @@ MOUNTAINCAR = EnvSpec(
 
 ACROBOT = EnvSpec(
     name="acrobot", gym_id="Acrobot-v1", max_episode_steps=500, presets=_whole_frame(), default_obs="paper",
-    constant_reward=-1.0,
+    constant_reward=-1.0, state_features=_acrobot_features, position_like=("cos_1", "sin_1", "cos_2", "sin_2"),
     config={"data": {"episodes": None, "steps": 30_000, "test_fraction": 1 / 6}, "ppo": {"gamma": 0.99},
             "mdn": {"predict_reward": False}},
     description="Acrobot-v1: swing the tip above the line (-1 per step, 500 steps)",

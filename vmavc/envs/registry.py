@@ -52,6 +52,9 @@ class EnvSpec:
         drawn after evaluation from their per-decision ``info`` traces; None for none.
     decision_hazard: ``hazard(info_before, action, info_after, repeat) -> p``: the true
         probability of a failure ending over one decision (the dream's done calibration); or None.
+    state_features: ``features(states (N, S)) -> {name: (N,)}``, the true state as the state
+        probe reads it (angles as cos/sin); default: one feature per state dimension.
+    position_like: the features the world model must see (positions, cos/sin of angles).
     config: the env's overlay on the default run config, ``{"section": {"field": value}}``.
     description: one line.
     """
@@ -70,6 +73,8 @@ class EnvSpec:
     references: tuple[str, ...] = ()
     episode_figure: tuple[str, Callable[[list[dict], Any], Any]] | None = None
     decision_hazard: Callable[[dict, int, dict, int], float] | None = None
+    state_features: Callable[[np.ndarray], dict[str, np.ndarray]] | None = None
+    position_like: tuple[str, ...] = ()
     config: dict[str, dict[str, Any]] = field(default_factory=dict)
     description: str = ""
 
@@ -97,6 +102,12 @@ class EnvSpec:
         if self.extras is None:
             return {}
         return {k: v.shape[1:] for k, v in self.extras(np.zeros((1, state_dim), np.float32)).items()}
+
+    def features(self, states: np.ndarray) -> dict[str, np.ndarray]:
+        """The state probe's features of ``states`` (N, S)."""
+        if self.state_features is not None:
+            return self.state_features(states)
+        return {f"s{i}": states[:, i] for i in range(states.shape[1])}
 
     def episode_extras(self, states: np.ndarray) -> dict[str, np.ndarray]:
         return {} if self.extras is None else self.extras(states)

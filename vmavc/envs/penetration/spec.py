@@ -33,6 +33,11 @@ def _state(obs, info: dict) -> np.ndarray:
     return np.array([info["x"], info["y"], info["heading"], info["fuel"]], np.float32)
 
 
+def _features(s: np.ndarray) -> dict[str, np.ndarray]:
+    h = np.radians(s[:, 2])
+    return {"x": s[:, 0], "y": s[:, 1], "cos_heading": np.cos(h), "sin_heading": np.sin(h), "fuel": s[:, 3]}
+
+
 PENETRATION = EnvSpec(
     name="penetration", gym_id=ENV_ID, max_episode_steps=MAX_EPISODE_STEPS, make=_make,
     presets={"ego4zt": ObsPreset(
@@ -40,6 +45,7 @@ PENETRATION = EnvSpec(
         description="the aircraft's own heading-up view, 800 m across (640 m ahead, 12.5 m per pixel), with a 4-row "
                     "bearing tape under the fuel gauge; one decision every 4 env steps")},
     default_obs="ego4zt", state_of=_state, constant_reward=0.0,
+    state_features=_features, position_like=("x", "y", "cos_heading", "sin_heading"),
     outcomes={"success_rate": "success", "shot_down_rate": "shot_down", "fuel_out_rate": "fuel_empty"},
     reference=scripted_policy, references=("random", "scripted"),
     episode_figure=("routes.png", routes_figure), decision_hazard=decision_hazard,

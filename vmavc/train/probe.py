@@ -1,0 +1,95 @@
+"""Does the world model see the state that decides the task? A linear probe from V's latent
+mean to the env's true state, and V's reconstruction error against a trivial one.
+
+- :func:`linear_probe`: least squares (with a bias) from latents to each state feature on the
+  training frames; R^2 per feature on the held-out frames (1: the feature is a linear read-out
+  of z; 0: no better than its mean).
+- :func:`state_probe`: the probe on an encoded episode file: features from the env's spec
+  (``state_features``: angles as cos/sin), the held-out reconstruction MSE per pixel of V
+  beside that of the mean training frame, and which position-like features (the spec's
+  ``position_like``) reach a target R^2.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vmavc.data.latents import LatentEpisodes
+from vmavc.data.store import EpisodeStore
+from vmavc.envs.registry import get_spec
+from vmavc.errors import VmavcError
+from vmavc.io import atomic_path
+from vmavc.models.vae import VAE
+
+
+def linear_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_test: np.ndarray) -> np.ndarray:
+    """R^2 per column of ``y`` (N, F) on the test rows of a least-squares fit ``y ~ [x, 1] W`` on
+    the training rows: ``1 - sum (y - y_hat)^2 / sum (y - mean_train(y))^2`` (the test set's
+    errors against the training mean, so a fit no better than the mean scores <= 0)."""
+    a = np.concatenate([x_train, np.ones((len(x_train), 1))], axis=1).astype(np.float64)
+    w, *_ = np.linalg.lstsq(a, y_train.astype(np.float64), rcond=None)
+    pred = np.concatenate([x_test, np.ones((len(x_test), 1))], axis=1) @ w
+    sse = ((y_test - pred) ** 2).sum(0)
+    sst = ((y_test - y_train.mean(0)) ** 2).sum(0)
+    return 1.0 - sse / np.maximum(sst, 1e-12)
+
+
+@torch.no_grad()
+def state_probe(episodes_path: Path, latents_path: Path, vae_path: Path, target: float = 0.95,
+                recon_frames: int = 2048, seed: int = 0) -> dict:
+    """The probe and the reconstruction check on the held-out split of ``episodes_path``."""
+    data = LatentEpisodes(latents_path, episodes_path)
+    spec = get_spec(data.env)
+    with EpisodeStore(episodes_path) as store:
+        state = store.read("state")
+        train, test = store.frame_mask("train"), store.frame_mask("test")
+        if not test.any():
+            raise VmavcError(f"{episodes_path} holds no held-out episodes: the probe needs a test split")
+        idx = np.sort(np.random.default_rng(seed).choice(np.flatnonzero(test), min(recon_frames, int(test.sum())),
+                                                         replace=False))
+        test_frames = store.read("frames", idx)
+        tidx = np.sort(np.random.default_rng(seed + 1).choice(np.flatnonzero(train), min(4096, int(train.sum())),
+                                                              replace=False))
+        mean_frame = store.read("frames", tidx).astype(np.float64).mean(0) / 255.0
+    feats = spec.features(state)
+    names = list(feats)
+    y = np.stack([feats[k] for k in names], axis=1)
+    r2 = linear_probe(data.mu[train], y[train], data.mu[test], y[test])
+    vae = VAE.load(vae_path)
+    mu, _ = vae.encode(test_frames)
+    recon = vae.decode(mu).numpy().astype(np.float64)
+    x = test_frames.astype(np.float64) / 255.0
+    out = {
+        "env": data.env, "z_dim": int(data.z_dim), "train_frames": int(train.sum()), "test_frames": int(test.sum()),
+        "r2": {k: float(v) for k, v in zip(names, r2)}, "position_like": list(spec.position_like), "target_r2": target,
+        "recon_mse_per_pixel": float(((recon - x) ** 2).mean()),
+        "mean_frame_mse_per_pixel": float(((mean_frame[None] - x) ** 2).mean()),
+    }
+    out["position_like_met"] = {k: out["r2"][k] >= target for k in spec.position_like if k in out["r2"]}
+    return out
+
+
+def probe_figure(report: dict, path: Path) -> Path:
+    """Bars of the held-out R^2 per state feature, position-like ones dark, the target dashed."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(report["r2"])
+    vals = [max(report["r2"][k], -0.2) for k in names]
+    fig, ax = plt.subplots(figsize=(1.1 * len(names) + 2, 3))
+    ax.bar(names, vals, color=["tab:blue" if k in report["position_like"] else "tab:gray" for k in names])
+    ax.axhline(report["target_r2"], ls="--", color="k", lw=1)
+    ax.set_ylim(-0.2, 1.05)
+    ax.set_ylabel("held-out R^2")
+    ax.set_title(f"{report['env']}: linear probe z -> state; V recon MSE {report['recon_mse_per_pixel']:.5f} "
+                 f"(mean frame {report['mean_frame_mse_per_pixel']:.5f})", fontsize=9)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90, format="png")
+    plt.close(fig)
+    return Path(path)
