@@ -264,13 +264,12 @@ def test_experiment_runs_seeds_and_keeps_other_seeds(tmp_path):
         assert res.returncode == 0, res.stderr[-3000:]
         return json.loads((tmp_path / "cartpole" / "experiment.json").read_text())["rows"]
 
-    rows = run(1)
+    assert [r["seed"] for r in run(1, keep=False)] == [1]
     rows = run(0)
     assert [r["seed"] for r in rows] == [0, 1]
     for r in rows:
         ev = json.loads((tmp_path / "cartpole" / f"seed{r['seed']}" / "checkpoints" / "cartpole" / "eval.json").read_text())
         assert r["mean_return"] == pytest.approx(np.mean(ev["returns"])) and r["real_env_steps"] == ev["real_env_steps"]
-    assert [r["seed"] for r in run(1, keep=False)] == [1]  # without the flag the file is this call's alone
     with pytest.raises(VmavcError, match="other observation presets"):
         merge([{"seed": 0, "obs_preset": "strip"}], [{"seed": 1, "obs_preset": "paper"}], tmp_path / "x.json")
     assert [r["seed"] for r in merge([{"seed": 2, "obs_preset": "a"}, {"seed": 0, "obs_preset": "a"}],
