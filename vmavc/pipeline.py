@@ -34,7 +34,7 @@ from vmavc.agents.evaluate import fly_episodes, outcome_counts
 from vmavc.agents.policies import make_policy
 from vmavc.agents.ppo import train_controller
 from vmavc.agents.visualize import attention_figure, compare, write_outputs
-from vmavc.checkpoint import load_checkpoint, resolve_device, versions
+from vmavc.checkpoint import check_env, load_checkpoint, resolve_device, versions
 from vmavc.config import RunConfig, first_collection_episodes, to_dict
 from vmavc.data.collect import collect as collect_episodes
 from vmavc.data.latents import encode_episodes, latents_valid
@@ -147,8 +147,6 @@ def train_avf(cfg: RunConfig, *, fresh: bool = False) -> dict:
     """Stage 5: pre-train the AVF on the real encoded sequences (skipped when complete for this M)."""
     check_data(cfg)
     mdn_path = cfg.ckpt_dir / "mdnrnn.pt"
-    from vmavc.checkpoint import check_env
-
     check_env(load_checkpoint(mdn_path, "mdnrnn"), cfg.env, mdn_path)
     if not fresh and avf_complete(cfg.ckpt_dir, cfg.avf, cfg.ppo.gamma):
         print(f"avf: {cfg.ckpt_dir / 'avf.pt'} is up to date (use --fresh to retrain)")

@@ -31,15 +31,10 @@ from vmavc.data.store import EpisodeStore, read_header
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_path, file_sha256
 
-__all__ = ["FORMAT", "SCHEMA_VERSION", "LatentEpisodes", "encode_episodes", "file_sha256", "latents_valid", "latents_vae_sha256"]
+__all__ = ["FORMAT", "SCHEMA_VERSION", "LatentEpisodes", "encode_episodes", "file_sha256", "latents_valid"]
 
 FORMAT = "vmavc-latents"
 SCHEMA_VERSION = 1
-
-
-def latents_vae_sha256(latents_path: Path) -> str:
-    with h5py.File(latents_path, "r") as f:
-        return str(f.attrs.get("vae_sha256", ""))
 
 
 def latents_valid(latents_path: Path, episodes_path: Path, vae_path: Path) -> bool:
