@@ -20,7 +20,10 @@ def test_resolution_order():
     assert pen.data.obs == "ego4zt" and pen.rounds.rounds == 5 and pen.ppo.final_controllers == 5
     assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole").data.episodes == 2000
     mc = resolve("mountaincar")
-    assert mc.data.steps == 20_000 and mc.data.episodes is None and mc.mdn.predict_reward
+    assert mc.data.episodes == 200 and mc.data.steps is None and mc.data.policy == "sticky:8"
+    assert mc.mdn.predict_reward and mc.mdn.reward == "shaped" and mc.rounds.rounds == 2
+    acro = resolve("acrobot")
+    assert acro.data.steps == 29_500 and acro.data.policy == "sticky:8" and acro.vae.colour_weight == 0.5
     smoke = resolve("penetration", "smoke")
     assert smoke.mdn.epochs == 2 and smoke.mdn.heads_see_next and smoke.data.episodes == 24  # preset over the env
     over = resolve("penetration", "smoke", {"mdn": {"epochs": 7}, "seed": 3})

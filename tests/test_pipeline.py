@@ -51,14 +51,16 @@ def test_smoke_pipeline_end_to_end_and_rerun(smoke_root):
     report = json.loads((ck / "eval.json").read_text())
     assert EVAL_KEYS <= set(report)
     assert report["env"] == "cartpole" and report["episodes"] == len(report["returns"]) == 3
-    assert report["action_repeat"] == 1 and report["seed"] == 1000  # CartPole acts on every step; seed + 1000
+    # CartPole acts on every step; the held-out (test) range by default: seed + 1,000,000
+    assert report["action_repeat"] == 1 and report["seed"] == 1_000_000
+    assert report["split"] == {"name": "test", "validation": "episode_seed(1000, i)", "test": "episode_seed(1000000, i)"}
     with h5py.File(smoke_root / "data" / "cartpole" / "episodes.h5") as f:
         # CartPole pays +1 a step: the real steps behind the model are the sum of the stored rewards
         assert report["real_env_steps"] == int(round(f["rewards"][:].sum())) == len(f["actions"])
     for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):
         assert name in report["checkpoints"] and (ck / name).exists()
     # the evaluation's returns and lengths are those of the agent flown alone, episode by episode
-    replay = _replay_greedy(ck, "cartpole", 1000, 3)
+    replay = _replay_greedy(ck, "cartpole", 1_000_000, 3)
     assert [(r, n) for r, n in zip(report["returns"], report["lengths"])] == replay
     assert report["returns"] == [float(n) for _, n in replay]
     # the dream video and the evaluation video are real multi-frame GIFs
@@ -164,7 +166,7 @@ def test_iterative_rounds(tmp_path):
 
 
 @pytest.mark.parametrize("args,msg", [
-    (["--env", "mountaincar", "--rounds.rounds", "1", "--rounds.episodes", "5"], "need an episode budget"),
+    (["--env", "acrobot", "--rounds.rounds", "1", "--rounds.episodes", "5"], "need an episode budget"),
     (["--env", "penetration", "--rounds.rounds", "5", "--rounds.episodes", "200"], "leave nothing"),
     (["--rounds.rounds", "-1"], "--rounds.rounds must be in [0,"),
     (["--rounds.rounds", "2", "--rounds.episodes", "3", "--rounds.epsilon", "1.5"], "--rounds.epsilon must be in [0, 1]"),
@@ -210,7 +212,7 @@ def test_penetration_smoke_pipeline(tmp_path):
     assert len(outcomes) == 3 and report["success_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
     assert report["success_rate"] + report["shot_down_rate"] + report["fuel_out_rate"] <= 1.0
     scripted = report["references"]["scripted"]
-    assert scripted["outcomes"] == _scripted_outcomes(1000, 3, 4)  # the same episodes, the agent's rate
+    assert scripted["outcomes"] == _scripted_outcomes(1_000_000, 3, 4)  # the same episodes, the agent's rate
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
     assert (ck / "routes.png").stat().st_size > 5000 and "routes.png:" in res.stdout
     # the last round's controller is an ensemble of 3, each member from round 1's controller with

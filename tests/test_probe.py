@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from vmavc.train.probe import linear_probe
+from vmavc.train.probe import linear_probe, mlp_probe
 
 
 def test_linear_probe_known_answers():
@@ -21,6 +21,19 @@ def test_linear_probe_known_answers():
     assert r2[0] == pytest.approx(1.0, abs=1e-9)
     assert abs(r2[1]) < 0.05
     assert r2[2] == pytest.approx(0.5, abs=0.12)
+
+
+def test_mlp_probe_reads_what_a_line_cannot():
+    # an angle wrapped onto a circle: x = (cos t, sin t); y = cos 2t is no linear function of x
+    # (linear R^2 about 0) but a smooth one (the MLP reads it); independent noise stays near 0
+    rng = np.random.default_rng(1)
+    t = rng.uniform(-np.pi, np.pi, 3000)
+    x = np.stack([np.cos(t), np.sin(t)], axis=1)
+    y = np.stack([np.cos(2 * t), rng.standard_normal(3000)], axis=1)
+    lin = linear_probe(x[:2400], y[:2400], x[2400:], y[2400:])
+    mlp = mlp_probe(x[:2400], y[:2400], x[2400:], y[2400:], epochs=40)
+    assert abs(lin[0]) < 0.05 and mlp[0] > 0.95
+    assert mlp[1] < 0.05
 
 
 def test_linear_probe_by_hand():

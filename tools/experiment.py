@@ -37,11 +37,15 @@ class Config(RunConfig):
 
 def row(seed: int, root: Path, result: dict, outcome_keys) -> dict:
     ev = result["eval"]
+    probe = root / "checkpoints" / ev["env"] / "probe.json"
+    probe = json.loads(probe.read_text()) if probe.exists() else {}
     return {"seed": seed, "obs_preset": result["obs_preset"], "mean_return": ev["mean_return"],
             "std_return": ev["std_return"], "min_return": min(ev["returns"]), "episodes": ev["episodes"],
             "real_env_steps": ev["real_env_steps"], "dream_mean_return": ev["dream_mean_return"],
             "pipeline_seconds": result["total_seconds"], "stage_seconds": result["times"],
-            "eval_json": str(root / "checkpoints" / ev["env"] / "eval.json"),
+            "eval_json": str(root / "checkpoints" / ev["env"] / "eval.json"), "split": ev.get("split"),
+            "probe_r2": {k: probe["r2"][k] for k in probe.get("position_like", []) if k in probe.get("r2", {})},
+            "probe_r2_mlp": {k: probe["r2_mlp"][k] for k in probe.get("position_like", []) if k in probe.get("r2_mlp", {})},
             **{k: ev[k] for k in (*outcome_keys, "references") if k in ev},
             "rounds": [{k: e.get(k) for k in ("mean_return", *outcome_keys, "real_env_steps")} for e in result["rounds"]]}
 

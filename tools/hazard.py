@@ -14,7 +14,7 @@ from pathlib import Path
 
 from vmavc.agents.hazard import hazard_calibration
 from vmavc.cli import run_stage
-from vmavc.config import RunConfig
+from vmavc.config import RunConfig, eval_base_seed
 from vmavc.io import atomic_write_json
 
 
@@ -31,7 +31,7 @@ class Config(RunConfig):
 
 
 def main(cfg: Config) -> dict:
-    r = hazard_calibration(cfg.ckpt_dir, cfg.env, cfg.episodes, seed=cfg.seed + cfg.eval.seed_offset, draws=cfg.draws,
+    r = hazard_calibration(cfg.ckpt_dir, cfg.env, cfg.episodes, seed=eval_base_seed(cfg), draws=cfg.draws,
                            temperature=cfg.dream.temperature)  # the evaluation's seeds
     path = atomic_write_json(cfg.out or cfg.ckpt_dir / "hazard_calibration.json", r, indent=1)
     print(f"{r['decisions']} decisions in {r['episodes']} episodes ({', '.join(f'{k} {v}' for k, v in r['outcomes'].items())}); "

@@ -30,7 +30,8 @@ class DataConfig:
     test_fraction: float = 0.2
     """share of episodes held out (the paper's train/test split, by episode)"""
     policy: str = "random"
-    """collecting policy: random, scripted, mix:P (the env's reference with probability P per
+    """collecting policy: random, sticky:K (random actions each held for a random number of
+    steps, K on average: exploration that travels), scripted, mix:P (the env's reference with probability P per
     episode, else random) or controller:CHECKPOINT_DIR[:EPSILON]"""
     obs: str = ""
     """observation preset (the env's default when empty)"""
@@ -93,6 +94,10 @@ class MDNConfig:
     """gradient-norm clip"""
     predict_reward: bool = False
     """a reward head (envs whose reward varies); else the env's constant reward is paid"""
+    reward: str = "env"
+    """the reward M learns and the dream pays: ``env`` (the env's own) or one of the env's
+    shaped rewards (its spec's ``shaped_rewards``, e.g. MountainCar's ``shaped``); evaluation in
+    the real env always reports the env's own return"""
     terminal_reward: bool = False
     """a second reward head for episode-ending steps (rewards paid at the end)"""
     head_hidden: int = 0
@@ -188,12 +193,26 @@ class RoundsConfig:
 class EvalConfig:
     episodes: int = 100
     """real evaluation episodes"""
+    split: Literal["validation", "test"] = "test"
+    """which range of reset seeds to evaluate on: ``validation`` (choose settings there) or
+    ``test`` (held out: report there, never choose on it)"""
     seed_offset: int = 1000
-    """evaluation episode i is reset with episode_seed(seed + seed_offset, i)"""
+    """validation episode i is reset with episode_seed(seed + seed_offset, i)"""
+    test_seed_offset: int = 1_000_000
+    """test (held-out) episode i is reset with episode_seed(seed + test_seed_offset, i)"""
     video_episodes: int = 3
     """real episodes recorded to eval_real.gif (real frame | the VAE's view)"""
     dream_episodes: int = 256
     """dream episodes for dream_mean_return"""
+
+
+def eval_base_seed(cfg: "RunConfig", split: str | None = None) -> int:
+    """The base seed of the run's evaluation episodes on ``split`` (default ``eval.split``):
+    episode i is reset with ``episode_seed(base, i)``."""
+    split = split or cfg.eval.split
+    if split not in ("validation", "test"):
+        raise VmavcError(f"--eval.split must be 'validation' or 'test', got {split!r}")
+    return cfg.seed + (cfg.eval.seed_offset if split == "validation" else cfg.eval.test_seed_offset)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -291,7 +310,8 @@ def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str,
 
 
 # ---- collecting policies by spec string -----------------------------------------------------------
-POLICY_USAGE = "use 'random', 'scripted', 'mix:P' with P in [0, 1] or 'controller:DIR[:EPSILON]' with EPSILON in [0, 1]"
+POLICY_USAGE = ("use 'random', 'sticky:K' with K >= 1, 'scripted', 'mix:P' with P in [0, 1] or "
+                "'controller:DIR[:EPSILON]' with EPSILON in [0, 1]")
 
 
 def _probability(text: str, spec: str) -> float:
@@ -306,10 +326,19 @@ def _probability(text: str, spec: str) -> float:
 
 def parse_policy(spec: str, env: str) -> tuple[str, float | str | None, float]:
     """A collecting policy's spec string -> (kind, argument, epsilon): ``("random", None, 0)``,
+    ``("sticky", K, 0)``,
     ``("scripted", None, 0)``, ``("mix", P, 0)`` or ``("controller", DIR, EPSILON)``; a clear
     error for anything else, or for a reference the env has none of."""
     if spec == "random":
         return "random", None, 0.0
+    if spec.startswith("sticky:"):
+        try:
+            hold = float(spec[len("sticky:"):])
+        except ValueError:
+            raise VmavcError(f"bad policy {spec!r}: {spec[7:]!r} is not a number; {POLICY_USAGE}") from None
+        if not (math.isfinite(hold) and 1 <= hold <= 10**6):
+            raise VmavcError(f"bad policy {spec!r}: the mean hold must be in [1, 1e6] steps; {POLICY_USAGE}")
+        return "sticky", hold, 0.0
     if spec == "scripted" or spec.startswith("mix:"):
         if get_spec(env).reference is None:
             raise VmavcError(f"bad policy {spec!r}: {env} has no scripted reference policy; {POLICY_USAGE}")
@@ -362,6 +391,7 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
     "rounds": {"rounds": (_INT, 0, 10**4, True, True), "episodes": (_INT, 0, 10**7, True, True),
                "epsilon": (_FLOAT, 0, 1, True, True)},
     "eval": {"episodes": (_INT, 1, 10**7, True, True), "seed_offset": (_INT, 0, 2**30, True, True),
+             "test_seed_offset": (_INT, 0, 2**30, True, True),
              "video_episodes": (_INT, 0, 1000, True, True), "dream_episodes": (_INT, 1, 2**20, True, True)},
 }
 
@@ -396,6 +426,12 @@ def validate(cfg: RunConfig) -> None:
     parse_policy(d.policy, cfg.env)
     if any(not (isinstance(c, int) and 1 <= c <= 4096) for c in cfg.vae.channels) or not cfg.vae.channels:
         raise VmavcError(f"--vae.channels must be 1 to 8 integers in [1, 4096], got {cfg.vae.channels}")
+    if cfg.mdn.reward != "env":
+        if cfg.mdn.reward not in spec.shaped_rewards:
+            names = ", ".join(["env", *spec.shaped_rewards])
+            raise VmavcError(f"unknown --mdn.reward {cfg.mdn.reward!r} for {cfg.env}; choose one of: {names}")
+        if not cfg.mdn.predict_reward:
+            raise VmavcError(f"--mdn.reward {cfg.mdn.reward} needs a reward head (--mdn.predict-reward)")
     if cfg.mdn.terminal_reward and not cfg.mdn.predict_reward:
         raise VmavcError("--mdn.terminal-reward needs --mdn.predict-reward")
     if cfg.dream.failure_hazard != 1 and not cfg.mdn.terminal_reward:
@@ -412,6 +448,9 @@ def validate(cfg: RunConfig) -> None:
         if d.episodes - r.rounds * r.episodes < 1:
             raise VmavcError(f"{r.rounds} rounds of {r.episodes} episodes leave nothing of the {d.episodes}-episode "
                              "budget for the first collection")
+    if cfg.eval.seed_offset == cfg.eval.test_seed_offset:
+        raise VmavcError(f"--eval.seed-offset and --eval.test-seed-offset must differ (both {cfg.eval.seed_offset}): "
+                         "the held-out range must not be the validation range")
     if cfg.device not in ("auto", "cpu") and not cfg.device.startswith("cuda"):
         raise VmavcError(f"unknown --device {cfg.device!r}: use auto, cpu or cuda")
 

@@ -35,7 +35,7 @@ from vmavc.agents.policies import make_policy
 from vmavc.agents.ppo import train_controller
 from vmavc.agents.visualize import attention_figure, compare, write_outputs
 from vmavc.checkpoint import check_env, load_checkpoint, resolve_device, versions
-from vmavc.config import RunConfig, first_collection_episodes, to_dict
+from vmavc.config import RunConfig, eval_base_seed, first_collection_episodes, to_dict
 from vmavc.data.collect import collect as collect_episodes
 from vmavc.data.latents import encode_episodes, latents_valid
 from vmavc.data.store import EpisodeStore, read_header
@@ -178,18 +178,21 @@ def train_c(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
 
 
 def evaluate(cfg: RunConfig) -> dict:
-    """Stage 7: the controller in the real env (Algorithm 4; reset seeds
-    ``episode_seed(seed + eval.seed_offset, i)``) and in the dream -> ``eval.json``."""
+    """Stage 7: the controller in the real env (Algorithm 4) on the ``eval.split`` range of
+    reset seeds (``test``, held out, by default: ``episode_seed(seed + eval.test_seed_offset, i)``;
+    ``validation``: ``episode_seed(seed + eval.seed_offset, i)``) and in the dream -> ``eval.json``."""
     check_data(cfg)
     e = cfg.eval
-    r = evaluate_agent(cfg.ckpt_dir, cfg.episodes_path, env=cfg.env, episodes=e.episodes, seed=cfg.seed + e.seed_offset,
-                       video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes)
+    r = evaluate_agent(cfg.ckpt_dir, cfg.episodes_path, env=cfg.env, episodes=e.episodes, seed=eval_base_seed(cfg),
+                       video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes,
+                       split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
+                              "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"})
     if (cfg.ckpt_dir / "critic_avf.pt").exists() or (cfg.ckpt_dir / "avf.pt").exists():
         attention_figure(cfg.ckpt_dir, cfg.episodes_path, cfg.ckpt_dir / "attention.png", env=cfg.env)
     spec = get_spec(cfg.env)
     extra = "".join(f", {k} {r[k]:.2f}" for k in spec.outcomes if k in r)
     print(f"evaluate: {r['env_id']} real return {r['mean_return']:.1f} +- {r['std_return']:.1f} over {r['episodes']} "
-          f"episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")
+          f"{e.split} episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")
     if "members" in r:  # an ensemble controller: each member alone on the same episodes
         key = next(iter(spec.outcomes), "mean_return")
         print(f"evaluate: the ensemble's {len(r['members'])} members alone, {key}: "
@@ -221,7 +224,7 @@ def episode_figure(cfg: RunConfig, *, episodes: int = 12, out: Path | None = Non
     if spec.episode_figure is None:
         return None
     name, draw = spec.episode_figure
-    flown = fly_episodes(cfg.ckpt_dir, cfg.env, episodes, seed=cfg.seed + cfg.eval.seed_offset)
+    flown = fly_episodes(cfg.ckpt_dir, cfg.env, episodes, seed=eval_base_seed(cfg))
     path = draw(flown, out or cfg.ckpt_dir / name)
     print(f"{name}: {path} ({', '.join(f'{k} {v}' for k, v in outcome_counts(flown).items())})")
     return path

@@ -136,7 +136,7 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
 
 
 def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
-             dream_episodes: int = 256, progress: bool = True) -> dict:
+             dream_episodes: int = 256, progress: bool = True, split: dict | None = None) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
     ``eval_real.gif``) there and returns the report. An ensemble controller's members are also
     evaluated alone on the same real episodes (``members``: each one's summary)."""
@@ -167,10 +167,13 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
         "mean_length": float(np.mean(real["lengths"])), "lengths": real["lengths"],
         "real_env_steps": real_steps, "seed": seed,
         "reset_seeds": f"episode_seed({seed}, i) for i in 0..{episodes - 1}", "action_repeat": real["action_repeat"],
+        **({"split": split} if split else {}),
         "checkpoints": {n: str((ckpt_dir / n).resolve()) for n in ("vae.pt", "mdnrnn.pt", "controller.pt")},
         "dataset": {"path": str(Path(episodes_path).resolve()), "updated": header["updated"],
                     "policies": json.loads(header["policies"])},
         "dream_mean_return": dream["dream_mean_return"], "dream_episodes": dream_episodes,
+        # the reward the dream pays (its return is in it); the real return is always the env's own
+        "dream_reward": agent.mdn.checkpoint["extra"]["dream"].get("reward", "env"),
         "seconds": time.perf_counter() - t0,
     }
     report.update({k: v for k, v in summarise(spec, real["returns"], real["lengths"], real["infos"]).items()

@@ -63,9 +63,12 @@ def dream_fidelity(ckpt_dir: Path, data_dir: Path, split: str = "test", repeats:
                    temperature: float = 1.0, seed: int = 0, env: str | None = None) -> dict:
     """Real vs dream return of the held-out episodes' own actions, per collecting policy."""
     _, mdn = load_world_model(ckpt_dir, env)
-    data = LatentEpisodes(Path(data_dir) / "latents.h5", Path(data_dir) / "episodes.h5")
+    data = LatentEpisodes(Path(data_dir) / "latents.h5", Path(data_dir) / "episodes.h5",
+                          mdn.checkpoint["extra"]["dream"].get("reward", "env"))
     with EpisodeStore(Path(data_dir) / "episodes.h5") as store:
-        policy_ids, policies, real = store.policy, store.policies, store.returns
+        policy_ids, policies = store.policy, store.policies
+    # the real return in the reward the dream pays (the env's own, or the shaped one M learnt)
+    real = np.add.reduceat(data.rewards.astype(np.float64), data.step_start) if len(data.rewards) else np.zeros(0)
     ids = np.asarray(data.episode_ids(split))
     rows = {}
     for p, name in enumerate(policies):

@@ -1,6 +1,7 @@
 """Policies named by a spec string, for the collector and the references:
 
 ``random``                         uniform actions, reseeded per episode
+``sticky:K``                       uniform actions, each held for K steps on average
 ``scripted``                       the env's reference policy on the true state (where its spec has one)
 ``mix:P``                          per episode, ``scripted`` with probability P, else ``random``
 ``controller:DIR[:EPSILON]``       the trained agent in DIR (a checkpoint folder), with
@@ -21,6 +22,8 @@ def make_policy(spec: str, env: str, n_actions: int) -> BatchPolicy:
     kind, arg, eps = parse_policy(spec, env)
     if kind == "random":
         return RandomPolicy(n_actions)
+    if kind == "sticky":
+        return RandomPolicy(n_actions, hold=arg)
     if kind == "scripted":
         return ReferencePolicy(get_spec(env).reference)
     if kind == "mix":

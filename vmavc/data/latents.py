@@ -28,6 +28,7 @@ import torch
 from tqdm import tqdm
 
 from vmavc.data.store import EpisodeStore, read_header
+from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_path, file_sha256
 
@@ -84,9 +85,11 @@ def encode_episodes(episodes_path: Path, vae, vae_path: Path, out: Path, batch: 
 
 class LatentEpisodes:
     """Encoded episodes in memory (latents are ~100x smaller than frames): per episode, the
-    latent mean/log-std of its T+1 frames and its T actions, rewards, terminated flags."""
+    latent mean/log-std of its T+1 frames and its T actions, rewards, terminated flags.
+    ``reward``: the reward to learn, the env's own (``env``) or one of its spec's shaped rewards,
+    computed from each step's env reward, terminated flag and the state it led to."""
 
-    def __init__(self, latents_path: Path, episodes_path: Path):
+    def __init__(self, latents_path: Path, episodes_path: Path, reward: str = "env"):
         if not Path(latents_path).exists():
             raise VmavcError(f"no latents at {latents_path}: run stages/03_encode.py first")
         try:
@@ -106,6 +109,12 @@ class LatentEpisodes:
             self.rewards = s.read("rewards")
             self.terminated = s.read("terminated")
             n_frames = s.n_frames
+            self.reward = reward
+            if reward != "env":  # the state after step t of episode e is frame frame_start[e] + t + 1
+                step_ep = np.repeat(np.arange(len(self.lengths)), self.lengths)
+                next_frame = self.frame_start[step_ep] + (np.arange(len(step_ep)) - self.step_start[step_ep]) + 1
+                self.rewards = get_spec(self.env).learnt_reward(reward, self.rewards, self.terminated,
+                                                                s.read("state")[next_frame])
         if self.mu.shape != self.logstd.shape or len(self.mu) != n_frames or not np.isfinite(self.mu).all() \
                 or not np.isfinite(self.logstd).all():
             raise VmavcError(f"{latents_path} does not match {episodes_path} ({len(self.mu)} latents for {n_frames} frames, "

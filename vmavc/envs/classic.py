@@ -99,13 +99,41 @@ def _mountaincar_dis(states: np.ndarray) -> dict[str, np.ndarray]:
     return {"dis": np.abs(states[..., :1] + 0.5)}
 
 
+MOUNTAINCAR_GOAL_BONUS = 10.0
+MOUNTAINCAR_DIS_SCALE = 0.1
+
+
+def _mountaincar_shaped(rewards: np.ndarray, terminated: np.ndarray, next_state: np.ndarray) -> np.ndarray:
+    """The paper's shaped reward, from what the episode file stores: each step pays
+    ``0.1 * dis`` of the state it led to (``dis = |position + 0.5|``, the distance from the
+    valley floor: swinging higher pays more), and the step that reaches the flag (terminated)
+    pays a bonus of 10. The env's own -1 per step is not part of it."""
+    dis = np.abs(next_state[:, 0] + 0.5)
+    return MOUNTAINCAR_DIS_SCALE * dis + MOUNTAINCAR_GOAL_BONUS * terminated.astype(np.float32)
+
+
+def _mountaincar_shaped_timed(rewards: np.ndarray, terminated: np.ndarray, next_state: np.ndarray) -> np.ndarray:
+    """The paper's shaped reward plus the env's own reward (-1 per step). The paper's form pays
+    every step spent high on the slopes, so an episode that swings longer before it reaches the
+    flag earns more; the -1 per step puts back the env's pressure to arrive soon."""
+    return rewards + _mountaincar_shaped(rewards, terminated, next_state)
+
+
 def _cartpole_features(s: np.ndarray) -> dict[str, np.ndarray]:
     return {"x": s[:, 0], "x_dot": s[:, 1], "cos_theta": np.cos(s[:, 2]), "sin_theta": np.sin(s[:, 2]),
             "theta_dot": s[:, 3]}
 
 
-def _acrobot_features(s: np.ndarray) -> dict[str, np.ndarray]:  # its observation is already cos/sin
-    return {"cos_1": s[:, 0], "sin_1": s[:, 1], "cos_2": s[:, 2], "sin_2": s[:, 3], "omega_1": s[:, 4], "omega_2": s[:, 5]}
+def _acrobot_features(s: np.ndarray) -> dict[str, np.ndarray]:
+    """Its observation is already cos/sin of theta_1 (link 1 from hanging down) and of theta_2
+    (link 2 *relative to link 1*). The frame draws each link's own orientation, so the probe also
+    reads link 2's absolute angle theta_1 + theta_2 (cos_12, sin_12: a product of the drawn
+    angles' cos/sin, which a linear read-out of z cannot be expected to form for the relative
+    one) and the tip's height above the pivot (the task: above 1.0 ends the episode)."""
+    c1, s1, c2, s2 = s[:, 0], s[:, 1], s[:, 2], s[:, 3]
+    c12, s12 = c1 * c2 - s1 * s2, s1 * c2 + c1 * s2
+    return {"cos_1": c1, "sin_1": s1, "cos_12": c12, "sin_12": s12, "cos_2": c2, "sin_2": s2,
+            "tip_height": -c1 - c12, "omega_1": s[:, 4], "omega_2": s[:, 5]}
 
 
 def _mountaincar_features(s: np.ndarray) -> dict[str, np.ndarray]:
@@ -132,16 +160,28 @@ CARTPOLE = EnvSpec(
 MOUNTAINCAR = EnvSpec(
     name="mountaincar", gym_id="MountainCar-v0", max_episode_steps=200, presets=_whole_frame(), default_obs="paper",
     extras=_mountaincar_dis, state_features=_mountaincar_features, position_like=("position",),
-    config={"data": {"episodes": None, "steps": 20_000, "test_fraction": 0.2}, "ppo": {"gamma": 0.99},
-            "mdn": {"predict_reward": True}},
+    shaped_rewards={"shaped": _mountaincar_shaped, "shaped_timed": _mountaincar_shaped_timed},
+    # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): 100 episodes of
+    # sticky random actions (about 20,000 steps; the car reaches both slopes and, now and then, the
+    # flag), V with the colour-rarity weighting (it draws the car; it needs 6-7 epochs to leave
+    # the plateau where it paints the track's average), M learns the paper's shaped reward (its
+    # terminal head the flag's bonus), then 2 rounds of 50 episodes by the controller.
+    config={"data": {"episodes": 200, "steps": None, "test_fraction": 0.2, "policy": "sticky:8"},
+            "vae": {"colour_weight": 0.5, "epochs": 8}, "ppo": {"gamma": 0.99, "round_steps": 500_000},
+            "mdn": {"predict_reward": True, "reward": "shaped", "terminal_reward": True},
+            "rounds": {"rounds": 2, "episodes": 50}},
     description="MountainCar-v0: drive up to the flag (-1 per step, 200 steps)",
 )
 
 ACROBOT = EnvSpec(
     name="acrobot", gym_id="Acrobot-v1", max_episode_steps=500, presets=_whole_frame(), default_obs="paper",
-    constant_reward=-1.0, state_features=_acrobot_features, position_like=("cos_1", "sin_1", "cos_2", "sin_2"),
-    config={"data": {"episodes": None, "steps": 30_000, "test_fraction": 1 / 6}, "ppo": {"gamma": 0.99},
-            "mdn": {"predict_reward": False}},
+    constant_reward=-1.0, state_features=_acrobot_features, position_like=("cos_1", "sin_1", "cos_12", "sin_12"),
+    # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): sticky random
+    # actions swing the links up (26 of 67 episodes reach the line, against about 3 in 100 for
+    # independent draws), the colour-rarity weighting makes V draw the thin links; the budget
+    # stops before 30,000 steps with the last episode (at most 500 steps) included.
+    config={"data": {"episodes": None, "steps": 29_500, "test_fraction": 1 / 6, "policy": "sticky:8"},
+            "vae": {"colour_weight": 0.5}, "ppo": {"gamma": 0.99}, "mdn": {"predict_reward": False}},
     description="Acrobot-v1: swing the tip above the line (-1 per step, 500 steps)",
 )
 

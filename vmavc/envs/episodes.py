@@ -112,17 +112,33 @@ def run_episodes(envs: Sequence[gym.Env], policy: BatchPolicy, seeds: Sequence[i
 
 
 class RandomPolicy:
-    """Uniform random actions, reseeded with each episode's reset seed."""
+    """Uniform random actions, reseeded with each episode's reset seed. ``hold`` K > 1: sticky
+    random actions, each kept for a geometric number of steps with mean K (a new uniform action
+    with probability 1/K per step): the same action distribution, but it travels, where
+    independent draws jitter in place (MountainCar's car reaches the upper slopes, Acrobot's links
+    swing up)."""
 
-    def __init__(self, n_actions: int, batch: int = 1):
-        self.n_actions = n_actions
+    def __init__(self, n_actions: int, batch: int = 1, hold: float = 1.0):
+        if not hold >= 1:
+            raise ValueError(f"hold must be >= 1, got {hold}")
+        self.n_actions, self.hold = n_actions, float(hold)
         self.rngs = [np.random.default_rng(0) for _ in range(batch)]
+        self.last = [-1] * batch
 
     def begin(self, slot: int, seed: int) -> None:
         self.rngs[slot] = np.random.default_rng(seed)
+        self.last[slot] = -1
+
+    def _one(self, slot: int) -> int:
+        rng = self.rngs[slot]
+        if self.hold == 1.0:
+            return int(rng.integers(self.n_actions))
+        if self.last[slot] < 0 or rng.random() < 1.0 / self.hold:
+            self.last[slot] = int(rng.integers(self.n_actions))
+        return self.last[slot]
 
     def act(self, obs: np.ndarray, infos: list[dict]) -> np.ndarray:
-        return np.array([int(rng.integers(self.n_actions)) for rng in self.rngs[: len(obs)]])
+        return np.array([self._one(i) for i in range(len(obs))])
 
 
 class ReferencePolicy:

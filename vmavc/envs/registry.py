@@ -43,6 +43,9 @@ class EnvSpec:
     extras: ``extras(states (T+1, S)) -> {name: (T+1, ...)}``, per-frame extras stored in the
         episode file (MountainCar's distance term ``dis``).
     constant_reward: the reward of every step, for a world model that does not predict reward.
+    shaped_rewards: ``{name: shaped(rewards (N,), terminated (N,), next_state (N, S)) -> (N,)}``,
+        rewards a world model may learn instead of the env's own (``--mdn.reward NAME``), computed
+        from what the episode file stores; real evaluation always reports the env's own return.
     outcomes: ``{report key: outcome}`` rates counted from ``info["outcome"]`` at episode end
         (e.g. ``{"success_rate": "success"}``); empty for envs without outcomes.
     reference: a policy on the true state, ``reference(info) -> action`` (policy specs
@@ -68,6 +71,7 @@ class EnvSpec:
     state_of: StateOf = state_from_obs
     extras: Callable[[np.ndarray], dict[str, np.ndarray]] | None = None
     constant_reward: float = 0.0
+    shaped_rewards: dict[str, Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]] = field(default_factory=dict)
     outcomes: dict[str, str] = field(default_factory=dict)
     reference: Callable[[dict], int] | None = None
     references: tuple[str, ...] = ()
@@ -108,6 +112,18 @@ class EnvSpec:
         if self.state_features is not None:
             return self.state_features(states)
         return {f"s{i}": states[:, i] for i in range(states.shape[1])}
+
+    def learnt_reward(self, name: str, rewards: np.ndarray, terminated: np.ndarray, next_state: np.ndarray) -> np.ndarray:
+        """The reward ``name`` (``env`` or one of ``shaped_rewards``) of steps with the env's
+        ``rewards``, ``terminated`` flags and the state each step led to."""
+        if name == "env":
+            return rewards
+        if name not in self.shaped_rewards:
+            raise VmavcError(f"{self.name} has no reward {name!r}; choose one of: {', '.join(['env', *self.shaped_rewards])}")
+        out = np.asarray(self.shaped_rewards[name](rewards, terminated, next_state), np.float32)
+        if out.shape != rewards.shape or not np.isfinite(out).all():
+            raise VmavcError(f"{self.name}'s reward {name!r} gave {out.shape} values (or non-finite ones) for {rewards.shape} steps")
+        return out
 
     def episode_extras(self, states: np.ndarray) -> dict[str, np.ndarray]:
         return {} if self.extras is None else self.extras(states)

@@ -84,7 +84,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
     mdn_path = ckpt_dir / "mdnrnn.pt"
     mdn = MDNRNN.load(mdn_path, map_location=device).to(device)
     mdn_sha = file_sha256(mdn_path)
-    data = LatentEpisodes(latents_path, episodes_path)
+    data = LatentEpisodes(latents_path, episodes_path, mdn.checkpoint["extra"]["dream"].get("reward", "env"))
     avf = AVF(mdn.z_dim, mdn.hidden, cfg.window).to(device)
     opt = torch.optim.Adam(avf.parameters(), lr=cfg.lr)
     identity = {**asdict(cfg), "gamma": gamma}

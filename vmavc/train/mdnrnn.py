@@ -104,7 +104,7 @@ def train_mdnrnn(
     epochs = cfg.epochs if epochs is None else epochs
     device = setup_torch(threads, device, seed)
     dataset = dataset_identity(episodes_path)
-    data = LatentEpisodes(latents_path, episodes_path)
+    data = LatentEpisodes(latents_path, episodes_path, cfg.reward)
     dataset["vae_sha256"] = data.vae_sha256  # M belongs to the VAE whose latents it learnt
     spec = get_spec(data.env)
     predict_reward = cfg.predict_reward
@@ -116,7 +116,7 @@ def train_mdnrnn(
     # the dream's step is the agent's: a preset with action repeat k caps it at limit / k decisions
     repeat = spec.preset(dataset["obs_preset"]).action_repeat
     dream = {"env": data.env, "start_mu": torch.from_numpy(start_mu), "start_logstd": torch.from_numpy(start_logstd),
-             "constant_reward": spec.constant_reward,
+             "constant_reward": spec.constant_reward, "reward": cfg.reward,
              "max_episode_steps": agent_steps(spec.max_episode_steps, repeat), "action_repeat": repeat,
              "real_env_steps": int(data.lengths.sum())}
     ck = EpochCheckpointer(ckpt_dir, "mdnrnn", "mdnrnn", dataset, fresh, extra={"dream": dream})
@@ -126,6 +126,9 @@ def train_mdnrnn(
             f"{ck.last} was trained on {episodes_path} as it was at {ck.resumed['dataset'].get('updated')}; the file "
             f"has changed since ({dataset['updated']}): use --fresh to retrain on the current data"
         )
+    if ck.resumed is not None and ck.resumed["extra"]["dream"].get("reward", "env") != cfg.reward:
+        raise VmavcError(f"{ck.last} learnt the reward {ck.resumed['extra']['dream'].get('reward', 'env')!r}, not "
+                         f"{cfg.reward!r}: pass that --mdn.reward or use --fresh to start over")
     ck.restore(model, opt, model.config)
     if ck.start_epoch >= epochs:
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}

@@ -4,6 +4,10 @@ mean to the env's true state, and V's reconstruction error against a trivial one
 - :func:`linear_probe`: least squares (with a bias) from latents to each state feature on the
   training frames; R^2 per feature on the held-out frames (1: the feature is a linear read-out
   of z; 0: no better than its mean).
+- :func:`mlp_probe`: the same question asked of a small MLP (two hidden ReLU layers): where
+  it reads a feature that the linear probe cannot, the latent holds the feature but not as a
+  straight line (e.g. an angle wrapped onto a curve), which a linear controller on z alone
+  cannot use directly.
 - :func:`state_probe`: the probe on an encoded episode file: features from the env's spec
   (``state_features``: angles as cos/sin), the held-out reconstruction MSE per pixel of V
   beside that of the mean training frame, and which position-like features (the spec's
@@ -37,6 +41,36 @@ def linear_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y
     return 1.0 - sse / np.maximum(sst, 1e-12)
 
 
+def mlp_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_test: np.ndarray, *, hidden: int = 256,
+              epochs: int = 30, batch: int = 256, lr: float = 1e-3, seed: int = 0) -> np.ndarray:
+    """R^2 per column of ``y`` on the test rows of an MLP regression (inputs and targets
+    standardised on the training rows; Adam, MSE), defined as in :func:`linear_probe`."""
+    g = torch.Generator().manual_seed(seed)
+    xm, xs = x_train.mean(0), x_train.std(0) + 1e-6
+    ym, ys = y_train.mean(0), y_train.std(0) + 1e-12
+    xtr = torch.as_tensor((x_train - xm) / xs, dtype=torch.float32)
+    ytr = torch.as_tensor((y_train - ym) / ys, dtype=torch.float32)
+    d_in, d_out = xtr.shape[1], ytr.shape[1]
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        net = torch.nn.Sequential(torch.nn.Linear(d_in, hidden), torch.nn.ReLU(), torch.nn.Linear(hidden, hidden),
+                                  torch.nn.ReLU(), torch.nn.Linear(hidden, d_out))
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    for _ in range(epochs):
+        perm = torch.randperm(len(xtr), generator=g)
+        for i in range(0, len(xtr), batch):
+            b = perm[i : i + batch]
+            loss = (net(xtr[b]) - ytr[b]).pow(2).mean()
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    with torch.no_grad():
+        pred = net(torch.as_tensor((x_test - xm) / xs, dtype=torch.float32)).numpy().astype(np.float64) * ys + ym
+    sse = ((y_test - pred) ** 2).sum(0)
+    sst = ((y_test - y_train.mean(0)) ** 2).sum(0)
+    return 1.0 - sse / np.maximum(sst, 1e-12)
+
+
 @torch.no_grad()
 def state_probe(episodes_path: Path, latents_path: Path, vae_path: Path, target: float = 0.95,
                 recon_frames: int = 2048, seed: int = 0) -> dict:
@@ -58,13 +92,16 @@ def state_probe(episodes_path: Path, latents_path: Path, vae_path: Path, target:
     names = list(feats)
     y = np.stack([feats[k] for k in names], axis=1)
     r2 = linear_probe(data.mu[train], y[train], data.mu[test], y[test])
+    with torch.enable_grad():
+        r2_mlp = mlp_probe(data.mu[train], y[train], data.mu[test], y[test], seed=seed)
     vae = VAE.load(vae_path)
     mu, _ = vae.encode(test_frames)
     recon = vae.decode(mu).numpy().astype(np.float64)
     x = test_frames.astype(np.float64) / 255.0
     out = {
         "env": data.env, "z_dim": int(data.z_dim), "train_frames": int(train.sum()), "test_frames": int(test.sum()),
-        "r2": {k: float(v) for k, v in zip(names, r2)}, "position_like": list(spec.position_like), "target_r2": target,
+        "r2": {k: float(v) for k, v in zip(names, r2)}, "r2_mlp": {k: float(v) for k, v in zip(names, r2_mlp)},
+        "position_like": list(spec.position_like), "target_r2": target,
         "recon_mse_per_pixel": float(((recon - x) ** 2).mean()),
         "mean_frame_mse_per_pixel": float(((mean_frame[None] - x) ** 2).mean()),
     }
@@ -81,13 +118,21 @@ def probe_figure(report: dict, path: Path) -> Path:
 
     names = list(report["r2"])
     vals = [max(report["r2"][k], -0.2) for k in names]
-    fig, ax = plt.subplots(figsize=(1.1 * len(names) + 2, 3))
-    ax.bar(names, vals, color=["tab:blue" if k in report["position_like"] else "tab:gray" for k in names])
+    fig, ax = plt.subplots(figsize=(max(1.1 * len(names) + 2, 5.5), 3.2))
+    x = np.arange(len(names))
+    ax.bar(x - 0.2, vals, 0.4, color=["tab:blue" if k in report["position_like"] else "tab:gray" for k in names],
+           label="linear")
+    if "r2_mlp" in report:
+        ax.bar(x + 0.2, [max(report["r2_mlp"][k], -0.2) for k in names], 0.4, color="white", edgecolor="k", hatch="//",
+               label="MLP")
+        ax.legend(fontsize=7, loc="lower right")
+    ax.set_xticks(x, names)
     ax.axhline(report["target_r2"], ls="--", color="k", lw=1)
     ax.set_ylim(-0.2, 1.05)
     ax.set_ylabel("held-out R^2")
-    ax.set_title(f"{report['env']}: linear probe z -> state; V recon MSE {report['recon_mse_per_pixel']:.5f} "
-                 f"(mean frame {report['mean_frame_mse_per_pixel']:.5f})", fontsize=9)
+    ax.set_title(f"{report['env']}: linear probe z -> state (held-out frames)\nV recon MSE/pixel "
+                 f"{report['recon_mse_per_pixel']:.5f}, mean frame's {report['mean_frame_mse_per_pixel']:.5f}", fontsize=9)
+    ax.tick_params(axis="x", labelsize=8)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=90, format="png")
