@@ -335,7 +335,7 @@ def parse_policy(spec: str, env: str) -> tuple[str, float | str | None, float]:
         try:
             hold = float(spec[len("sticky:"):])
         except ValueError:
-            raise VmavcError(f"bad policy {spec!r}: {spec[7:]!r} is not a number; {POLICY_USAGE}") from None
+            raise VmavcError(f"bad policy {spec!r}: {spec[len('sticky:'):]!r} is not a number; {POLICY_USAGE}") from None
         if not (math.isfinite(hold) and 1 <= hold <= 10**6):
             raise VmavcError(f"bad policy {spec!r}: the mean hold must be in [1, 1e6] steps; {POLICY_USAGE}")
         return "sticky", hold, 0.0

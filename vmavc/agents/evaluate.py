@@ -26,6 +26,7 @@ from vmavc.envs.registry import EnvSpec, get_spec, make_pixel_env
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_path, atomic_write_json
 from vmavc.models.controller import ControllerEnsemble
+from vmavc.models.mdnrnn import learnt_reward
 from vmavc.seeding import episode_seed
 
 
@@ -173,7 +174,7 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
                     "policies": json.loads(header["policies"])},
         "dream_mean_return": dream["dream_mean_return"], "dream_episodes": dream_episodes,
         # the reward the dream pays (its return is in it); the real return is always the env's own
-        "dream_reward": agent.mdn.checkpoint["extra"]["dream"].get("reward", "env"),
+        "dream_reward": learnt_reward(agent.mdn.checkpoint),
         "seconds": time.perf_counter() - t0,
     }
     report.update({k: v for k, v in summarise(spec, real["returns"], real["lengths"], real["infos"]).items()

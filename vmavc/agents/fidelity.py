@@ -20,7 +20,7 @@ import torch
 from vmavc.agents.agent import load_world_model
 from vmavc.data.latents import LatentEpisodes
 from vmavc.data.store import EpisodeStore
-from vmavc.models.mdnrnn import MDNRNN
+from vmavc.models.mdnrnn import MDNRNN, learnt_reward
 
 
 @torch.no_grad()
@@ -64,7 +64,7 @@ def dream_fidelity(ckpt_dir: Path, data_dir: Path, split: str = "test", repeats:
     """Real vs dream return of the held-out episodes' own actions, per collecting policy."""
     _, mdn = load_world_model(ckpt_dir, env)
     data = LatentEpisodes(Path(data_dir) / "latents.h5", Path(data_dir) / "episodes.h5",
-                          mdn.checkpoint["extra"]["dream"].get("reward", "env"))
+                          learnt_reward(mdn.checkpoint))
     with EpisodeStore(Path(data_dir) / "episodes.h5") as store:
         policy_ids, policies = store.policy, store.policies
     # the real return in the reward the dream pays (the env's own, or the shaped one M learnt)

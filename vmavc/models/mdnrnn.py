@@ -150,6 +150,11 @@ class MDNRNN(Loadable, nn.Module):
 
 
 
+def learnt_reward(checkpoint: dict) -> str:
+    """The reward an MDN-RNN checkpoint learnt (``--mdn.reward``): ``env`` or a shaped one's name."""
+    return checkpoint["extra"]["dream"].get("reward", "env")
+
+
 def gmm_log_prob(z: torch.Tensor, logpi: torch.Tensor, mu: torch.Tensor, logsigma: torch.Tensor) -> torch.Tensor:
     """log sum_j pi_j N(z | mu_j, diag(sigma_j^2)).
 

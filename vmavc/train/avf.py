@@ -25,7 +25,7 @@ from vmavc.config import AVFConfig
 from vmavc.data.latents import LatentEpisodes
 from vmavc.io import fault_point, file_sha256
 from vmavc.models.avf import AVF
-from vmavc.models.mdnrnn import MDNRNN
+from vmavc.models.mdnrnn import MDNRNN, learnt_reward
 from vmavc.train.common import TBLogger, check_finite, setup_torch
 
 
@@ -84,7 +84,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
     mdn_path = ckpt_dir / "mdnrnn.pt"
     mdn = MDNRNN.load(mdn_path, map_location=device).to(device)
     mdn_sha = file_sha256(mdn_path)
-    data = LatentEpisodes(latents_path, episodes_path, mdn.checkpoint["extra"]["dream"].get("reward", "env"))
+    data = LatentEpisodes(latents_path, episodes_path, learnt_reward(mdn.checkpoint))
     avf = AVF(mdn.z_dim, mdn.hidden, cfg.window).to(device)
     opt = torch.optim.Adam(avf.parameters(), lr=cfg.lr)
     identity = {**asdict(cfg), "gamma": gamma}

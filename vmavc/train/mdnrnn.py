@@ -18,7 +18,7 @@ from vmavc.config import MDNConfig
 from vmavc.data.latents import LatentEpisodes
 from vmavc.envs.registry import agent_steps, get_spec
 from vmavc.errors import VmavcError
-from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, mdn_loss
+from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, learnt_reward, mdn_loss
 from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
 
 
@@ -126,8 +126,8 @@ def train_mdnrnn(
             f"{ck.last} was trained on {episodes_path} as it was at {ck.resumed['dataset'].get('updated')}; the file "
             f"has changed since ({dataset['updated']}): use --fresh to retrain on the current data"
         )
-    if ck.resumed is not None and ck.resumed["extra"]["dream"].get("reward", "env") != cfg.reward:
-        raise VmavcError(f"{ck.last} learnt the reward {ck.resumed['extra']['dream'].get('reward', 'env')!r}, not "
+    if ck.resumed is not None and learnt_reward(ck.resumed) != cfg.reward:
+        raise VmavcError(f"{ck.last} learnt the reward {learnt_reward(ck.resumed)!r}, not "
                          f"{cfg.reward!r}: pass that --mdn.reward or use --fresh to start over")
     ck.restore(model, opt, model.config)
     if ck.start_epoch >= epochs:

@@ -36,6 +36,11 @@ def linear_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y
     a = np.concatenate([x_train, np.ones((len(x_train), 1))], axis=1).astype(np.float64)
     w, *_ = np.linalg.lstsq(a, y_train.astype(np.float64), rcond=None)
     pred = np.concatenate([x_test, np.ones((len(x_test), 1))], axis=1) @ w
+    return _r2(y_test, pred, y_train)
+
+
+def _r2(y_test: np.ndarray, pred: np.ndarray, y_train: np.ndarray) -> np.ndarray:
+    """R^2 per column of the test rows' predictions, against the training mean."""
     sse = ((y_test - pred) ** 2).sum(0)
     sst = ((y_test - y_train.mean(0)) ** 2).sum(0)
     return 1.0 - sse / np.maximum(sst, 1e-12)
@@ -66,9 +71,7 @@ def mlp_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_te
             opt.step()
     with torch.no_grad():
         pred = net(torch.as_tensor((x_test - xm) / xs, dtype=torch.float32)).numpy().astype(np.float64) * ys + ym
-    sse = ((y_test - pred) ** 2).sum(0)
-    sst = ((y_test - y_train.mean(0)) ** 2).sum(0)
-    return 1.0 - sse / np.maximum(sst, 1e-12)
+    return _r2(y_test, pred, y_train)
 
 
 @torch.no_grad()
