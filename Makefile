@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream fidelity routes hazard probe smoke bench bench-collect bench-dream experiment clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare report clean-venv
 
 venv: .venv/.installed
 
@@ -81,3 +81,12 @@ experiment: venv
 
 clean-venv:
 	rm -rf .venv
+
+# The comparison table (Tables 1-2, Fig. 7): per seed under runs/ENV/seedK (the pipeline first where
+# a seed has none), VMAV-C against an MLP critic, CMA-ES (VM-C), PGPE and random, on held-out episodes.
+compare: venv
+	$(PY) tools/compare.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
+
+# Tables 1-2 from every env's comparison: runs/report.md
+report: venv
+	$(PY) tools/report.py --runs runs

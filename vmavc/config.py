@@ -178,6 +178,37 @@ class DreamConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ESConfig:
+    """Evolution strategies in the dream (the comparison's VM-C and PGPE rows): the same
+    controller as PPO's (``ppo.controller_width``), its parameters searched directly."""
+
+    popsize: int = 64
+    """candidates per generation (World Models: 64)"""
+    rollouts: int = 4
+    """dream episodes per candidate; its fitness is their mean greedy return (World Models used
+    16; 4 keeps a CartPole generation near one second on one core)"""
+    generations: int = 100
+    """generations of the search"""
+    sigma0: float = 0.1
+    """initial search standard deviation around the zero controller"""
+    eval_every: int = 10
+    """score the search distribution's centre every this many generations (and at the end);
+    the best-scored centre is the controller kept"""
+    eval_rollouts: int = 256
+    """dream episodes of each centre check"""
+    pgpe_sampling: Literal["symmetric", "plain"] = "symmetric"
+    """PGPE: pairs mu +- eps (symmetric) or single samples mu + eps (plain)"""
+    pgpe_baseline: Literal["vector", "scalar", "none"] = "vector"
+    """PGPE: the optimal vector baseline (one per dimension), the optimal scalar one, or none"""
+    lr_mu: float = 0.02
+    """PGPE: Adam learning rate of the mean"""
+    lr_sigma: float = 0.01
+    """PGPE: Adam learning rate of the standard deviations"""
+    sigma_min: float = 1e-3
+    """PGPE: floor of every standard deviation"""
+
+
+@dataclass(frozen=True, kw_only=True)
 class RoundsConfig:
     rounds: int = 0
     """iterative rounds after the first controller: collect real episodes with it, fine-tune
@@ -235,6 +266,7 @@ class RunConfig:
     avf: AVFConfig = field(default_factory=AVFConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     dream: DreamConfig = field(default_factory=DreamConfig)
+    es: ESConfig = field(default_factory=ESConfig)
     rounds: RoundsConfig = field(default_factory=RoundsConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
@@ -255,7 +287,7 @@ class RunConfig:
         return self.data_dir / "latents.h5"
 
 
-SECTIONS = ("data", "vae", "mdn", "avf", "ppo", "dream", "rounds", "eval")
+SECTIONS = ("data", "vae", "mdn", "avf", "ppo", "dream", "es", "rounds", "eval")
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {},
@@ -265,6 +297,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "mdn": {"epochs": 2, "round_epochs": 2, "hidden": 32, "max_batches_per_epoch": 4},
         "avf": {"epochs": 1, "max_batches_per_epoch": 3},
         "ppo": {"num_envs": 32, "num_steps": 16, "total_steps": 1024, "round_steps": 1024},
+        "es": {"popsize": 8, "rollouts": 2, "generations": 3, "eval_every": 2, "eval_rollouts": 8},
         "rounds": {"episodes": 2},
         "eval": {"episodes": 3, "dream_episodes": 16},
     },
@@ -388,6 +421,11 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
             "ent_coef": (_FLOAT, 0, 1e3, True, True), "vf_coef": (_FLOAT, 0, 1e3, True, True),
             "max_grad_norm": (_FLOAT, 0, 1e9, False, True), "checkpoint_seconds": (_FLOAT, 0, 1e7, True, True)},
     "dream": {"temperature": (_FLOAT, 0, 100, False, True), "failure_hazard": (_FLOAT, 1, 1e4, True, True)},
+    "es": {"popsize": (_INT, 2, 2**16, True, True), "rollouts": (_INT, 1, 2**16, True, True),
+           "generations": (_INT, 1, 10**7, True, True), "sigma0": (_FLOAT, 0, 100, False, True),
+           "eval_every": (_INT, 1, 10**7, True, True), "eval_rollouts": (_INT, 1, 2**20, True, True),
+           "lr_mu": (_FLOAT, 0, 10, False, True), "lr_sigma": (_FLOAT, 0, 10, True, True),
+           "sigma_min": (_FLOAT, 0, 100, False, True)},
     "rounds": {"rounds": (_INT, 0, 10**4, True, True), "episodes": (_INT, 0, 10**7, True, True),
                "epsilon": (_FLOAT, 0, 1, True, True)},
     "eval": {"episodes": (_INT, 1, 10**7, True, True), "seed_offset": (_INT, 0, 2**30, True, True),
@@ -439,6 +477,11 @@ def validate(cfg: RunConfig) -> None:
     if cfg.ppo.minibatches > cfg.ppo.num_envs * cfg.ppo.num_steps:
         raise VmavcError(f"--ppo.minibatches {cfg.ppo.minibatches} is more than the {cfg.ppo.num_envs * cfg.ppo.num_steps} "
                          "dream steps of one update")
+    if cfg.es.pgpe_sampling == "symmetric" and cfg.es.popsize % 2:
+        raise VmavcError(f"--es.pgpe-sampling symmetric samples pairs: --es.popsize must be even, got {cfg.es.popsize}")
+    if cfg.es.popsize * cfg.es.rollouts > 2**20:
+        raise VmavcError(f"--es.popsize x --es.rollouts is {cfg.es.popsize * cfg.es.rollouts} dream environments; "
+                         f"at most {2**20}")
     r = cfg.rounds
     if r.rounds > 0:
         if r.episodes < 1:

@@ -44,18 +44,25 @@ def load_world_model(ckpt_dir: str | Path, env: str | None = None, device: str |
 
 class Agent:
     def __init__(self, ckpt_dir: str | Path, device: str | torch.device = "cpu", batch: int = 1, env: str | None = None,
-                 controller: str = "controller.pt"):
+                 controller="controller.pt"):
+        """``controller``: a controller checkpoint in ``ckpt_dir`` (checked to be trained in
+        this M's dream), or any object with ``act(z, h, greedy) -> actions``."""
         ckpt_dir = Path(ckpt_dir)
         self.device = torch.device(device)
         self.vae, self.mdn = load_world_model(ckpt_dir, env, self.device)
         self.vae, self.mdn = self.vae.to(self.device), self.mdn.to(self.device)
         self.env = self.vae.checkpoint["dataset"]["env"]
-        path = ckpt_dir / controller
-        self.controller = load_controller(path, self.device).to(self.device)
-        check_env(self.controller.checkpoint, self.env, path)
-        if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(ckpt_dir / "mdnrnn.pt"):
-            raise VmavcError(f"{path} was trained in the dream of another MDN-RNN than {ckpt_dir / 'mdnrnn.pt'}: "
-                             "retrain the controller (stage 6) or restore the matching mdnrnn.pt")
+        if isinstance(controller, (str, Path)):
+            path = ckpt_dir / controller
+            self.controller = load_controller(path, self.device).to(self.device)
+            check_env(self.controller.checkpoint, self.env, path)
+            if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(ckpt_dir / "mdnrnn.pt"):
+                raise VmavcError(f"{path} was trained in the dream of another MDN-RNN than {ckpt_dir / 'mdnrnn.pt'}: "
+                                 "retrain the controller (stage 6) or restore the matching mdnrnn.pt")
+        elif callable(getattr(controller, "act", None)):  # e.g. an SB3 policy (vmavc.envs.sb3.SB3Controller)
+            self.controller = controller
+        else:
+            raise VmavcError(f"controller must be a checkpoint file name or have act(z, h, greedy), got {controller!r}")
         self.batch = batch
         self.last_z: torch.Tensor | None = None
         self.reset()

@@ -109,7 +109,7 @@ def run_identity(ppo: PPOConfig, dream: DreamConfig, window: int, total_steps: i
 def train_controller(ckpt_dir: Path, ppo: PPOConfig, dream: DreamConfig, *, window: int, total_steps: int,
                      controllers: int = 1, seed: int = 0, env: str | None = None, progress: bool = True,
                      tensorboard: bool = True, fresh: bool = False, init_from: Path | None = None, threads: int = 0,
-                     device: str = "auto") -> dict:
+                     device: str = "auto", out_name: str = "controller.pt") -> dict:
     """PPO in the dream of ``ckpt_dir/mdnrnn.pt`` for ``total_steps`` dream steps; writes
     ``controller.pt`` and the trained critic (``critic_<kind>.pt``). ``window``: the AVF's.
     ``init_from``: start the actor from that controller checkpoint's weights instead of random
@@ -117,7 +117,9 @@ def train_controller(ckpt_dir: Path, ppo: PPOConfig, dream: DreamConfig, *, wind
     j from member j of an ensemble there, or every member from a single controller).
     ``controllers`` K > 1: K controllers trained one after another (member j with seed
     ``seed + 1000 j``, written to ``controller_member<j>.pt``; a complete member is not trained
-    again), and ``controller.pt`` holds their ensemble; the critic kept is member 0's."""
+    again), and ``controller.pt`` holds their ensemble; the critic kept is member 0's.
+    ``out_name``: another file name than ``controller.pt`` (members: ``<stem>_member<j>.pt``),
+    e.g. the comparison's controller trained with the MLP critic."""
     mdn_path = ckpt_dir / "mdnrnn.pt"
     mdn = MDNRNN.load(mdn_path)  # for its sizes; each training reloads it on its device
     if env is not None:
@@ -127,7 +129,7 @@ def train_controller(ckpt_dir: Path, ppo: PPOConfig, dream: DreamConfig, *, wind
         other = MDNRNN.load(Path(p)).checkpoint.get("extra", {}).get("dream", {}).get("env")
         if other != dream_env:
             raise VmavcError(f"dream member {p} is a model of {other!r}, not {dream_env!r}")
-    out_path, K = ckpt_dir / "controller.pt", controllers
+    out_path, K = ckpt_dir / out_name, controllers
     mdn_sha = file_sha256(mdn_path)
     init_sha = file_sha256(init_from) if init_from is not None else None
     shape = {"z_dim": mdn.z_dim, "hidden": mdn.hidden, "n_actions": mdn.n_actions, "width": ppo.controller_width}
@@ -165,7 +167,7 @@ def train_controller(ckpt_dir: Path, ppo: PPOConfig, dream: DreamConfig, *, wind
                                                tb_name="", **common)}
     members, member_seeds = [], [seed + MEMBER_SEED_STRIDE * j for j in range(K)]
     for j, member_seed in enumerate(member_seeds):
-        path = ckpt_dir / f"controller_member{j}.pt"
+        path = ckpt_dir / f"{out_path.stem}_member{j}.pt"
         done = complete(path, "controller", seed=member_seed, init_sha256=init_sha)
         if done is not None:
             members.append({"state_dict": done["state_dict"], **done["metrics"]})

@@ -15,6 +15,13 @@ from vmavc.envs.registry import EnvSpec, agent_steps, env_names, get_spec, make_
 DREAM_ID = "vmavc/Dream-v0"
 
 
+def dream_sb3(checkpoint_dir=None, num_envs: int = 64, **kwargs):
+    """The dream as a Stable-Baselines3 ``VecEnv`` (:mod:`vmavc.envs.sb3`; imports SB3 on first use)."""
+    from vmavc.envs.sb3 import dream_sb3 as make
+
+    return make(checkpoint_dir, num_envs=num_envs, **kwargs)
+
+
 def register_envs() -> None:
     """Register vmavc's gymnasium ids (idempotent; called on ``import vmavc`` and through the
     ``gymnasium.envs`` entry point)."""
@@ -29,6 +36,7 @@ __all__ = [
     "ObsPreset",
     "PixelObservation",
     "agent_steps",
+    "dream_sb3",
     "env_names",
     "get_spec",
     "make_pixel_env",

@@ -1,0 +1,116 @@
+"""The comparison: interval estimates by hand, and every method trained and flown on one
+smoke run's world model through tools/compare.py."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+from conftest import SMOKE, one_error_line, run_inproc
+
+from vmavc.compare import interval_estimates, table
+
+
+def test_interval_estimates_mean_and_iqm_by_hand():
+    a = interval_estimates({"a": [1.0, 2.0, 3.0, 4.0, 100.0], "b": [5.0, 5.0, 5.0, 5.0, 5.0]}, reps=2000)
+    assert a["a"]["mean"] == pytest.approx(22.0)
+    assert a["a"]["iqm"] == pytest.approx(3.0)  # 25% trimmed at each end of 5 runs: the middle three
+    lo, hi = a["a"]["mean_ci"]
+    assert 1.0 <= lo < 22.0 < hi <= 100.0
+    assert a["b"]["mean_ci"] == [5.0, 5.0] and a["b"]["iqm_ci"] == [5.0, 5.0]
+    assert a["a"]["per_seed"] == [1.0, 2.0, 3.0, 4.0, 100.0] and a["a"]["seeds"] == 5
+    md = table({"mean_return": {"vmavc": a["a"]}})
+    assert "| PPO in the dream, AVF critic (VMAV-C) | 22.0 [" in md and "1.0 / 2.0 / 3.0 / 4.0 / 100.0" in md
+
+
+@pytest.fixture(scope="module")
+def compared(smoke_run, tmp_path_factory):
+    runs = tmp_path_factory.mktemp("cmp") / "runs"
+    shutil.copytree(smoke_run, runs / "cartpole" / "seed0")
+    args = ("--seeds", "0", "--runs", runs, *SMOKE, "--methods", "vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo",
+            "sb3_dqn", "sb3_dream", "random")
+    out = run_inproc("compare.py", *args, folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    return runs, args, out
+
+
+def test_compare_trains_and_flies_every_method_on_the_held_out_range(compared):
+    runs, _, _ = compared
+    ck = runs / "cartpole" / "seed0" / "checkpoints" / "cartpole"
+    for name in ("controller_mlp.pt", "controller_cma.pt", "controller_pgpe.pt", "critic_mlp.pt", "sb3_ppo.zip", "sb3_dqn.zip",
+                 "sb3_dream_ppo.zip"):
+        assert (ck / name).exists(), name
+    per = json.loads((ck / "compare.json").read_text())
+    assert per["evaluation"]["split"] == "test" and per["evaluation"]["base_seed"] == 1_000_000
+    assert set(per["methods"]) == {"vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo", "sb3_dqn", "sb3_dream", "random"}
+    for m in ("vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo", "sb3_dqn", "sb3_dream"):
+        r = per["methods"][m]
+        assert len(r["returns"]) == 3 and r["mean_return"] == pytest.approx(sum(r["returns"]) / 3)
+        assert r["controller_sha256"]
+    assert per["methods"]["vmavc_mlp"]["train"]["critic"] == "mlp"
+    from vmavc.data.store import EpisodeStore
+
+    with EpisodeStore(runs / "cartpole" / "seed0" / "data" / "cartpole" / "episodes.h5") as store:
+        budget = store.n_steps
+    dqn = per["methods"]["sb3_dqn"]["train"]
+    # the world model's real steps (DQN stops at the end of a train_freq of 4 steps)
+    assert dqn["identity"]["steps"] == budget and budget <= dqn["real_env_steps"] < budget + 4
+    ppo = per["methods"]["sb3_ppo"]["train"]  # PPO stops at the end of a rollout of 8 x 128 steps
+    assert ppo["identity"]["steps"] == budget and budget <= ppo["real_env_steps"] < budget + 1024
+    assert per["methods"]["sb3_dream"]["train"]["dream_steps"] >= 1024  # at least the smoke PPO's dream steps
+    v = per["gradient_variance"]
+    assert set(v) == {"start", "end"} and set(v["end"]["variance_total"]) == {"none", "scalar", "vector"}
+    report = json.loads((runs / "cartpole" / "comparison.json").read_text())
+    agg = report["aggregate"]["mean_return"]
+    assert agg["vmc_cma"]["per_seed"] == [per["methods"]["vmc_cma"]["mean_return"]]
+    assert report["evaluation"]["base_seeds"] == {"0": 1_000_000}
+    assert (runs / "cartpole" / "critics.png").stat().st_size > 3000
+    assert "CMA-ES in the dream" in (runs / "cartpole" / "comparison.md").read_text()
+
+
+def test_compare_again_evaluates_nothing_new(compared):
+    runs, args, _ = compared
+    ck = runs / "cartpole" / "seed0" / "checkpoints" / "cartpole"
+    before = json.loads((ck / "compare.json").read_text())["methods"]
+    out = run_inproc("compare.py", *args, folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    after = json.loads((ck / "compare.json").read_text())["methods"]
+    assert {m: r["seconds"] for m, r in after.items()} == {m: r["seconds"] for m, r in before.items()}
+    assert "compare: seed 0" not in out.stdout  # nothing trained or flown again
+
+
+def test_compare_bad_method(tmp_path):
+    line = one_error_line(run_inproc("compare.py", "--runs", tmp_path, "--methods", "vmavc", "dqn", folder="tools"))
+    assert "unknown method 'dqn'" in line
+    line = one_error_line(run_inproc("compare.py", "--runs", tmp_path, "--methods", "scripted", folder="tools"))
+    assert "cartpole has no scripted reference" in line
+
+
+def test_report_tables_every_compared_env(compared):
+    from conftest import _load_tool
+
+    runs, _, _ = compared
+    report = _load_tool("report")
+    md = report.build(runs)
+    agg = json.loads((runs / "cartpole" / "comparison.json").read_text())["aggregate"]["mean_return"]
+    assert "## Table 1: classic control" in md and "| method | CartPole-v0 |" in md
+    row = next(line for line in md.splitlines() if line.startswith("| CMA-ES in the dream"))
+    assert f"1 seeds: {agg['vmc_cma']['per_seed'][0]:.1f}" in row
+    with pytest.raises(Exception, match="no <env>/comparison.json"):
+        report.build(runs / "cartpole" / "seed0")
+
+
+def test_compare_runs_the_seeds_as_ray_tasks(smoke_run, tmp_path):
+    runs = tmp_path / "runs"
+    for seed in (0, 1):  # two seeds' roots (the same smoke world model, each flown on its own seed's range)
+        shutil.copytree(smoke_run, runs / "cartpole" / f"seed{seed}")
+    out = run_inproc("compare.py", "--seeds", "0", "1", "--runs", runs, *SMOKE, "--methods", "vmavc", "random",
+                     "--ray", folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads((runs / "cartpole" / "comparison.json").read_text())
+    assert [r["seed"] for r in report["per_seed"]] == [0, 1]
+    for seed in (0, 1):
+        per = json.loads((runs / "cartpole" / f"seed{seed}" / "checkpoints" / "cartpole" / "compare.json").read_text())
+        assert per["evaluation"]["base_seed"] == 1_000_000 + seed
+        assert report["aggregate"]["mean_return"]["vmavc"]["per_seed"][seed] == per["methods"]["vmavc"]["mean_return"]

@@ -1,0 +1,100 @@
+"""The dream as an SB3 VecEnv: its reset/step conventions, SB3's own wrappers on it, SB3 PPO
+learning inside a hand-built dream, and an SB3 policy flying the real env as the agent's controller."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+from test_dream import MAX_STEPS, Z, action_done_mdn, constant_done_mdn, save_mdn
+
+from vmavc import VmavcError
+from vmavc.envs import dream_sb3
+from vmavc.envs.sb3 import DreamSB3VecEnv, SB3Controller
+
+
+def test_truncated_episodes_carry_terminal_observation_and_the_time_limit_flag(tmp_path):
+    d = save_mdn(tmp_path / "ck", constant_done_mdn(1e-6))
+    env = dream_sb3(d, num_envs=4, seed=0)
+    assert isinstance(env, DreamSB3VecEnv)
+    with pytest.raises(VmavcError, match="before reset"):
+        env.step_async(np.zeros(4))
+    obs = env.reset()
+    assert obs.shape == (4, env.observation_space.shape[0]) and obs.dtype == np.float32
+    for t in range(MAX_STEPS):
+        obs, rewards, dones, infos = env.step(np.zeros(4, dtype=np.int64))
+        assert rewards.dtype == np.float32 and (rewards == 1.0).all()  # CartPole's constant reward
+        if t < MAX_STEPS - 1:
+            assert not dones.any() and all(i == {} for i in infos)
+    assert dones.all()
+    for i in infos:
+        assert i["TimeLimit.truncated"] is True
+        assert i["terminal_observation"].shape == obs.shape[1:]
+    assert not np.allclose(infos[0]["terminal_observation"], obs[0])  # the new episode's first observation differs
+
+
+def test_terminated_episodes_are_not_marked_truncated(tmp_path):
+    d = save_mdn(tmp_path / "ck", constant_done_mdn(0.999))
+    env = dream_sb3(d, num_envs=8, seed=0)
+    env.reset()
+    _, _, dones, infos = env.step(np.ones(8, dtype=np.int64))
+    assert dones.sum() >= 7
+    assert all(i["TimeLimit.truncated"] is False for i, dn in zip(infos, dones) if dn)
+
+
+def test_sb3_wrappers_run_on_the_dream(tmp_path):
+    from stable_baselines3.common.vec_env import VecCheckNan, VecMonitor
+
+    d = save_mdn(tmp_path / "ck", constant_done_mdn(1e-6))
+    env = VecCheckNan(VecMonitor(dream_sb3(d, num_envs=3, seed=0)), raise_exception=True)
+    env.reset()
+    for _ in range(MAX_STEPS):
+        _, _, dones, infos = env.step(np.zeros(3, dtype=np.int64))
+    assert dones.all() and all(i["episode"]["r"] == MAX_STEPS and i["episode"]["l"] == MAX_STEPS for i in infos)
+    assert env.get_attr("render_mode") == [None] * 3 and env.env_is_wrapped(VecMonitor) == [False] * 3
+
+
+def test_sb3_ppo_learns_the_safe_action_in_a_dream(tmp_path):
+    from stable_baselines3 import PPO
+
+    torch.manual_seed(0)
+    d = save_mdn(tmp_path / "ck", action_done_mdn())  # action 1 ends the episode, action 0 is safe
+    model = PPO("MlpPolicy", dream_sb3(d, num_envs=32, seed=0), n_steps=32, batch_size=256, learning_rate=3e-3, seed=0,
+                device="cpu", verbose=0)
+    model.learn(12_288)
+    ctrl = SB3Controller(model)
+    from vmavc.envs.dream import DreamVecEnv
+
+    env = DreamVecEnv(d, num_envs=128, as_tensors=True, seed=3)
+    obs, _ = env.reset(seed=3)
+    ret, alive = torch.zeros(128), torch.ones(128, dtype=torch.bool)
+    for _ in range(MAX_STEPS):
+        obs, r, term, trunc, _ = env.step(ctrl.act(obs[:, :Z], obs[:, Z:]))
+        ret += r * alive
+        alive &= ~(term | trunc)
+    assert ret.mean() > 15  # a random policy lasts about 2 steps
+
+
+def test_an_sb3_policy_flies_the_real_env_as_the_agents_controller(smoke_run):
+    from stable_baselines3 import PPO
+
+    from vmavc.agents.agent import Agent
+    from vmavc.agents.evaluate import evaluate_real
+    from vmavc.envs import make_pixel_env
+
+    ck = smoke_run / "checkpoints" / "cartpole"
+    model = PPO("MlpPolicy", dream_sb3(ck, num_envs=8, seed=0), n_steps=16, batch_size=64, seed=0, device="cpu")
+    model.learn(128)
+    agent = Agent(ck, controller=SB3Controller(model))
+    env = make_pixel_env("cartpole", agent.obs_preset)
+    frame, _ = env.reset(seed=0)
+    h_before = agent.state[0].clone()
+    a = agent.act(frame[None])
+    z = agent.last_z
+    want, _ = model.predict(torch.cat([z, h_before], -1).numpy(), deterministic=True)
+    assert a.tolist() == np.asarray(want).tolist()  # the SB3 policy's action on [z, h]
+    assert not torch.equal(agent.state[0], h_before)  # and M advanced with it
+    real = evaluate_real(Agent(ck, batch=2, controller=SB3Controller(model)), episodes=2, seed=5, progress=False)
+    assert len(real["returns"]) == 2 and all(r >= 1 for r in real["returns"])
+    with pytest.raises(VmavcError, match="controller must be"):
+        Agent(ck, controller=3)

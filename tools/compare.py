@@ -1,0 +1,102 @@
+"""The comparison table of one env: per seed, the pipeline's world model (run first where the
+seed has none, as ``tools/experiment.py`` does, under ``RUNS/<env>/seed<k>``), every method's
+controller trained in its dream and flown on the same held-out real episodes; then the mean
+and IQM over seeds with 95% stratified-bootstrap intervals -> ``RUNS/<env>/comparison.json``,
+``comparison.md`` and Fig. 7's ``critics.png`` (AVF against MLP critic).
+    python tools/compare.py --env cartpole --seeds 1 2 3 4 5
+    python tools/compare.py --env acrobot --seeds 1 2 3 --methods vmavc vmc_cma random
+    python tools/compare.py --env cartpole --ray --threads 1   # the seeds as Ray tasks, one core each
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+
+from vmavc import compare
+from vmavc.cli import run_stage
+from vmavc.config import RunConfig, eval_base_seed
+from vmavc.envs import get_spec
+from vmavc.errors import VmavcError
+from vmavc.io import atomic_write_json, atomic_write_text, require_writable
+from vmavc.seeding import check_seed
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(RunConfig):
+    seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
+    """one world model per seed (--seed is not used)"""
+    runs: Path = Path("runs")
+    """parent folder of the per-seed roots (tools/experiment.py's)"""
+    methods: tuple[str, ...] = compare.DEFAULT_METHODS
+    """rows of the table (vmavc, vmavc_mlp, vmc_cma, pgpe_vob, pgpe_ob, sb3_ppo, sb3_dqn, random, scripted)"""
+    ray: bool = False
+    """run the seeds as Ray tasks (one CPU each; --threads 1 fits one task per core)"""
+    ray_address: str = ""
+    """a Ray cluster to join (empty: start Ray on this machine with every core)"""
+
+
+def run_seeds(cfg: Config, methods: tuple[str, ...]) -> list[dict]:
+    folder = cfg.runs / cfg.env
+    # plain run configs (this script's Config class is not importable where Ray runs a task)
+    base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
+    cfgs = [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in cfg.seeds]
+    if not cfg.ray:
+        return [compare.one_seed(c, methods) for c in cfgs]
+    import ray
+
+    ray.init(address=cfg.ray_address or None, include_dashboard=False, configure_logging=False)
+    try:
+        task = ray.remote(num_cpus=1)(compare.one_seed)
+        return ray.get([task.remote(c, methods, False) for c in cfgs])
+    finally:
+        ray.shutdown()
+
+
+def main(cfg: Config) -> dict:
+    if not cfg.seeds:
+        raise VmavcError("--seeds needs at least one seed")
+    for s in cfg.seeds:
+        check_seed(s, "--seeds")
+    methods = compare.check_methods(cfg.methods, cfg.env)
+    spec = get_spec(cfg.env)
+    folder = cfg.runs / cfg.env
+    require_writable(folder, "--runs")
+    reports = run_seeds(cfg, methods)
+    ckpts = [folder / f"seed{seed}" / "checkpoints" / cfg.env for seed in cfg.seeds]
+    keys = ("mean_return", *spec.outcomes)
+    agg = compare.aggregate(reports, methods, keys)
+    split = {"name": cfg.eval.split, "episodes": cfg.eval.episodes,
+             "validation": "episode_seed(seed + %d, i)" % cfg.eval.seed_offset,
+             "test": "episode_seed(seed + %d, i)" % cfg.eval.test_seed_offset,
+             "base_seeds": {s: eval_base_seed(dataclasses.replace(cfg, seed=s)) for s in cfg.seeds}}
+    variance = {r["seed"]: r["gradient_variance"] for r in reports if r.get("gradient_variance")}
+    report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
+              "seeds": list(cfg.seeds), "methods": {m: compare.METHODS[m] for m in methods}, "evaluation": split,
+              "aggregate": agg, "gradient_variance": variance,
+              "per_seed": [{"seed": r["seed"], **{m: {k: v for k, v in r["methods"][m].items() if k != "returns"}
+                                                  for m in methods if m in r["methods"]}} for r in reports]}
+    atomic_write_json(folder / "comparison.json", report)
+    md = [f"# {spec.gym_id}: {len(cfg.seeds)} seeds ({', '.join(map(str, cfg.seeds))}), "
+          f"{cfg.eval.episodes} {cfg.eval.split} episodes each", ""]
+    for key in keys:
+        md += [f"## {key}", "", compare.table(agg, key), ""]
+    atomic_write_text(folder / "comparison.md", "\n".join(md))
+    curves = compare.critic_curves(ckpts)
+    if curves["avf"] and curves["mlp"]:
+        compare.critic_figure(curves, folder / "critics.png", f"{spec.gym_id}: PPO in the dream, AVF vs MLP critic")
+    print("\n" + "\n".join(md))
+    if variance:
+        print("PGPE gradient variance (sum over dimensions) per seed, at the end of training: "
+              + "; ".join(f"seed {s}: " + ", ".join(f"{k} {x:.4g}" for k, x in v["end"]["variance_total"].items())
+                          for s, v in variance.items() if "end" in v))
+    print(f"report: {folder / 'comparison.json'}")
+    return json.loads(json.dumps(report))
+
+
+if __name__ == "__main__":
+    run_stage(main, Config)

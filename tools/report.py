@@ -1,0 +1,84 @@
+"""The paper's tables from every env's comparison (``RUNS/<env>/comparison.json``, written by
+``tools/compare.py``) -> ``RUNS/report.md``: Table 1 (classic control: the real return, mean
+and IQM with 95% stratified-bootstrap intervals over seeds, per method and env) and Table 2
+(the penetration mission: success, shot-down and fuel-out rates), each cell with its seeds.
+    python tools/report.py --runs runs
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import tyro
+
+from vmavc.compare import METHODS
+from vmavc.envs import env_names, get_spec
+from vmavc.errors import VmavcError
+from vmavc.io import atomic_write_text
+
+
+@dataclass(frozen=True)
+class Config:
+    runs: Path = Path("runs")
+    """folder holding <env>/comparison.json"""
+
+
+def cell(a: dict | None, scale: float = 1.0, digits: int = 1) -> str:
+    if a is None:
+        return "-"
+    f = lambda x: f"{x * scale:.{digits}f}"  # noqa: E731
+    return (f"{f(a['mean'])} [{f(a['mean_ci'][0])}, {f(a['mean_ci'][1])}]<br>IQM {f(a['iqm'])}; "
+            f"{a['seeds']} seeds: " + " / ".join(f(x) for x in a["per_seed"]))
+
+
+def build(runs: Path) -> str:
+    found = {e: json.loads((runs / e / "comparison.json").read_text()) for e in env_names()
+             if (runs / e / "comparison.json").exists()}
+    if not found:
+        raise VmavcError(f"no <env>/comparison.json under {runs}: run `make compare ENV=...` first")
+    lines = ["# Results: VMAV-C against the comparison methods", "",
+             "Real return over the held-out evaluation episodes of each seed (each seed's world model shared by the "
+             "model-based rows); mean over seeds [95% stratified-bootstrap CI], the interquartile mean (IQM) and every "
+             "seed's value. Written by `tools/report.py` from `tools/compare.py`'s output.", ""]
+    classic = [e for e in found if not get_spec(e).outcomes]
+    if classic:
+        methods = [m for m in METHODS if any(m in found[e]["aggregate"]["mean_return"] for e in classic)]
+        lines += ["## Table 1: classic control", "",
+                  "| method | " + " | ".join(get_spec(e).gym_id for e in classic) + " |",
+                  "|---|" + "---|" * len(classic)]
+        for m in methods:
+            lines.append(f"| {METHODS[m]} | " + " | ".join(cell(found[e]["aggregate"]["mean_return"].get(m))
+                                                            for e in classic) + " |")
+        lines += ["", "Evaluation episodes: " + "; ".join(
+            f"{get_spec(e).gym_id} {found[e]['evaluation']['episodes']} per seed, {found[e]['evaluation']['name']} range "
+            f"({found[e]['evaluation'][found[e]['evaluation']['name']]})" for e in classic), ""]
+    for e in (e for e in found if get_spec(e).outcomes):
+        spec, agg = get_spec(e), found[e]["aggregate"]
+        keys = [k for k in ("mean_return", *spec.outcomes) if k in agg]
+        methods = [m for m in METHODS if m in agg["mean_return"]]
+        lines += [f"## Table 2: {spec.gym_id}", "", "| method | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+        for m in methods:
+            lines.append(f"| {METHODS[m]} | " + " | ".join(
+                cell(agg[k].get(m), 100.0 if k != "mean_return" else 1.0, 0 if k != "mean_return" else 2) for k in keys)
+                + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def main(cfg: Config) -> Path:
+    out = atomic_write_text(cfg.runs / "report.md", build(cfg.runs))
+    print(out.read_text())
+    print(f"report: {out}")
+    return out
+
+
+if __name__ == "__main__":
+    try:
+        main(tyro.cli(Config))
+    except VmavcError as e:
+        import sys
+
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

@@ -1,0 +1,131 @@
+"""Model-free agents from the same pixels: Stable-Baselines3's PPO and DQN (``CnnPolicy``,
+4 stacked frames), trained in the real env for a given number of real steps, then flown on
+the comparison's evaluation episodes through the one real-env loop.
+
+The observation is the env's pixel preset (the frame the VAE sees, e.g. CartPole's 48x80
+strip), so the model-free rows differ from VMAV-C only in how they learn. Settings: RL Zoo's
+Atari defaults for both, scaled to a budget of tens of thousands of steps (DQN: replay as
+large as the budget, learning from step 1,000, the target net every 1,000 steps, exploration
+over the first 10%).
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from vmavc.envs.episodes import run_episodes
+from vmavc.envs.registry import get_spec, make_pixel_env
+from vmavc.errors import VmavcError
+from vmavc.io import atomic_write_bytes
+from vmavc.seeding import episode_seed
+
+ALGOS = ("ppo", "dqn")
+N_STACK = 4
+
+
+def _algo(name: str):
+    from stable_baselines3 import DQN, PPO
+
+    if name not in ALGOS:
+        raise VmavcError(f"unknown model-free algorithm {name!r}; choose one of: {', '.join(ALGOS)}")
+    return {"ppo": PPO, "dqn": DQN}[name]
+
+
+def settings(algo: str, steps: int) -> dict:
+    """The SB3 keyword arguments of ``algo`` for a budget of ``steps`` real steps."""
+    if algo == "ppo":  # RL Zoo's Atari PPO (8 envs x 128 steps, 4 epochs, clip 0.1)
+        return {"n_envs": 8, "kwargs": dict(n_steps=128, n_epochs=4, batch_size=256, learning_rate=2.5e-4, clip_range=0.1,
+                                            vf_coef=0.5, ent_coef=0.01)}
+    return {"n_envs": 1, "kwargs": dict(buffer_size=max(1000, steps), learning_rate=1e-4, batch_size=32,
+                                        learning_starts=min(1000, steps // 2), target_update_interval=1000, train_freq=4,
+                                        gradient_steps=1, exploration_fraction=0.1, exploration_final_eps=0.01,
+                                        optimize_memory_usage=False)}
+
+
+def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0, device: str = "cpu",
+          progress: bool = False) -> dict:
+    """Train SB3 ``algo`` on ``steps`` real steps of ``env``'s pixels -> ``out`` (the SB3 zip)
+    and ``out.json`` (its settings and training time); skipped when complete for the same
+    settings."""
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecFrameStack
+
+    cls, s = _algo(algo), settings(algo, steps)
+    meta_path = out.with_suffix(".json")
+    identity = {"algo": algo, "env": env, "obs": obs, "steps": int(steps), "seed": seed, "n_stack": N_STACK,
+                "n_envs": s["n_envs"], "kwargs": s["kwargs"]}
+    if out.exists() and meta_path.exists() and json.loads(meta_path.read_text()).get("identity") == identity:
+        return {"skipped": True, **json.loads(meta_path.read_text())}
+    vec = VecFrameStack(make_vec_env(lambda: make_pixel_env(env, obs), n_envs=s["n_envs"], seed=seed), N_STACK)
+    model = cls("CnnPolicy", vec, seed=seed, device=device, verbose=0, **s["kwargs"])
+    t0 = time.perf_counter()
+    model.learn(total_timesteps=int(steps), callback=_Progress(int(steps), f"sb3 {algo} (real env)") if progress else None)
+    seconds = time.perf_counter() - t0
+    vec.close()
+    buf = io.BytesIO()
+    model.save(buf)
+    atomic_write_bytes(out, buf.getvalue())
+    meta = {"identity": identity, "real_env_steps": int(model.num_timesteps), "seconds": seconds}
+    atomic_write_bytes(meta_path, json.dumps(meta, indent=2).encode())
+    return {"skipped": False, **meta}
+
+
+def _Progress(total: int, desc: str):
+    """A tqdm bar over the real steps (SB3's own bar needs ``rich``)."""
+    from stable_baselines3.common.callbacks import BaseCallback
+    from tqdm import tqdm
+
+    class Progress(BaseCallback):
+        def _on_training_start(self) -> None:
+            self.bar = tqdm(total=total, desc=desc, dynamic_ncols=True)
+
+        def _on_step(self) -> bool:
+            self.bar.n = self.num_timesteps
+            self.bar.refresh() if self.n_calls % 256 == 0 else None
+            return True
+
+        def _on_training_end(self) -> None:
+            self.bar.n = self.num_timesteps
+            self.bar.close()
+
+    return Progress()
+
+
+class SB3Policy:
+    """An SB3 model as a policy of the real-env loop: each slot keeps its own stack of the last
+    ``N_STACK`` frames (zeros at an episode's start, as ``VecFrameStack`` does); greedy actions."""
+
+    def __init__(self, model, batch: int, frame_shape: tuple[int, int, int]):
+        self.model = model
+        h, w, c = frame_shape
+        self.stack = np.zeros((batch, h, w, c * N_STACK), np.uint8)
+        self.c = c
+
+    def begin(self, slot: int, seed: int) -> None:
+        self.stack[slot] = 0
+
+    def act(self, obs: np.ndarray, infos: list[dict]) -> np.ndarray:
+        self.stack = np.roll(self.stack, -self.c, axis=-1)
+        self.stack[..., -self.c:] = obs
+        actions, _ = self.model.predict(self.stack, deterministic=True)
+        return np.asarray(actions)
+
+
+def evaluate(algo: str, path: Path, env: str, obs: str, episodes: int, base_seed: int, batch: int = 10) -> dict:
+    """The trained model greedy on episodes ``episode_seed(base_seed, i)``: returns per episode."""
+    from vmavc.agents.evaluate import summarise
+
+    model = _algo(algo).load(path, device="cpu")
+    envs = [make_pixel_env(env, obs) for _ in range(min(batch, episodes))]
+    policy = SB3Policy(model, len(envs), envs[0].observation_space.shape)
+    recs = sorted(run_episodes(envs, policy, [episode_seed(base_seed, i) for i in range(episodes)]), key=lambda r: r.index)
+    for e in envs:
+        e.close()
+    s = summarise(get_spec(env), [r.ret for r in recs], [r.length for r in recs], [r.final_info for r in recs])
+    s.pop("outcomes", None)
+    return {**s, "returns": [float(r.ret) for r in recs], "episodes": episodes}

@@ -1,0 +1,330 @@
+"""The comparison (the paper's Tables 1-2 and Fig. 7): controllers trained in different ways in
+the same dream, flown on the same held-out real episodes, aggregated over seeds.
+
+Per seed, the run's world model (``<root>/checkpoints/<env>``: V, M and the pipeline's own
+controller) is shared by every model-based method, so the rows differ only in how the
+controller is trained:
+
+=============  ==============================================================  ======================
+method         controller                                                      file
+=============  ==============================================================  ======================
+``vmavc``      PPO in the dream with the AVF critic (the pipeline's stage 6)  ``controller.pt``
+``vmavc_mlp``  PPO in the dream with a plain MLP critic (the paper's ablation) ``controller_mlp.pt``
+``vmc_cma``    World Models' VM-C: CMA-ES on the same controller's parameters  ``controller_cma.pt``
+``pgpe_vob``   PGPE with the optimal vector baseline                           ``controller_pgpe.pt``
+``pgpe_ob``    PGPE with the optimal scalar baseline                           ``controller_pgpe_ob.pt``
+``sb3_ppo``    model-free SB3 PPO from the same pixels, as many real steps     ``sb3_ppo.zip``
+``sb3_dqn``    model-free SB3 DQN, likewise                                    ``sb3_dqn.zip``
+``sb3_dream``  SB3 PPO (``MlpPolicy`` on [z, h]) in the same dream, as many     ``sb3_dream_ppo.zip``
+               dream steps as ours (:func:`vmavc.envs.dream_sb3`)
+``random``     uniform random actions at the agent's decision rate (floor)     -
+``scripted``   the env's scripted reference, where it has one (ceiling)        -
+=============  ==============================================================  ======================
+
+Every method is evaluated on the run's ``eval.split`` range (the held-out ``test`` range by
+default), the same reset seeds for every method -> ``<ckpt>/compare.json``. Across seeds,
+:func:`aggregate` gives the mean and the interquartile mean (IQM) of each method's per-seed
+score with 95% stratified-bootstrap intervals (``rliable``, the field's convention).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from vmavc.agents.agent import Agent
+from vmavc.agents.es import gradient_variance, train_es
+from vmavc.agents.evaluate import evaluate_policy, evaluate_real, summarise
+from vmavc.agents.ppo import train_controller
+from vmavc.checkpoint import load_checkpoint
+from vmavc.config import RunConfig, eval_base_seed
+from vmavc.data.store import EpisodeStore, read_header
+from vmavc.envs.registry import get_spec
+from vmavc.errors import VmavcError
+from vmavc.io import atomic_write_json, file_sha256
+
+METHODS = {
+    "vmavc": "PPO in the dream, AVF critic (VMAV-C)",
+    "vmavc_mlp": "PPO in the dream, MLP critic",
+    "vmc_cma": "CMA-ES in the dream (World Models' VM-C)",
+    "pgpe_vob": "PGPE, optimal vector baseline",
+    "pgpe_ob": "PGPE, optimal scalar baseline",
+    "sb3_ppo": "SB3 PPO from pixels, same real steps",
+    "sb3_dqn": "SB3 DQN from pixels, same real steps",
+    "sb3_dream": "SB3 PPO in the dream, MLP on [z, h]",
+    "random": "random actions (floor)",
+    "scripted": "the env's scripted reference (ceiling)",
+}
+DEFAULT_METHODS = ("vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo", "sb3_dqn", "random")
+FILES = {"vmavc": "controller.pt", "vmavc_mlp": "controller_mlp.pt", "vmc_cma": "controller_cma.pt",
+         "pgpe_vob": "controller_pgpe.pt", "pgpe_ob": "controller_pgpe_ob.pt", "sb3_ppo": "sb3_ppo.zip",
+         "sb3_dqn": "sb3_dqn.zip", "sb3_dream": "sb3_dream_ppo.zip"}
+
+
+def check_methods(methods, env: str) -> tuple[str, ...]:
+    methods = tuple(methods)
+    if not methods:
+        raise VmavcError("--methods needs at least one method")
+    for m in methods:
+        if m not in METHODS:
+            raise VmavcError(f"unknown method {m!r}; choose from: {', '.join(METHODS)}")
+    if "scripted" in methods and "scripted" not in get_spec(env).references:
+        raise VmavcError(f"{env} has no scripted reference: drop 'scripted' from --methods")
+    return methods
+
+
+def train_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
+    """Train ``method``'s controller in the run's dream (``vmavc``: the pipeline's, already
+    trained). Returns its training metrics (skipped when complete)."""
+    ckpt = cfg.ckpt_dir
+    common = dict(seed=cfg.seed, env=cfg.env, progress=progress, threads=cfg.threads, device=cfg.device)
+    if method == "vmavc":
+        if not (ckpt / "controller.pt").exists():
+            raise VmavcError(f"no controller.pt in {ckpt}: run the pipeline for seed {cfg.seed} first")
+        return {"skipped": True, **load_checkpoint(ckpt / "controller.pt")["metrics"]}
+    if method == "vmavc_mlp":
+        ppo = dataclasses.replace(cfg.ppo, critic="mlp")
+        return train_controller(ckpt, ppo, cfg.dream, window=cfg.avf.window, total_steps=ppo.total_steps,
+                                controllers=ppo.final_controllers, out_name=FILES[method], **common)
+    if method in ("vmc_cma", "pgpe_vob", "pgpe_ob"):
+        es = cfg.es if method != "pgpe_ob" else dataclasses.replace(cfg.es, pgpe_baseline="scalar")
+        if method == "pgpe_vob":
+            es = dataclasses.replace(es, pgpe_baseline="vector")
+        return train_es(ckpt, "cma" if method == "vmc_cma" else "pgpe", es, cfg.dream, width=cfg.ppo.controller_width,
+                        out_name=FILES[method], **common)
+    if method == "sb3_dream":
+        return train_sb3_in_dream(cfg, ckpt / FILES[method], progress=progress)
+    if method.startswith("sb3_"):  # model-free: as many real steps as the world model was trained on
+        from vmavc.agents import model_free
+        from vmavc.train.common import setup_torch
+
+        dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
+        with EpisodeStore(cfg.episodes_path) as store:
+            steps, obs = store.n_steps, str(store.attrs["obs_preset"])
+        return model_free.train(method[4:], cfg.env, obs, steps, ckpt / FILES[method], seed=cfg.seed, device=str(dev),
+                                progress=progress)
+    raise VmavcError(f"{method} has no controller to train")
+
+
+def train_sb3_in_dream(cfg: RunConfig, out: Path, *, progress: bool = True) -> dict:
+    """SB3 PPO with its ``MlpPolicy`` trained in the run's dream through the SB3 adapter, for
+    ``ppo.total_steps`` dream steps at our PPO's discount and entropy bonus -> ``out`` (+ ``.json``);
+    skipped when complete for the same settings and M."""
+    import io
+
+    from stable_baselines3 import PPO
+
+    from vmavc.envs.sb3 import dream_sb3
+    from vmavc.io import atomic_write_bytes
+    from vmavc.train.common import setup_torch
+
+    meta_path = out.with_suffix(".json")
+    kwargs = dict(n_steps=256, batch_size=1024, n_epochs=4, learning_rate=3e-4, gamma=cfg.ppo.gamma,
+                  ent_coef=cfg.ppo.ent_coef)
+    identity = {"mdnrnn_sha256": file_sha256(cfg.ckpt_dir / "mdnrnn.pt"), "num_envs": 64, "kwargs": kwargs,
+                "steps": cfg.ppo.total_steps, "seed": cfg.seed, "temperature": cfg.dream.temperature}
+    if out.exists() and meta_path.exists() and json.loads(meta_path.read_text()).get("identity") == identity:
+        return {"skipped": True, **json.loads(meta_path.read_text())}
+    dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
+    env = dream_sb3(cfg.ckpt_dir, num_envs=64, seed=cfg.seed, temperature=cfg.dream.temperature, device=str(dev))
+    model = PPO("MlpPolicy", env, seed=cfg.seed, device=str(dev), verbose=0, **kwargs)
+    t0 = time.perf_counter()
+    model.learn(cfg.ppo.total_steps)
+    seconds = time.perf_counter() - t0
+    buf = io.BytesIO()
+    model.save(buf)
+    atomic_write_bytes(out, buf.getvalue())
+    meta = {"identity": identity, "dream_steps": int(model.num_timesteps), "seconds": seconds}
+    atomic_write_bytes(meta_path, json.dumps(meta, indent=2).encode())
+    return {"skipped": False, **meta}
+
+
+def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
+    """``method`` on the run's evaluation episodes (``eval.split``): its real return (and the
+    env's outcome rates) per episode."""
+    spec, e, seed = get_spec(cfg.env), cfg.eval, eval_base_seed(cfg)
+    obs = str(read_header(cfg.episodes_path)["obs_preset"])
+    if method in ("random", "scripted"):
+        r = evaluate_policy(cfg.env, obs, method, e.episodes, seed)
+        r.pop("outcomes", None)
+        return r
+    if method == "sb3_dream":
+        from stable_baselines3 import PPO
+
+        from vmavc.envs.sb3 import SB3Controller
+
+        model = PPO.load(cfg.ckpt_dir / FILES[method], device="cpu")
+        agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=SB3Controller(model))
+        real = evaluate_real(agent, e.episodes, seed=seed, progress=progress)
+        s = summarise(spec, real["returns"], real["lengths"], real["infos"])
+        s.pop("outcomes", None)
+        return {**s, "returns": [float(x) for x in real["returns"]], "episodes": e.episodes}
+    if method.startswith("sb3_"):
+        from vmavc.agents import model_free
+
+        return model_free.evaluate(method[4:], cfg.ckpt_dir / FILES[method], cfg.env, obs, e.episodes, seed)
+    agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=FILES[method])
+    real = evaluate_real(agent, e.episodes, seed=seed, progress=progress)
+    s = summarise(spec, real["returns"], real["lengths"], real["infos"])
+    s.pop("outcomes", None)
+    return {**s, "returns": [float(x) for x in real["returns"]], "episodes": e.episodes}
+
+
+def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool = True) -> dict:
+    """Train (or find trained) and evaluate every method on one seed's world model ->
+    ``<ckpt>/compare.json``; a method whose controller and evaluation range are unchanged is
+    not evaluated again."""
+    methods = check_methods(methods, cfg.env)
+    out = cfg.ckpt_dir / "compare.json"
+    old = json.loads(out.read_text()) if out.exists() else {}
+    base = eval_base_seed(cfg)
+    where = {"split": cfg.eval.split, "base_seed": base, "episodes": cfg.eval.episodes,
+             "reset_seeds": f"episode_seed({base}, i) for i in 0..{cfg.eval.episodes - 1}"}
+    results = dict(old.get("methods", {})) if old.get("evaluation") == where else {}
+    for m in methods:
+        t0 = time.perf_counter()
+        train = train_method(cfg, m, progress=progress) if m in FILES else {}
+        sha = file_sha256(cfg.ckpt_dir / FILES[m]) if m in FILES else None
+        if m in results and results[m].get("controller_sha256") == sha:
+            continue
+        train = {k: v for k, v in train.items() if k != "curve"}
+        ev = evaluate_method(cfg, m, progress=progress)
+        results[m] = {**ev, "controller_sha256": sha, "train": train, "seconds": time.perf_counter() - t0}
+        print(f"compare: seed {cfg.seed} {m}: real return {ev['mean_return']:.2f} over {ev['episodes']} {cfg.eval.split} "
+              f"episodes" + (f" (dream {train['dream_return']:.1f} after {train.get('dream_steps')} dream steps)"
+                             if train.get("dream_return") is not None else ""))
+        atomic_write_json(out, {"env": cfg.env, "seed": cfg.seed, "evaluation": where, "methods": results,
+                                **({"gradient_variance": old["gradient_variance"]} if "gradient_variance" in old else {})})
+    report = json.loads(out.read_text())
+    if variance and any(m.startswith("pgpe") for m in methods) and "gradient_variance" not in report:
+        report["gradient_variance"] = pgpe_variance(cfg)
+        atomic_write_json(out, report)
+    return report
+
+
+def one_seed(cfg: RunConfig, methods, progress: bool = True) -> dict:
+    """One seed's world model (the whole pipeline first, where ``cfg.root`` has no finished
+    run) and every method on it: :func:`run_seed`'s report. A Ray task of the comparison."""
+    if not (cfg.ckpt_dir / "eval.json").exists():
+        from vmavc import pipeline
+
+        print(f"compare: seed {cfg.seed} has no finished pipeline under {cfg.root}: running it")
+        pipeline.main(cfg)
+    return run_seed(cfg, methods, progress=progress)
+
+
+def pgpe_variance(cfg: RunConfig) -> dict:
+    """The vector-baseline paper's claim on this dream (:func:`vmavc.agents.es.gradient_variance`)
+    at PGPE's first search distribution (mu = 0, sigma = sigma0) and at its last one."""
+    import torch
+
+    ck = load_checkpoint(cfg.ckpt_dir / FILES["pgpe_vob"]) if (cfg.ckpt_dir / FILES["pgpe_vob"]).exists() else None
+    out = {}
+    if ck is None:
+        return out
+    search = ck["train_state"]["search"]
+    d = len(search["mu"])
+    for name, (mu, sigma) in {"start": (torch.zeros(d), torch.full((d,), cfg.es.sigma0)),
+                              "end": (search["mu"], search["sigma"])}.items():
+        out[name] = gradient_variance(cfg.ckpt_dir, mu, sigma, cfg.dream, width=cfg.ppo.controller_width,
+                                      samples=cfg.es.popsize, rollouts=cfg.es.rollouts, repeats=16, seed=cfg.seed)
+        v = out[name]["variance_total"]
+        print(f"compare: seed {cfg.seed} PGPE gradient variance at the {name} (sum over {out[name]['dimensions']} dims): "
+              + ", ".join(f"{k} {x:.4g}" for k, x in v.items()))
+    return out
+
+
+def interval_estimates(scores: dict[str, list[float]], reps: int = 20000, seed: int = 0) -> dict:
+    """Per method: the mean and IQM of the per-seed scores, each with a 95% stratified-bootstrap
+    confidence interval (``rliable.library.get_interval_estimates``, percentile method)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # arch's notice about its random_state argument
+        from rliable import library as rly
+        from rliable import metrics
+
+        data = {k: np.asarray(v, np.float64).reshape(-1, 1) for k, v in scores.items() if len(v)}
+        fn = lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])  # noqa: E731
+        point, ci = rly.get_interval_estimates(data, fn, reps=reps, random_state=np.random.RandomState(seed))
+    return {k: {"mean": float(point[k][0]), "iqm": float(point[k][1]), "mean_ci": [float(ci[k][0, 0]), float(ci[k][1, 0])],
+                "iqm_ci": [float(ci[k][0, 1]), float(ci[k][1, 1])], "per_seed": [float(x) for x in scores[k]],
+                "seeds": len(scores[k])} for k in data}
+
+
+def aggregate(reports: list[dict], methods, keys: tuple[str, ...] = ("mean_return",)) -> dict:
+    """The per-seed ``compare.json`` reports of one env -> per key and method, the interval estimates."""
+    out = {}
+    for key in keys:
+        scores = {m: [r["methods"][m][key] for r in reports if m in r["methods"] and key in r["methods"][m]]
+                  for m in methods}
+        out[key] = interval_estimates({m: v for m, v in scores.items() if v})
+    return out
+
+
+def table(agg: dict, key: str = "mean_return") -> str:
+    """A markdown table of one aggregated key: method, mean [CI], IQM [CI], per seed."""
+    lines = ["| method | mean [95% CI] | IQM [95% CI] | per seed |", "|---|---|---|---|"]
+    for m, a in agg[key].items():
+        lines.append(f"| {METHODS[m]} | {a['mean']:.1f} [{a['mean_ci'][0]:.1f}, {a['mean_ci'][1]:.1f}] | "
+                     f"{a['iqm']:.1f} [{a['iqm_ci'][0]:.1f}, {a['iqm_ci'][1]:.1f}] | "
+                     + " / ".join(f"{x:.1f}" for x in a["per_seed"]) + " |")
+    return "\n".join(lines)
+
+
+def critic_curves(ckpt_dirs: list[Path]) -> dict:
+    """Fig. 7's data from the PPO runs of each seed: per critic, the dream return and the
+    critic's value loss at each update (from the controllers' training records)."""
+    out: dict[str, list] = {"avf": [], "mlp": []}
+    for d in ckpt_dirs:
+        for critic, name in (("avf", "controller.pt"), ("mlp", "controller_mlp.pt")):
+            p = d / name
+            if not p.exists():
+                continue
+            ck = load_checkpoint(p)
+            curve = ck.get("train_state", {}).get("curve")
+            if curve is None and ck["kind"] == "controller_ensemble":
+                member = d / f"{Path(name).stem}_member0.pt"
+                curve = load_checkpoint(member).get("train_state", {}).get("curve") if member.exists() else None
+            if curve:
+                out[critic].append({"step": [c["step"] for c in curve], "value": [c["value"] for c in curve],
+                                    "dream_return": [c["dream_return"] for c in curve]})
+    return out
+
+
+def critic_figure(curves: dict, path: Path, title: str) -> Path:
+    """Fig. 7: dream return and value loss over PPO training, AVF against MLP, mean and the
+    range over seeds."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vmavc.io import atomic_path
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for critic, colour in (("avf", "C0"), ("mlp", "C3")):
+        runs = curves.get(critic, [])
+        if not runs:
+            continue
+        n = min(len(r["step"]) for r in runs)
+        step = np.asarray(runs[0]["step"][:n]) / 1e6
+        for ax, key in zip(axes, ("dream_return", "value")):
+            y = np.array([r[key][:n] for r in runs], np.float64)
+            ax.plot(step, np.nanmean(y, 0), color=colour, label=f"{critic.upper()} ({len(runs)} seeds)")
+            ax.fill_between(step, np.nanmin(y, 0), np.nanmax(y, 0), color=colour, alpha=0.2)
+    axes[0].set_ylabel("dream return (last 500 episodes)")
+    axes[1].set_ylabel("critic value loss")
+    axes[1].set_yscale("log")
+    for ax in axes:
+        ax.set_xlabel("dream steps (millions)")
+        ax.legend()
+    fig.suptitle(title)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return path
