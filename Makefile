@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare report clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare report clean-venv
 
 venv: .venv/.installed
 
@@ -38,6 +38,9 @@ evaluate: venv
 	$(PY) stages/07_evaluate.py $(STAGE) $(ARGS)
 dream: venv
 	$(PY) stages/visualize_dream.py $(STAGE) $(ARGS)
+# A person inside the dream (a pygame window; keys in vmavc/agents/play.py; ARGS="--record play.gif")
+play: venv
+	$(PY) stages/play.py $(STAGE) $(ARGS)
 
 # Diagnostics (tools/): the dream's return on held-out real action sequences; the env's figure of
 # the agent's real episodes (penetration: routes.png); the dream's failure hazard against the true one.

@@ -141,7 +141,7 @@ def _mountaincar_features(s: np.ndarray) -> dict[str, np.ndarray]:
 
 
 CARTPOLE = EnvSpec(
-    name="cartpole", gym_id="CartPole-v0", max_episode_steps=200, make=_make_cartpole,
+    name="cartpole", gym_id="CartPole-v0", max_episode_steps=200, make=_make_cartpole, action_keys=("left", "right"),
     presets={
         "strip": ObsPreset("strip", (48, 80), follow_strip_view(8),
                            description="cart-following 160x320 window at 40x80 over a full-width track strip (8 rows)"),
@@ -159,6 +159,7 @@ CARTPOLE = EnvSpec(
 
 MOUNTAINCAR = EnvSpec(
     name="mountaincar", gym_id="MountainCar-v0", max_episode_steps=200, presets=_whole_frame(), default_obs="paper",
+    action_keys=("left", "down", "right"),  # accelerate left, don't, accelerate right
     extras=_mountaincar_dis, state_features=_mountaincar_features, position_like=("position",),
     shaped_rewards={"shaped": _mountaincar_shaped, "shaped_timed": _mountaincar_shaped_timed},
     # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): 100 episodes of
@@ -175,6 +176,7 @@ MOUNTAINCAR = EnvSpec(
 
 ACROBOT = EnvSpec(
     name="acrobot", gym_id="Acrobot-v1", max_episode_steps=500, presets=_whole_frame(), default_obs="paper",
+    action_keys=("left", "down", "right"),  # torque -1, 0, +1
     constant_reward=-1.0, state_features=_acrobot_features, position_like=("cos_1", "sin_1", "cos_12", "sin_12"),
     # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): sticky random
     # actions swing the links up (26 of 67 episodes reach the line, against about 3 in 100 for

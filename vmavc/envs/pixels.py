@@ -17,6 +17,7 @@ import os
 from dataclasses import dataclass, replace
 from typing import Any, Callable
 
+DUMMY_SET_BY_VMAVC = "SDL_VIDEODRIVER" not in os.environ  # (a window may undo it: vmavc.agents.play)
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
 import gymnasium as gym  # noqa: E402

@@ -59,6 +59,8 @@ class EnvSpec:
         probe reads it (angles as cos/sin); default: one feature per state dimension.
     position_like: the features the world model must see (positions, cos/sin of angles).
     config: the env's overlay on the default run config, ``{"section": {"field": value}}``.
+    action_keys: one pygame key name per action, for a person playing in the dream (``make
+        play``; default: the digits 1..n).
     description: one line.
     """
 
@@ -80,6 +82,7 @@ class EnvSpec:
     state_features: Callable[[np.ndarray], dict[str, np.ndarray]] | None = None
     position_like: tuple[str, ...] = ()
     config: dict[str, dict[str, Any]] = field(default_factory=dict)
+    action_keys: tuple[str, ...] = ()
     description: str = ""
 
     def __post_init__(self):

@@ -40,6 +40,7 @@ def _features(s: np.ndarray) -> dict[str, np.ndarray]:
 
 PENETRATION = EnvSpec(
     name="penetration", gym_id=ENV_ID, max_episode_steps=MAX_EPISODE_STEPS, make=_make,
+    action_keys=("left", "up", "right"),  # turn left, keep the heading, turn right
     presets={"ego4zt": ObsPreset(
         "ego4zt", (64, 64), ego_view, action_repeat=4,
         description="the aircraft's own heading-up view, 800 m across (640 m ahead, 12.5 m per pixel), with a 4-row "
