@@ -11,8 +11,8 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
-
 from conftest import one_error_line, run_inproc
+
 from vmavc import VmavcError
 from vmavc.agents.play import PlaySession, run
 
