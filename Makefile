@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare report clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare report viewer clean-venv
 
 venv: .venv/.installed
 
@@ -20,6 +20,7 @@ venv: .venv/.installed
 	touch $@
 
 test: venv
+	@command -v chromium >/dev/null || echo "note: the browser test of the viewer is skipped: install Chromium (apt-get install chromium)"
 	$(PY) -m pytest -q
 
 collect: venv
@@ -90,6 +91,10 @@ clean-venv:
 compare: venv
 	$(PY) tools/compare.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
 
-# Tables 1-2 from every env's comparison: runs/report.md
+# Tables 1-2 from every env's comparison: runs/report.md, and the page runs/report.html
 report: venv
 	$(PY) tools/report.py --runs runs
+
+# The page (no server): every env trained under ROOT, frame by frame -> ROOT/viewer.html
+viewer: venv
+	$(PY) tools/viewer.py --roots $(ROOT) --out $(ROOT)/viewer.html $(ARGS)

@@ -99,6 +99,10 @@ def test_report_tables_every_compared_env(compared):
     assert f"1 seeds: {agg['vmc_cma']['per_seed'][0]:.1f}" in row
     with pytest.raises(Exception, match="no <env>/comparison.json"):
         report.build(runs / "cartpole" / "seed0")
+    report.main(report.Config(runs=runs))  # report.md and the page beside it
+    assert (runs / "report.md").read_text() == md
+    page = (runs / "report.html").read_text()
+    assert "CartPole-v0: real test episode" in page and "Table 1: classic control" in page
 
 
 def test_compare_runs_the_seeds_as_ray_tasks(smoke_run, tmp_path):

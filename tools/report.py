@@ -1,6 +1,6 @@
 """The paper's tables from every env's comparison (``RUNS/<env>/comparison.json``, written by
-``tools/compare.py``) -> ``RUNS/report.md``: Table 1 (classic control: the real return, mean
-and IQM with 95% stratified-bootstrap intervals over seeds, per method and env) and Table 2
+``tools/compare.py``) -> ``RUNS/report.md`` and the page ``RUNS/report.html`` (:mod:`vmavc.viewer`):
+Table 1 (classic control: the real return, mean and IQM with 95% stratified-bootstrap intervals over seeds, per method and env) and Table 2
 (the penetration mission: success, shot-down and fuel-out rates), each cell with its seeds.
     python tools/report.py --runs runs
 """
@@ -71,6 +71,17 @@ def main(cfg: Config) -> Path:
     out = atomic_write_text(cfg.runs / "report.md", build(cfg.runs))
     print(out.read_text())
     print(f"report: {out}")
+    # the page: each compared env's first seed, frame by frame, and these tables
+    from vmavc.viewer import episode_view, write_page
+
+    views = []
+    for env in env_names():
+        f = cfg.runs / env / "comparison.json"
+        if f.exists():
+            root = cfg.runs / env / f"seed{json.loads(f.read_text())['seeds'][0]}"
+            views.append(episode_view(root / "checkpoints" / env, root / "data" / env / "episodes.h5", env))
+    page = write_page(views, cfg.runs / "report.html", out.read_text(), title="vmavc: results and the dream")
+    print(f"report: {page} (open it in a browser)")
     return out
 
 

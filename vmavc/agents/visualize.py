@@ -127,17 +127,11 @@ def write_outputs(result: dict, out_gif: Path, fps: int = 15, scale: int = 3) ->
 
 
 @torch.no_grad()
-def attention_figure(ckpt_dir: Path, episodes_path: Path, out: Path, episode: int | None = None,
-                     env: str | None = None) -> Path:
+def attention_weights(ckpt_dir: Path, episodes_path: Path, episode: int | None = None, env: str | None = None) -> dict:
     """The AVF's attention weights over its window of hidden states, step by step along one
-    real test episode (the paper's Fig. 8): a heat map (window position x time) and the
-    value estimate. Uses the critic trained with the controller (``critic_avf.pt``), else the
-    pre-trained ``avf.pt``."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    real test episode (default: the longest): ``alpha`` (T+1, n), oldest state first, the
+    value estimate (T+1,), the episode and the AVF file used (``critic_avf.pt``, the critic
+    trained with the controller, else the pre-trained ``avf.pt``)."""
     from vmavc.models.avf import AVF
     from vmavc.train.avf import hidden_windows
 
@@ -155,9 +149,22 @@ def attention_figure(ckpt_dir: Path, episodes_path: Path, out: Path, episode: in
     h_seq = torch.cat([torch.zeros_like(out_seq.h[:, :1]), out_seq.h], dim=1)  # (1, T+1, H)
     wins, mask = hidden_windows(h_seq, avf.window)
     value, alpha = avf(mu, wins[0], mask[0])  # (T+1,), (T+1, n)
+    return {"alpha": alpha, "value": value, "episode": e, "path": path, "window": avf.window}
+
+
+def attention_figure(ckpt_dir: Path, episodes_path: Path, out: Path, episode: int | None = None,
+                     env: str | None = None) -> Path:
+    """:func:`attention_weights` as the paper's Fig. 8: a heat map (window position x time) and the value estimate."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    a = attention_weights(ckpt_dir, episodes_path, episode, env)
+    alpha, value, e, path, window = a["alpha"], a["value"], a["episode"], a["path"], a["window"]
     fig, (a1, a2) = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True, gridspec_kw={"height_ratios": [2, 1]})
     im = a1.imshow(alpha.T.numpy(), aspect="auto", origin="lower", cmap="viridis",
-                   extent=(-0.5, len(alpha) - 0.5, -avf.window + 0.5, 0.5))
+                   extent=(-0.5, len(alpha) - 0.5, -window + 0.5, 0.5))
     a1.set_ylabel("hidden state h_{t-k}, k")
     a1.set_title(f"AVF attention weights along real test episode {e} ({path.name})")
     fig.colorbar(im, ax=a1, label="alpha")
