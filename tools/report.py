@@ -1,7 +1,7 @@
 """The paper's tables from every env's comparison (``RUNS/<env>/comparison.json``, written by
 ``tools/compare.py``) -> ``RUNS/report.md`` and the page ``RUNS/report.html`` (:mod:`vmavc.viewer`):
-Table 1 (classic control: the real return, mean and IQM with 95% stratified-bootstrap intervals over seeds, per method and env) and Table 2
-(the penetration mission: success, shot-down and fuel-out rates), each cell with its seeds.
+Table 1 (classic control: the real return, mean and IQM with 95% stratified-bootstrap intervals
+over seeds, per method and env) and Table 2 (the penetration mission: success, shot-down and fuel-out rates), each cell with its seeds.
     python tools/report.py --runs runs
 """
 
