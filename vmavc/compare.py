@@ -39,7 +39,7 @@ import numpy as np
 
 from vmavc.agents.agent import Agent
 from vmavc.agents.es import gradient_variance, train_es
-from vmavc.agents.evaluate import evaluate_policy, evaluate_real, summarise
+from vmavc.agents.evaluate import evaluate_policy, evaluate_real, returns_summary
 from vmavc.agents.ppo import train_controller
 from vmavc.checkpoint import load_checkpoint
 from vmavc.config import RunConfig, eval_base_seed
@@ -115,33 +115,26 @@ def train_sb3_in_dream(cfg: RunConfig, out: Path, *, progress: bool = True) -> d
     """SB3 PPO with its ``MlpPolicy`` trained in the run's dream through the SB3 adapter, for
     ``ppo.total_steps`` dream steps at our PPO's discount and entropy bonus -> ``out`` (+ ``.json``);
     skipped when complete for the same settings and M."""
-    import io
-
     from stable_baselines3 import PPO
 
+    from vmavc.agents.model_free import save_model, trained
     from vmavc.envs.sb3 import dream_sb3
-    from vmavc.io import atomic_write_bytes
     from vmavc.train.common import setup_torch
 
-    meta_path = out.with_suffix(".json")
     kwargs = dict(n_steps=256, batch_size=1024, n_epochs=4, learning_rate=3e-4, gamma=cfg.ppo.gamma,
                   ent_coef=cfg.ppo.ent_coef)
     identity = {"mdnrnn_sha256": file_sha256(cfg.ckpt_dir / "mdnrnn.pt"), "num_envs": 64, "kwargs": kwargs,
                 "steps": cfg.ppo.total_steps, "seed": cfg.seed, "temperature": cfg.dream.temperature}
-    if out.exists() and meta_path.exists() and json.loads(meta_path.read_text()).get("identity") == identity:
-        return {"skipped": True, **json.loads(meta_path.read_text())}
+    if (done := trained(out, identity)) is not None:
+        return {"skipped": True, **done}
     dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
     env = dream_sb3(cfg.ckpt_dir, num_envs=64, seed=cfg.seed, temperature=cfg.dream.temperature, device=str(dev))
     model = PPO("MlpPolicy", env, seed=cfg.seed, device=str(dev), verbose=0, **kwargs)
     t0 = time.perf_counter()
     model.learn(cfg.ppo.total_steps)
     seconds = time.perf_counter() - t0
-    buf = io.BytesIO()
-    model.save(buf)
-    atomic_write_bytes(out, buf.getvalue())
-    meta = {"identity": identity, "dream_steps": int(model.num_timesteps), "seconds": seconds}
-    atomic_write_bytes(meta_path, json.dumps(meta, indent=2).encode())
-    return {"skipped": False, **meta}
+    return {"skipped": False, **save_model(model, out, {"identity": identity, "dream_steps": int(model.num_timesteps),
+                                                        "seconds": seconds})}
 
 
 def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
@@ -153,26 +146,20 @@ def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> di
         r = evaluate_policy(cfg.env, obs, method, e.episodes, seed)
         r.pop("outcomes", None)
         return r
-    if method == "sb3_dream":
+    if method in ("sb3_ppo", "sb3_dqn"):
+        from vmavc.agents import model_free
+
+        return model_free.evaluate(method[4:], cfg.ckpt_dir / FILES[method], cfg.env, obs, e.episodes, seed)
+    controller = FILES[method]
+    if method == "sb3_dream":  # the SB3 policy on [z, h], through the same agent loop
         from stable_baselines3 import PPO
 
         from vmavc.envs.sb3 import SB3Controller
 
-        model = PPO.load(cfg.ckpt_dir / FILES[method], device="cpu")
-        agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=SB3Controller(model))
-        real = evaluate_real(agent, e.episodes, seed=seed, progress=progress)
-        s = summarise(spec, real["returns"], real["lengths"], real["infos"])
-        s.pop("outcomes", None)
-        return {**s, "returns": [float(x) for x in real["returns"]], "episodes": e.episodes}
-    if method.startswith("sb3_"):
-        from vmavc.agents import model_free
-
-        return model_free.evaluate(method[4:], cfg.ckpt_dir / FILES[method], cfg.env, obs, e.episodes, seed)
-    agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=FILES[method])
+        controller = SB3Controller(PPO.load(cfg.ckpt_dir / FILES[method], device="cpu"))
+    agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=controller)
     real = evaluate_real(agent, e.episodes, seed=seed, progress=progress)
-    s = summarise(spec, real["returns"], real["lengths"], real["infos"])
-    s.pop("outcomes", None)
-    return {**s, "returns": [float(x) for x in real["returns"]], "episodes": e.episodes}
+    return returns_summary(spec, real["returns"], real["lengths"], real["infos"])
 
 
 def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool = True) -> dict:

@@ -66,6 +66,14 @@ def summarise(spec: EnvSpec, returns: list[float], lengths: list[int], final_inf
     return out
 
 
+def returns_summary(spec: EnvSpec, returns: list[float], lengths: list[int], final_infos: list[dict]) -> dict:
+    """:func:`summarise` without the per-episode outcomes, with the returns and the episode
+    count: one method's row of a comparison."""
+    s = summarise(spec, returns, lengths, final_infos)
+    s.pop("outcomes", None)
+    return {**s, "returns": [float(r) for r in returns], "episodes": len(returns)}
+
+
 def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episodes: int = 0,
                   progress: bool = True) -> dict:
     """Greedy controller in the real pixel env. Returns returns, lengths, final infos and, for

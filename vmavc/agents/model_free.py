@@ -56,23 +56,37 @@ def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0
     from stable_baselines3.common.vec_env import VecFrameStack
 
     cls, s = _algo(algo), settings(algo, steps)
-    meta_path = out.with_suffix(".json")
     identity = {"algo": algo, "env": env, "obs": obs, "steps": int(steps), "seed": seed, "n_stack": N_STACK,
                 "n_envs": s["n_envs"], "kwargs": s["kwargs"]}
-    if out.exists() and meta_path.exists() and json.loads(meta_path.read_text()).get("identity") == identity:
-        return {"skipped": True, **json.loads(meta_path.read_text())}
+    if (done := trained(out, identity)) is not None:
+        return {"skipped": True, **done}
     vec = VecFrameStack(make_vec_env(lambda: make_pixel_env(env, obs), n_envs=s["n_envs"], seed=seed), N_STACK)
     model = cls("CnnPolicy", vec, seed=seed, device=device, verbose=0, **s["kwargs"])
     t0 = time.perf_counter()
     model.learn(total_timesteps=int(steps), callback=_Progress(int(steps), f"sb3 {algo} (real env)") if progress else None)
     seconds = time.perf_counter() - t0
     vec.close()
+    return {"skipped": False, **save_model(model, out, {"identity": identity, "real_env_steps": int(model.num_timesteps),
+                                                        "seconds": seconds})}
+
+
+def trained(out: Path, identity: dict) -> dict | None:
+    """The record beside the SB3 model ``out`` (``out.json``) when that model is complete for ``identity``."""
+    meta_path = out.with_suffix(".json")
+    if out.exists() and meta_path.exists():
+        meta = json.loads(meta_path.read_text())
+        if meta.get("identity") == identity:
+            return meta
+    return None
+
+
+def save_model(model, out: Path, meta: dict) -> dict:
+    """An SB3 model -> ``out`` (its zip) and ``meta`` -> ``out.json``, each written atomically."""
     buf = io.BytesIO()
     model.save(buf)
     atomic_write_bytes(out, buf.getvalue())
-    meta = {"identity": identity, "real_env_steps": int(model.num_timesteps), "seconds": seconds}
-    atomic_write_bytes(meta_path, json.dumps(meta, indent=2).encode())
-    return {"skipped": False, **meta}
+    atomic_write_bytes(out.with_suffix(".json"), json.dumps(meta, indent=2).encode())
+    return meta
 
 
 def _Progress(total: int, desc: str):
@@ -118,7 +132,7 @@ class SB3Policy:
 
 def evaluate(algo: str, path: Path, env: str, obs: str, episodes: int, base_seed: int, batch: int = 10) -> dict:
     """The trained model greedy on episodes ``episode_seed(base_seed, i)``: returns per episode."""
-    from vmavc.agents.evaluate import summarise
+    from vmavc.agents.evaluate import returns_summary
 
     model = _algo(algo).load(path, device="cpu")
     envs = [make_pixel_env(env, obs) for _ in range(min(batch, episodes))]
@@ -126,6 +140,4 @@ def evaluate(algo: str, path: Path, env: str, obs: str, episodes: int, base_seed
     recs = sorted(run_episodes(envs, policy, [episode_seed(base_seed, i) for i in range(episodes)]), key=lambda r: r.index)
     for e in envs:
         e.close()
-    s = summarise(get_spec(env), [r.ret for r in recs], [r.length for r in recs], [r.final_info for r in recs])
-    s.pop("outcomes", None)
-    return {**s, "returns": [float(r.ret) for r in recs], "episodes": episodes}
+    return returns_summary(get_spec(env), [r.ret for r in recs], [r.length for r in recs], [r.final_info for r in recs])
