@@ -78,6 +78,15 @@ def test_compare_again_evaluates_nothing_new(compared):
     after = json.loads((ck / "compare.json").read_text())["methods"]
     assert {m: r["seconds"] for m, r in after.items()} == {m: r["seconds"] for m, r in before.items()}
     assert "compare: seed 0" not in out.stdout  # nothing trained or flown again
+    # --aggregate-only reads what was measured, whatever --methods says
+    out = run_inproc("compare.py", "--seeds", "0", "--runs", runs, *SMOKE, "--methods", "random", "--aggregate-only",
+                     folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads((runs / "cartpole" / "comparison.json").read_text())
+    assert set(report["aggregate"]["mean_return"]) == set(after)
+    line = one_error_line(run_inproc("compare.py", "--seeds", "0", "7", "--runs", runs, *SMOKE, "--aggregate-only",
+                                     folder="tools"))
+    assert "seed 7 has no" in line
 
 
 def test_compare_bad_method(tmp_path):

@@ -38,6 +38,9 @@ class Config(RunConfig):
     """run the seeds as Ray tasks (one CPU each; --threads 1 fits one task per core)"""
     ray_address: str = ""
     """a Ray cluster to join (empty: start Ray on this machine with every core)"""
+    aggregate_only: bool = False
+    """train and fly nothing: aggregate what each seed's compare.json already holds (every
+    method measured on any of the seeds; --methods is ignored)"""
 
 
 def run_seeds(cfg: Config, methods: tuple[str, ...]) -> list[dict]:
@@ -66,7 +69,16 @@ def main(cfg: Config) -> dict:
     spec = get_spec(cfg.env)
     folder = cfg.runs / cfg.env
     require_writable(folder, "--runs")
-    reports = run_seeds(cfg, methods)
+    if cfg.aggregate_only:
+        reports = []
+        for seed in cfg.seeds:
+            f = folder / f"seed{seed}" / "checkpoints" / cfg.env / "compare.json"
+            if not f.exists():
+                raise VmavcError(f"--aggregate-only: seed {seed} has no {f}; run the comparison for it first")
+            reports.append(json.loads(f.read_text()))
+        methods = tuple(m for m in compare.METHODS if any(m in r["methods"] for r in reports))
+    else:
+        reports = run_seeds(cfg, methods)
     ckpts = [folder / f"seed{seed}" / "checkpoints" / cfg.env for seed in cfg.seeds]
     keys = ("mean_return", *spec.outcomes)
     agg = compare.aggregate(reports, methods, keys)
