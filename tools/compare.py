@@ -38,6 +38,8 @@ class Config(RunConfig):
     """run the seeds as Ray tasks (one CPU each; --threads 1 fits one task per core)"""
     ray_address: str = ""
     """a Ray cluster to join (empty: start Ray on this machine with every core)"""
+    gradient_variance: bool = True
+    """measure PGPE's gradient variance with each baseline on every seed that trains PGPE"""
     aggregate_only: bool = False
     """train and fly nothing: aggregate what each seed's compare.json already holds (every
     method measured on any of the seeds; --methods is ignored)"""
@@ -49,13 +51,13 @@ def run_seeds(cfg: Config, methods: tuple[str, ...]) -> list[dict]:
     base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
     cfgs = [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in cfg.seeds]
     if not cfg.ray:
-        return [compare.one_seed(c, methods) for c in cfgs]
+        return [compare.one_seed(c, methods, variance=cfg.gradient_variance) for c in cfgs]
     import ray
 
     ray.init(address=cfg.ray_address or None, include_dashboard=False, configure_logging=False)
     try:
         task = ray.remote(num_cpus=1)(compare.one_seed)
-        return ray.get([task.remote(c, methods, False) for c in cfgs])
+        return ray.get([task.remote(c, methods, False, cfg.gradient_variance) for c in cfgs])
     finally:
         ray.shutdown()
 

@@ -194,7 +194,7 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
     return report
 
 
-def one_seed(cfg: RunConfig, methods, progress: bool = True) -> dict:
+def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = True) -> dict:
     """One seed's world model (the whole pipeline first, where ``cfg.root`` has no finished
     run) and every method on it: :func:`run_seed`'s report. A Ray task of the comparison."""
     if not (cfg.ckpt_dir / "eval.json").exists():
@@ -202,7 +202,7 @@ def one_seed(cfg: RunConfig, methods, progress: bool = True) -> dict:
 
         print(f"compare: seed {cfg.seed} has no finished pipeline under {cfg.root}: running it")
         pipeline.main(cfg)
-    return run_seed(cfg, methods, progress=progress)
+    return run_seed(cfg, methods, progress=progress, variance=variance)
 
 
 def pgpe_variance(cfg: RunConfig) -> dict:
