@@ -17,6 +17,8 @@ def test_truncated_episodes_carry_terminal_observation_and_the_time_limit_flag(t
     d = save_mdn(tmp_path / "ck", constant_done_mdn(1e-6))
     env = dream_sb3(d, num_envs=4, seed=0)
     assert isinstance(env, DreamSB3VecEnv)
+    with pytest.raises(VmavcError, match="wraps the dream"):
+        DreamSB3VecEnv(object())
     with pytest.raises(VmavcError, match="before reset"):
         env.step_async(np.zeros(4))
     obs = env.reset()

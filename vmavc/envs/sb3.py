@@ -21,20 +21,21 @@ from __future__ import annotations
 
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3.common.vec_env import VecEnv
 
-from vmavc.envs.dream import DreamVecEnv
 from vmavc.errors import VmavcError
 
 
 class DreamSB3VecEnv(VecEnv):
-    """A :class:`DreamVecEnv` behind SB3's ``VecEnv`` interface (numpy in and out)."""
+    """A :class:`vmavc.envs.dream.DreamVecEnv` (``vmavc/Dream-v0``) behind SB3's ``VecEnv``
+    interface (numpy in and out)."""
 
-    def __init__(self, dream: DreamVecEnv):
-        if not isinstance(dream, DreamVecEnv):
-            raise VmavcError(f"DreamSB3VecEnv wraps a DreamVecEnv, got {type(dream).__name__}")
+    def __init__(self, dream):
+        if not (isinstance(dream, gym.vector.VectorEnv) and hasattr(dream, "as_tensors") and hasattr(dream, "z_dim")):
+            raise VmavcError(f"DreamSB3VecEnv wraps the dream (vmavc/Dream-v0), got {type(dream).__name__}")
         dream.as_tensors = True
         self.dream = dream
         self.render_mode = None
@@ -94,8 +95,8 @@ class DreamSB3VecEnv(VecEnv):
 
 
 def dream_sb3(checkpoint_dir=None, num_envs: int = 64, **kwargs) -> DreamSB3VecEnv:
-    """``vmavc/Dream-v0`` (same arguments as :class:`DreamVecEnv`) as an SB3 ``VecEnv``."""
-    return DreamSB3VecEnv(DreamVecEnv(checkpoint_dir, num_envs=num_envs, **kwargs))
+    """``vmavc/Dream-v0`` (same arguments as :class:`vmavc.envs.dream.DreamVecEnv`) as an SB3 ``VecEnv``."""
+    return DreamSB3VecEnv(gym.make_vec("vmavc/Dream-v0", num_envs=num_envs, checkpoint_dir=checkpoint_dir, **kwargs))
 
 
 class SB3Controller:
