@@ -9,7 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from vmavc.agents.play import PlaySession, run, use_a_real_window
+from vmavc.agents.play import DreamPlay, run, use_a_real_window
 from vmavc.cli import run_stage
 from vmavc.config import RunConfig
 
@@ -26,13 +26,13 @@ class Config(RunConfig):
     """write every frame shown to this .gif or .mp4 at the end"""
 
 
-def main(cfg: Config) -> PlaySession:
+def main(cfg: Config) -> DreamPlay:
     use_a_real_window()
-    session = PlaySession(cfg.ckpt_dir, cfg.env, seed=cfg.seed, temperature=cfg.temperature, scale=cfg.scale)
-    run(session, fps=cfg.fps, record=cfg.record)
-    print(f"play: {len(session.history)} steps in {session.episode + 1} episodes"
+    play = DreamPlay(cfg.ckpt_dir, cfg.env, seed=cfg.seed, temperature=cfg.temperature, scale=cfg.scale)
+    run(play, fps=cfg.fps, record=cfg.record)
+    print(f"play: {len(play.history)} steps in {play.episode + 1} episodes"
           + (f"; recording {cfg.record}" if cfg.record else ""))
-    return session
+    return play
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ import torch
 from conftest import one_error_line, run_inproc
 
 from vmavc import VmavcError
-from vmavc.agents.play import PlaySession, run
+from vmavc.agents.play import DreamPlay, run
 
 
 def _post(*names):
@@ -28,7 +28,7 @@ def test_keys_drive_the_dream_switch_views_and_hand_over(smoke_run, tmp_path):
     import pygame
 
     assert os.environ["SDL_VIDEODRIVER"] == "dummy"
-    s = PlaySession(smoke_run / "checkpoints" / "cartpole", "cartpole", seed=3)
+    s = DreamPlay(smoke_run / "checkpoints" / "cartpole", "cartpole", seed=3)
     assert s.keys == ("left", "right")
     pygame.display.init()
     _post("right", "right", "left")  # three steps by the person: actions 1, 1, 0
@@ -36,7 +36,7 @@ def test_keys_drive_the_dream_switch_views_and_hand_over(smoke_run, tmp_path):
     assert [(h.action, h.by) for h in s.history] == [(1, "person"), (1, "person"), (0, "person")]
     assert s.t == 3 and s.view == "dream" and 0.0 <= s.p_done <= 1.0
     for actions, same in (((1, 1, 0), True), ((0, 0, 0), False)):  # the dream moved with exactly those actions
-        other = PlaySession(smoke_run / "checkpoints" / "cartpole", "cartpole", seed=3)
+        other = DreamPlay(smoke_run / "checkpoints" / "cartpole", "cartpole", seed=3)
         for a in actions:
             other.step(a)
         assert torch.equal(other.z_dream, s.z_dream) is same
@@ -72,7 +72,7 @@ def test_keys_drive_the_dream_switch_views_and_hand_over(smoke_run, tmp_path):
 
 def test_play_needs_a_world_model(tmp_path):
     with pytest.raises(VmavcError, match="no trained world model for cartpole"):
-        PlaySession(tmp_path, "cartpole")
+        DreamPlay(tmp_path, "cartpole")
     line = one_error_line(run_inproc("play.py", "--root", tmp_path))
     assert "no trained world model" in line and "make pipeline ENV=cartpole" in line
 
@@ -81,7 +81,7 @@ def test_handing_over_needs_a_controller(smoke_run, tmp_path):
     ck = tmp_path / "ck"
     shutil.copytree(smoke_run / "checkpoints" / "cartpole", ck)
     (ck / "controller.pt").unlink()
-    s = PlaySession(ck, "cartpole")
+    s = DreamPlay(ck, "cartpole")
     with pytest.raises(VmavcError, match="no controller.pt"):
         s.control("controller")
     with pytest.raises(VmavcError, match="outside"):

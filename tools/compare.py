@@ -109,7 +109,7 @@ def main(cfg: Config) -> dict:
               + "; ".join(f"seed {s}: " + ", ".join(f"{k} {x:.4g}" for k, x in v["end"]["variance_total"].items())
                           for s, v in variance.items() if "end" in v))
     print(f"report: {folder / 'comparison.json'}")
-    return json.loads(json.dumps(report))
+    return report
 
 
 if __name__ == "__main__":

@@ -11,8 +11,7 @@ import json
 from dataclasses import dataclass
 from pathlib import Path
 
-import tyro
-
+from vmavc.cli import run_tool
 from vmavc.compare import METHODS
 from vmavc.envs import env_names, get_spec
 from vmavc.errors import VmavcError
@@ -33,11 +32,17 @@ def cell(a: dict | None, scale: float = 1.0, digits: int = 1) -> str:
             f"{a['seeds']} seeds: " + " / ".join(f(x) for x in a["per_seed"]))
 
 
-def build(runs: Path) -> str:
+def comparisons(runs: Path) -> dict[str, dict]:
+    """Every env's ``comparison.json`` under ``runs``, by env; an error where there is none."""
     found = {e: json.loads((runs / e / "comparison.json").read_text()) for e in env_names()
              if (runs / e / "comparison.json").exists()}
     if not found:
         raise VmavcError(f"no <env>/comparison.json under {runs}: run `make compare ENV=...` first")
+    return found
+
+
+def build(runs: Path, found: dict[str, dict] | None = None) -> str:
+    found = found or comparisons(runs)
     lines = ["# Results: VMAV-C against the comparison methods", "",
              "Real return over the held-out evaluation episodes of each seed (each seed's world model shared by the "
              "model-based rows); mean over seeds [95% stratified-bootstrap CI], the interquartile mean (IQM) and every "
@@ -68,28 +73,18 @@ def build(runs: Path) -> str:
 
 
 def main(cfg: Config) -> Path:
-    out = atomic_write_text(cfg.runs / "report.md", build(cfg.runs))
+    found = comparisons(cfg.runs)
+    out = atomic_write_text(cfg.runs / "report.md", build(cfg.runs, found))
     print(out.read_text())
     print(f"report: {out}")
     # the page: each compared env's first seed, frame by frame, and these tables
-    from vmavc.viewer import episode_view, write_page
+    from vmavc.viewer import views_of, write_page
 
-    views = []
-    for env in env_names():
-        f = cfg.runs / env / "comparison.json"
-        if f.exists():
-            root = cfg.runs / env / f"seed{json.loads(f.read_text())['seeds'][0]}"
-            views.append(episode_view(root / "checkpoints" / env, root / "data" / env / "episodes.h5", env))
-    page = write_page(views, cfg.runs / "report.html", out.read_text(), title="vmavc: results and the dream")
+    roots = [cfg.runs / env / f"seed{c['seeds'][0]}" for env, c in found.items()]
+    page = write_page(views_of(roots), cfg.runs / "report.html", out.read_text(), title="vmavc: results and the dream")
     print(f"report: {page} (open it in a browser)")
     return out
 
 
 if __name__ == "__main__":
-    try:
-        main(tyro.cli(Config))
-    except VmavcError as e:
-        import sys
-
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+    run_tool(main, Config)

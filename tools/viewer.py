@@ -6,15 +6,12 @@ run roots (``<root>/checkpoints/<env>``), frame by frame, and the results tables
 
 from __future__ import annotations
 
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-import tyro
-
-from vmavc.envs import env_names
+from vmavc.cli import run_tool
 from vmavc.errors import VmavcError
-from vmavc.viewer import episode_view, write_page
+from vmavc.viewer import views_of, write_page
 
 
 @dataclass(frozen=True)
@@ -29,33 +26,14 @@ class Config:
     """the dream's sampling seed"""
 
 
-def runs_of(roots) -> list[tuple[Path, Path, str]]:
-    """(checkpoint folder, episode file, env) of every env with a trained world model under ``roots``."""
-    found = []
-    for root in roots:
-        for env in env_names():
-            ck, ep = Path(root) / "checkpoints" / env, Path(root) / "data" / env / "episodes.h5"
-            if (ck / "vae.pt").exists() and (ck / "mdnrnn.pt").exists() and ep.exists():
-                found.append((ck, ep, env))
-    return found
-
-
 def main(cfg: Config) -> Path:
-    found = runs_of(cfg.roots)
-    if not found:
-        raise VmavcError(f"no trained world model under {', '.join(map(str, cfg.roots))} (checkpoints/<env>/vae.pt and "
-                         "mdnrnn.pt): run `make pipeline` first")
     if cfg.tables is not None and not cfg.tables.exists():
         raise VmavcError(f"--tables {cfg.tables} does not exist")
-    views = [episode_view(ck, ep, env, seed=cfg.seed) for ck, ep, env in found]
+    views = views_of(cfg.roots, cfg.seed)
     out = write_page(views, cfg.out, cfg.tables.read_text() if cfg.tables else None, title="vmavc: the dream beside the real env")
     print(f"viewer: {out} ({', '.join(v['title'] for v in views)}); open it in a browser, no server needed")
     return out
 
 
 if __name__ == "__main__":
-    try:
-        main(tyro.cli(Config))
-    except VmavcError as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
+    run_tool(main, Config)

@@ -18,6 +18,7 @@ from vmavc.config import RunConfig, resolve, to_dict, validate
 from vmavc.errors import VmavcError
 
 C = TypeVar("C", bound=RunConfig)
+T = TypeVar("T")
 _BOX = re.compile(r"[\u2500-\u257f]")
 
 
@@ -91,3 +92,13 @@ def run_stage(main: Callable[[C], object], cls: type[C] = RunConfig, args: list[
     except KeyboardInterrupt:
         print("interrupted: what was complete is saved; rerun the same command to continue", file=sys.stderr)
         sys.exit(130)
+
+
+def run_tool(main: Callable[[T], object], cls: type[T]) -> None:
+    """A tool whose options are not a run config (``cls``, any dataclass): parsed with tyro,
+    then the same error rule as :func:`run_stage`."""
+    try:
+        main(tyro.cli(cls))
+    except VmavcError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)

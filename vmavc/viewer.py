@@ -22,7 +22,8 @@ import numpy as np
 from PIL import Image
 
 from vmavc.agents.visualize import attention_weights, compare
-from vmavc.envs.registry import get_spec
+from vmavc.envs.registry import env_names, get_spec
+from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_text
 
 
@@ -45,6 +46,27 @@ def episode_view(ckpt_dir: Path, episodes_path: Path, env: str, *, seed: int = 0
         a = attention_weights(Path(ckpt_dir), Path(episodes_path), r["episode"], env)
         view["attention"] = [[round(float(x), 4) for x in row] for row in a["alpha"][:n].tolist()]
     return view
+
+
+def trained_runs(roots) -> list[tuple[Path, Path, str]]:
+    """(checkpoint folder, episode file, env) of every env with a trained world model under the
+    run ``roots`` (each holding ``checkpoints/<env>/`` and ``data/<env>/``)."""
+    found = []
+    for root in roots:
+        for env in env_names():
+            ck, ep = Path(root) / "checkpoints" / env, Path(root) / "data" / env / "episodes.h5"
+            if (ck / "vae.pt").exists() and (ck / "mdnrnn.pt").exists() and ep.exists():
+                found.append((ck, ep, env))
+    return found
+
+
+def views_of(roots, seed: int = 0) -> list[dict]:
+    """:func:`episode_view` of every trained env under ``roots``; an error where there is none."""
+    found = trained_runs(roots)
+    if not found:
+        raise VmavcError(f"no trained world model under {', '.join(map(str, roots))} (checkpoints/<env>/vae.pt and "
+                         "mdnrnn.pt): run `make pipeline` first")
+    return [episode_view(ck, ep, env, seed=seed) for ck, ep, env in found]
 
 
 def markdown_tables(md: str) -> str:

@@ -135,7 +135,7 @@ def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, w
     if symmetric and P % 2:
         raise VmavcError(f"symmetric PGPE samples pairs: --es.popsize must be even, got {P}")
     train_env = _dream(mdn, P * K, dream, dev, seed)
-    check_env_ = _dream(mdn, es.eval_rollouts, dream, dev, seed + 1)
+    eval_env = _dream(mdn, es.eval_rollouts, dream, dev, seed + 1)
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     if method == "cma":
@@ -177,7 +177,7 @@ def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, w
         row = {"generation": g + 1, "dream_steps": steps, "mean_fitness": float(fit.mean()), "best_fitness": float(fit.max())}
         if (g + 1) % es.eval_every == 0 or g + 1 == es.generations:
             c = centre()
-            Rc, n_steps = dream_returns(check_env_, pop, c[None], seed=int(rng.integers(2**31)))
+            Rc, n_steps = dream_returns(eval_env, pop, c[None], seed=int(rng.integers(2**31)))
             steps += n_steps
             row["centre_return"] = float(Rc.mean())
             if row["centre_return"] > best_score:

@@ -1,6 +1,6 @@
 """A person inside the dream: ``make play ENV=cartpole``.
 
-:class:`PlaySession` holds one real episode and the dream run beside it from the same start
+:class:`DreamPlay` holds one real episode and the dream run beside it from the same start
 (the dream's first z is the VAE's encoding of the real first frame) and fed the same actions,
 so switching the view to the real env shows it at the same moment. The display is the VAE's
 decoding of the dream's current z (or the real frame beside the VAE's view of it), scaled up,
@@ -46,7 +46,7 @@ class Step:
 
 
 @dataclass
-class PlaySession:
+class DreamPlay:
     ckpt_dir: Path
     env: str
     seed: int = 0
@@ -199,16 +199,16 @@ def use_a_real_window() -> None:
         os.environ.pop("SDL_VIDEODRIVER", None)
 
 
-def run(session: PlaySession, *, fps: int = 15, max_frames: int | None = None, record: Path | None = None) -> PlaySession:
+def run(play: DreamPlay, *, fps: int = 15, max_frames: int | None = None, record: Path | None = None) -> DreamPlay:
     """The pygame window loop (``max_frames``: stop after that many frames, for tests)."""
     import pygame
 
     pygame.display.init()
     pygame.font.init()
-    keymap = {pygame.key.key_code(k): i for i, k in enumerate(session.keys)}
+    keymap = {pygame.key.key_code(k): i for i, k in enumerate(play.keys)}
     controls = {pygame.key.key_code(k): v for k, v in CONTROL_KEYS.items()}
-    h, w = session.frame.shape[:2]  # room for the wider real view (frame | VAE's view)
-    screen = pygame.display.set_mode(((2 * w + 2) * session.scale, (h + 6) * session.scale + 24))
+    h, w = play.frame.shape[:2]  # room for the wider real view (frame | VAE's view)
+    screen = pygame.display.set_mode(((2 * w + 2) * play.scale, (h + 6) * play.scale + 24))
     font = pygame.font.Font(None, 18)
     clock = pygame.time.Clock()
     frames, going = 0, True
@@ -218,16 +218,16 @@ def run(session: PlaySession, *, fps: int = 15, max_frames: int | None = None, r
                 if ev.type == pygame.QUIT:
                     going = False
                 elif ev.type == pygame.KEYDOWN:
-                    if ev.key in keymap and session.driver == "person":
-                        session.step(keymap[ev.key])
+                    if ev.key in keymap and play.driver == "person":
+                        play.step(keymap[ev.key])
                     elif ev.key in controls:
-                        going = session.control(controls[ev.key]) and going
-            if going and session.driver == "controller":
-                session.step(session.controller_action(), by="controller")
-            img = session.show()
+                        going = play.control(controls[ev.key]) and going
+            if going and play.driver == "controller":
+                play.step(play.controller_action(), by="controller")
+            img = play.show()
             screen.fill((0, 0, 0))
             screen.blit(pygame.surfarray.make_surface(img.swapaxes(0, 1)), (0, 0))
-            screen.blit(font.render(session.caption(), True, (230, 230, 230)), (4, img.shape[0] + 4))
+            screen.blit(font.render(play.caption(), True, (230, 230, 230)), (4, img.shape[0] + 4))
             pygame.display.flip()
             clock.tick(fps)
             frames += 1
@@ -237,5 +237,5 @@ def run(session: PlaySession, *, fps: int = 15, max_frames: int | None = None, r
         pygame.display.quit()
         pygame.font.quit()
     if record is not None:
-        session.write(record, fps)
-    return session
+        play.write(record, fps)
+    return play
