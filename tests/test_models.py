@@ -171,6 +171,40 @@ def test_step_matches_forward(kw):
     torch.testing.assert_close(state[0], hn, atol=1e-5, rtol=1e-5)
 
 
+@pytest.mark.parametrize("kw", [{}, {"predict_reward": True, "terminal_reward": True},
+                                {"predict_reward": True, "heads_see_next": True, "head_hidden": 8}])
+@pytest.mark.parametrize("in_place", [False, True])
+def test_sample_step_draws_what_step_and_sample_next_draw(kw, in_place):
+    """The dream's step computes only the drawn component's mean and sigma, with its own LSTM
+    cell: the same z_{t+1}, done and reward (up to float rounding) as step() + sample_next()
+    from the same generator state, over several steps and temperatures; ``in_place`` writes
+    the new state over the given tensors."""
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=6, n_actions=3, hidden=16, n_gaussians=4, **kw)
+    with torch.no_grad():
+        m.head.weight.mul_(3.0)  # spread the mixture so that every component gets drawn
+    B = 300
+    z, a = torch.randn(B, 6), torch.randint(0, 3, (B, 4))
+    ref_state, state = m.initial_state(B), m.initial_state(B)
+    z_ref = z_fast = z
+    for t, tau in enumerate((1.0, 0.5, 2.0, 1.0)):
+        g1, g2 = torch.Generator().manual_seed(t), torch.Generator().manual_seed(t)
+        with torch.no_grad():
+            out, ref_state = m.step(z_ref, a[:, t], ref_state)
+            z_ref = sample_next(out, tau, g1)
+            out = m.scalars(out, z_ref)
+            given = state
+            fast, z_fast, state = m.sample_step(z_fast, a[:, t], state, tau, g2, in_place=in_place)
+        assert fast.mu is None and fast.logsigma is None
+        assert (state[0] is given[0]) == in_place and (state[1] is given[1]) == in_place
+        torch.testing.assert_close(z_fast, z_ref, atol=1e-4, rtol=1e-4)
+        torch.testing.assert_close(state[0], ref_state[0], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(fast.done_logit, out.done_logit, atol=1e-5, rtol=1e-5)
+        if m.predict_reward:
+            torch.testing.assert_close(fast.reward, out.reward, atol=1e-5, rtol=1e-5)
+        assert len(torch.unique(out.logpi.argmax(-1))) > 1
+
+
 def test_temperature_sampling():
     g = torch.Generator().manual_seed(0)
     out = MDNOutput(

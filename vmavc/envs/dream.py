@@ -185,8 +185,9 @@ class DreamVecEnv(VectorEnv):
         if a.numel() != self.num_envs or a.dim() > 1:
             raise VmavcError(f"step() takes one action per sub-environment, shape ({self.num_envs},), got shape {tuple(a.shape)}")
         a = a.long().reshape(self.num_envs)
-        bad = (a < 0) | (a >= self.model.n_actions)
-        if bad.any():
+        lo, hi = torch.aminmax(a)
+        if lo < 0 or hi >= self.model.n_actions:
+            bad = (a < 0) | (a >= self.model.n_actions)
             raise VmavcError(f"actions must be in [0, {self.model.n_actions}), got {a[bad][:3].tolist()}")
         return a
 
@@ -194,7 +195,8 @@ class DreamVecEnv(VectorEnv):
     def step(self, actions):
         a = self._actions(actions)
         if len(self.members) == 1:
-            out, self.z, self.state = self.model.sample_step(self.z, a, self.state, self.temperature, self.generator)
+            out, self.z, self.state = self.model.sample_step(self.z, a, self.state, self.temperature, self.generator,
+                                                               in_place=True)
         else:
             out = self._ensemble_step(a)
         p_done = torch.sigmoid(out.done_logit)
@@ -210,18 +212,22 @@ class DreamVecEnv(VectorEnv):
         truncated = (self.t >= self.max_episode_steps) & ~terminated
         done = terminated | truncated
         info: dict = {"done_prob": self._out(p_done)}
-        if done.any():
-            info["final_obs"] = self._out(self._obs())
+        obs = self._obs()
+        ended = done.nonzero().squeeze(1)
+        if len(ended):
+            info["final_obs"] = self._out(obs)
             info["_final_obs"] = self._out(done)
-            n = int(done.sum())
-            self.z[done] = self._start_z(n)
-            self.state[0][done] = 0.0
-            self.state[1][done] = 0.0
+            # the new episodes' first observations, written over the finished rows only
+            self.z.index_copy_(0, ended, self._start_z(len(ended)))
+            self.state[0].index_fill_(0, ended, 0.0)
+            self.state[1].index_fill_(0, ended, 0.0)
             for st, s in zip(self.member_state, self.slots[1:]):
                 st[0][done[s]] = 0.0
                 st[1][done[s]] = 0.0
-            self.t[done] = 0
-        return self._out(self._obs()), self._out(reward), self._out(terminated), self._out(truncated), info
+            self.t.index_fill_(0, ended, 0)
+            obs = obs.clone()
+            obs.index_copy_(0, ended, torch.cat([self.z.index_select(0, ended), self.state[0].index_select(0, ended)], -1))
+        return self._out(obs), self._out(reward), self._out(terminated), self._out(truncated), info
 
 
     # ---------------------------------------------------------------- resume
@@ -233,7 +239,7 @@ class DreamVecEnv(VectorEnv):
 
     def set_state(self, st: dict) -> None:
         self.z, self.t = st["z"].to(self.device), st["t"].to(self.device)
-        self.state = tuple(s.to(self.device) for s in st["state"])
+        self.state = tuple(s.to(self.device).clone() for s in st["state"])  # stepped in place
         self.member_state = [tuple(s.to(self.device) for s in ms) for ms in st["member_state"]]
         self.generator.set_state(st["generator"])
         self._needs_reset = st["needs_reset"]

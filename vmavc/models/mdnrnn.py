@@ -28,8 +28,8 @@ class MDNOutput:
     the episode; h (..., H): the LSTM output that produced them."""
 
     logpi: torch.Tensor
-    mu: torch.Tensor
-    logsigma: torch.Tensor
+    mu: torch.Tensor | None  # None from sample_step, which computes the drawn component's alone
+    logsigma: torch.Tensor | None
     done_logit: torch.Tensor | None  # None until filled where the heads read z_{t+1}
     reward: torch.Tensor | None
     h: torch.Tensor
@@ -71,6 +71,7 @@ class MDNRNN(Loadable, nn.Module):
         if heads_see_next:
             self.config["heads_see_next"] = True
         self.heads_see_next = heads_see_next
+        self._gates: torch.Tensor | None = None  # the dream cell's gate buffer (in_place steps)
         self.z_dim, self.n_actions, self.hidden, self.k = z_dim, n_actions, hidden, n_gaussians
         self.predict_reward, self.terminal_reward = predict_reward, terminal_reward
         self.lstm = nn.LSTM(z_dim + n_actions, hidden, batch_first=True)
@@ -131,11 +132,69 @@ class MDNRNN(Loadable, nn.Module):
         return self._heads(h, z_next), (hn.squeeze(0), cn.squeeze(0))
 
     def sample_step(self, z: torch.Tensor, a: torch.Tensor, state, temperature: float = 1.0,
-                    generator: torch.Generator | None = None) -> tuple[MDNOutput, torch.Tensor, tuple]:
-        """One dream step: (output with done and reward filled, drawn z_{t+1}, new state)."""
-        out, state = self.step(z, a, state)
-        z_next = sample_next(out, temperature, generator)
-        return self.scalars(out, z_next), z_next, state
+                    generator: torch.Generator | None = None, in_place: bool = False
+                    ) -> tuple[MDNOutput, torch.Tensor, tuple]:
+        """One dream step: (output with done and reward filled, drawn z_{t+1}, new state).
+
+        Draws what :func:`sample_next` draws from :meth:`step`'s output, from the same random
+        numbers in the same order (so the same z_{t+1} for a generator's state), but computes
+        only what the draw needs: the mixture weights first, then the mean and sigma of each
+        sub-environment's drawn component alone (a fifth of the mixture head's work for 5
+        components). The output's ``mu`` and ``logsigma`` are therefore ``None``. The LSTM
+        step is :meth:`_dream_cell`'s, equal to :meth:`step`'s up to float rounding.
+        ``in_place``: write the new (h, c) over ``state``'s tensors, the gates in a buffer the
+        model keeps (for a caller that owns ``state``, as the dream does: no new memory touched
+        every step, which on the CPU costs more than the mixture head)."""
+        h, c = self._dream_cell(self._inputs(z, a), state, in_place)
+        k, zd = self.k, self.z_dim
+        w, b = self.head.weight, self.head.bias
+        logpi = F.log_softmax(F.linear(h, w[:k], b[:k]), -1)
+        comp = _gumbel_argmax(logpi / temperature, generator)
+        eps = torch.randn(h.shape[0], zd, generator=generator, device=h.device, dtype=h.dtype)
+        z_next = torch.empty_like(eps)
+        scale = math.sqrt(temperature)
+        # component j's rows of the head, [mu_j; logsigma_j]: (K, 2Z, H), (K, 2Z)
+        w_j = torch.cat([w[k : k + k * zd].view(k, zd, -1), w[k + k * zd : k + 2 * k * zd].view(k, zd, -1)], 1)
+        b_j = torch.cat([b[k : k + k * zd].view(k, zd), b[k + k * zd : k + 2 * k * zd].view(k, zd)], 1)
+        for j in range(k):
+            rows = (comp == j).nonzero().squeeze(1)
+            if rows.numel() == 0:
+                continue
+            ms = F.linear(h.index_select(0, rows), w_j[j], b_j[j])
+            sigma = ms[:, zd:].clamp(-7.0, 3.0).exp_().mul_(scale)
+            z_next.index_copy_(0, rows, sigma.mul_(eps.index_select(0, rows)).add_(ms[:, :zd]))
+        out = MDNOutput(logpi, None, None, None, None, h, None)
+        if self.scalar_head is None:
+            out = self._fill(out, F.linear(h, w[k + 2 * k * zd :], b[k + 2 * k * zd :]))
+        elif not self.heads_see_next:
+            out = self._fill(out, self.scalar_head(h))
+        else:
+            out = self.scalars(out, z_next)
+        return out, z_next, (h, c)
+
+    def _dream_cell(self, x: torch.Tensor, state, in_place: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
+        """The LSTM cell for the dream: the gates accumulated in place by two matmuls into one
+        buffer that starts as the summed biases, the nonlinearities in place on its slices
+        (faster than ATen's cell on the CPU, which adds two gate buffers and the biases apart;
+        the same function, summed in another order: equal up to float rounding).
+        ``in_place``: the gates in the model's own buffer, the new (h, c) over ``state``'s tensors."""
+        lstm, hd = self.lstm, self.hidden
+        h, c = state
+        g = None
+        if in_place:  # the gates in the same memory every step (a fresh 4 MB buffer a step costs ~15%)
+            g = self._gates
+            if g is None or g.shape != (x.shape[0], 4 * hd) or g.device != x.device or g.dtype != x.dtype:
+                g = self._gates = x.new_empty(x.shape[0], 4 * hd)
+        g = torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, x, lstm.weight_ih_l0.t(), out=g)
+        g.addmm_(h, lstm.weight_hh_l0.t())
+        g[:, : 2 * hd].sigmoid_()  # input and forget gates
+        g[:, 2 * hd : 3 * hd].tanh_()
+        g[:, 3 * hd :].sigmoid_()  # output gate
+        if in_place:
+            c.mul_(g[:, hd : 2 * hd]).addcmul_(g[:, :hd], g[:, 2 * hd : 3 * hd])
+            return torch.tanh(c, out=h).mul_(g[:, 3 * hd :]), c
+        c = torch.addcmul(g[:, hd : 2 * hd].mul_(c), g[:, :hd], g[:, 2 * hd : 3 * hd])
+        return c.tanh().mul_(g[:, 3 * hd :]), c
 
     def step(self, z: torch.Tensor, a: torch.Tensor, state) -> tuple[MDNOutput, tuple]:
         """One step: z (B, Z), a (B,), state (h, c) each (B, H) -> MDNOutput (B, ...), new state.
@@ -207,12 +266,15 @@ def mdn_loss(
 def sample_next(out: MDNOutput, temperature: float = 1.0, generator: torch.Generator | None = None) -> torch.Tensor:
     """Sample z_{t+1} (B, Z) from a one-step MDNOutput with temperature tau: mixture logits
     divided by tau, sigma scaled by sqrt(tau) (World Models)."""
-    logits = out.logpi / temperature
-    # Gumbel-max: argmax(logits + Gumbel noise) is a draw from softmax(logits); cheaper than multinomial
-    u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
-    comp = (logits - torch.log(-torch.log(u.clamp_min(1e-20)))).argmax(-1)  # (B,)
+    comp = _gumbel_argmax(out.logpi / temperature, generator)  # (B,)
     idx = comp[:, None, None].expand(-1, 1, out.mu.shape[-1])
     mu = out.mu.gather(1, idx).squeeze(1)
     sigma = out.logsigma.gather(1, idx).squeeze(1).exp() * math.sqrt(temperature)
     eps = torch.randn(mu.shape, generator=generator, device=mu.device, dtype=mu.dtype)
     return mu + sigma * eps
+
+
+def _gumbel_argmax(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
+    """A draw from softmax(logits) over the last axis by Gumbel-max (cheaper than multinomial)."""
+    u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
+    return (logits - torch.log(-torch.log(u.clamp_min(1e-20)))).argmax(-1)
