@@ -59,6 +59,54 @@ def test_cartpole_follow_crop_at_track_edge():
     assert (o[:, -10:] == 255).all()  # beyond the frame's right edge: white padding
 
 
+@pytest.mark.parametrize("name", ["cartpole", "acrobot", "mountaincar"])
+def test_frames_read_in_place_are_the_envs_own(name):
+    """render_frame reads gymnasium's pygame surface in place: every window of it, and every
+    observation of every preset built on it, equals what the env's own render() gives (the
+    ordinary path, forced on a second env), over a random episode with resets."""
+    from vmavc.envs.pixels import render_frame
+
+    for preset in get_spec(name).presets:
+        fast, slow = make_pixel_env(name, preset), make_pixel_env(name, preset)
+        slow.unwrapped._vmavc_fast_render = False
+        rng = np.random.default_rng(0)
+        (o1, _), (o2, _) = fast.reset(seed=3), slow.reset(seed=3)
+        for t in range(60):
+            np.testing.assert_array_equal(o1, o2)
+            a = int(rng.integers(fast.action_space.n))
+            o1, _, te, tr, _ = fast.step(a)
+            o2, *_ = slow.step(a)
+            if te or tr:
+                (o1, _), (o2, _) = fast.reset(seed=t), slow.reset(seed=t)
+        assert fast.unwrapped._vmavc_fast_render is True  # the in-place path was the one taken
+    env = make_pixel_env(name, get_spec(name).default_obs)
+    env.reset(seed=1)
+    render_frame(env)
+    frame, theirs = render_frame(env), env.render()
+    assert frame.shape == theirs.shape
+    np.testing.assert_array_equal(np.asarray(frame.window()), theirs)
+    np.testing.assert_array_equal(np.asarray(frame.window(slice(7, 300, 3), slice(20, 41))), theirs[7:300:3, 20:41])
+
+
+def test_frames_fall_back_to_render_where_no_surface_is_drawn():
+    """An env that draws no pygame surface (its render() returns the frame in any mode) is
+    rendered the ordinary way, and said so once."""
+    from vmavc.envs.pixels import render_frame
+
+    class Painted(gym.Env):
+        observation_space, action_space = gym.spaces.Discrete(1), gym.spaces.Discrete(1)
+        render_mode = "rgb_array"
+
+        def render(self):
+            return np.full((4, 6, 3), 7, np.uint8)
+
+    env = Painted()
+    for _ in range(2):
+        frame = render_frame(env)
+        np.testing.assert_array_equal(np.asarray(frame.window()), np.full((4, 6, 3), 7, np.uint8))
+    assert env._vmavc_fast_render is False
+
+
 @pytest.mark.parametrize(
     "kwargs,match",
     [

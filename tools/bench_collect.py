@@ -22,7 +22,7 @@ import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vmavc.agents.policies import make_policy  # noqa: E402
-from vmavc.cli import run_stage  # noqa: E402
+from vmavc.cli import run_tool  # noqa: E402
 from vmavc.data.collect import collect  # noqa: E402
 from vmavc.envs import get_spec  # noqa: E402
 
@@ -89,4 +89,4 @@ def main(cfg: BenchConfig) -> dict:
 
 
 if __name__ == "__main__":
-    run_stage(main, BenchConfig)
+    run_tool(main, BenchConfig)

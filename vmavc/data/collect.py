@@ -77,10 +77,12 @@ def _die_with_parent(parent: int) -> None:
 
 def _worker(job: _Job, tasks: mp.Queue, results: mp.Queue, parent: int) -> None:
     _die_with_parent(parent)
-    if job.policy.startswith("controller:"):
+    if job.policy.startswith("controller:") or "torch" in sys.modules:
         import torch
 
-        torch.set_num_threads(1)  # one thread per worker process: the workers share the cores
+        # one thread per worker process: the workers share the cores; and a forked child must
+        # not use the parent's OpenMP pool (with one thread it never starts one)
+        torch.set_num_threads(1)
     env, policy = _make(job)
     while True:
         i = tasks.get()
@@ -182,9 +184,12 @@ def collect(
 
 
 def _collect_parallel(job: _Job, workers: int, start: int, take, done) -> None:
-    # fork starts workers in milliseconds (spawn re-imports everything: about a second); but
-    # forking a process whose torch already started its thread pools is unsafe, so spawn then.
-    fork_ok = "fork" in mp.get_all_start_methods() and "torch" not in sys.modules
+    # fork starts workers in milliseconds (spawn re-imports everything: about 1.4 s, a sixth of
+    # collecting 400 CartPole episodes). A forked child of a process that used torch runs torch
+    # on one thread (as PyTorch's DataLoader workers do), so the parent's OpenMP pool is never
+    # touched; CUDA cannot be forked once initialised, so spawn then.
+    torch = sys.modules.get("torch")
+    fork_ok = "fork" in mp.get_all_start_methods() and not (torch is not None and torch.cuda.is_initialized())
     ctx = mp.get_context("fork" if fork_ok else "spawn")
     tasks, results = ctx.Queue(), ctx.Queue()
     procs = [ctx.Process(target=_worker, args=(job, tasks, results, os.getpid()), daemon=True) for _ in range(workers)]

@@ -26,7 +26,7 @@ import gymnasium as gym
 import numpy as np
 from PIL import Image
 
-from vmavc.envs.pixels import ObsPreset, resize_view, shrink
+from vmavc.envs.pixels import Frame, ObsPreset, render_frame, resize_view, shrink
 from vmavc.envs.registry import EnvSpec, register_env
 
 # ---- CartPole's cart-following views ---------------------------------------------------------
@@ -39,23 +39,24 @@ def _cart_col(env: gym.Env, frame_width: int) -> int:
     return int(round(base.state[0] * scale + frame_width / 2.0))
 
 
-def _follow_window(env: gym.Env, frame: np.ndarray) -> np.ndarray:
+def _follow_window(env: gym.Env, frame: Frame) -> Image.Image:
     top, bottom = _ROWS
     half = _WINDOW // 2
     c = _cart_col(env, frame.shape[1])
     left, right = c - half, c + half
+    rows = slice(top, bottom)
     if left >= 0 and right <= frame.shape[1]:
-        return frame[top:bottom, left:right]
-    window = np.full((bottom - top, _WINDOW, 3), 255, np.uint8)  # white background
+        return frame.window(rows, slice(left, right))
+    window = Image.new("RGB", (_WINDOW, bottom - top), (255, 255, 255))  # white background
     lo, hi = max(left, 0), min(right, frame.shape[1])
     if hi > lo:
-        window[:, lo - left : hi - left] = frame[top:bottom, lo:hi]
+        window.paste(frame.window(rows, slice(lo, hi)), (lo - left, 0))
     return window
 
 
 def follow_view(env: gym.Env, preset: ObsPreset) -> np.ndarray:
     """The paper's 160x320 window centred on the cart, shrunk to the preset's size."""
-    return shrink(_follow_window(env, env.render()), preset.size)
+    return shrink(_follow_window(env, render_frame(env)), preset.size)
 
 
 def follow_strip_view(strip_rows: int):
@@ -64,14 +65,14 @@ def follow_strip_view(strip_rows: int):
     each shrunk f-fold across: an exact area average along the track, where the position lives)."""
 
     def view(env: gym.Env, preset: ObsPreset) -> np.ndarray:
-        frame = env.render()
+        frame = render_frame(env)
         h, w = preset.size
         top = shrink(_follow_window(env, frame), (h - strip_rows, w))
         f = math.ceil(frame.shape[1] / w)
         centre = frame.shape[0] - 100  # gymnasium draws the cart's top at y=100 from the bottom
         r0 = max(centre - strip_rows * f // 2, 0) + f // 2
-        rows = frame[r0 : r0 + strip_rows * f : f, : (frame.shape[1] // f) * f]
-        small = np.asarray(Image.fromarray(np.ascontiguousarray(rows)).reduce((f, 1)))
+        rows = frame.window(slice(r0, r0 + strip_rows * f, f), slice(0, (frame.shape[1] // f) * f))
+        small = np.asarray(rows.reduce((f, 1)))
         strip = np.full((strip_rows, w, 3), 255, np.uint8)
         pad = (w - small.shape[1]) // 2
         strip[:, pad : pad + small.shape[1]] = small
