@@ -159,3 +159,28 @@ def test_eval_json_is_written_whole(run):
     assert run_script("07_evaluate.py", "--root", run, *SMOKE, "--eval.episodes", "2").returncode == 0
     new = json.loads((ck / "eval.json").read_text())
     assert old["episodes"] == 3 and new["episodes"] == 2 and not list(ck.glob(".eval.json.tmp*"))
+
+
+def test_a_process_that_rendered_still_dies_on_sigterm(tmp_path):
+    """SDL's signal handlers would turn SIGTERM into a quit event nobody reads (the process
+    carried on): vmavc tells SDL to install none, so ``kill`` stops a rendering run."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "render_then_wait.py"
+    script.write_text("import time\nfrom vmavc.envs import make_pixel_env\n"
+                      "e = make_pixel_env('cartpole'); e.reset(seed=0)\nprint('rendered', flush=True)\ntime.sleep(60)\n")
+    env = {k: v for k, v in os.environ.items() if k not in ("SDL_NO_SIGNAL_HANDLERS", "SDL_VIDEODRIVER")}
+    p = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        assert p.stdout.readline().strip() == "rendered"
+        p.send_signal(signal.SIGTERM)
+        t0 = time.monotonic()
+        while p.poll() is None and time.monotonic() - t0 < 10:
+            time.sleep(0.05)
+        assert p.returncode == -signal.SIGTERM
+    finally:
+        p.kill()
+        p.wait()

@@ -9,7 +9,10 @@ their env's spec. :class:`PixelObservation` applies a preset and keeps the env's
 low-dimensional state in ``info["state"]`` for tests, probes and plots; an agent must never
 read it.
 
-Rendering is headless: ``SDL_VIDEODRIVER`` defaults to ``dummy`` when this module loads.
+Rendering is headless: ``SDL_VIDEODRIVER`` defaults to ``dummy`` when this module loads. And
+SDL installs no signal handlers (``SDL_NO_SIGNAL_HANDLERS``): SDL's own turn SIGTERM and SIGINT
+into a quit event that nothing here reads, so a process that had rendered a frame could not be
+stopped with ``kill``.
 """
 
 from __future__ import annotations
@@ -21,6 +24,7 @@ from typing import Any, Callable
 
 DUMMY_SET_BY_VMAVC = "SDL_VIDEODRIVER" not in os.environ  # (a window may undo it: vmavc.agents.play)
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+os.environ.setdefault("SDL_NO_SIGNAL_HANDLERS", "1")
 
 import gymnasium as gym  # noqa: E402
 import numpy as np  # noqa: E402
