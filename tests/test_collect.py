@@ -44,6 +44,37 @@ def test_penetration_scripted_collect(tmp_path):
         assert st.returns[0] > 1.0  # the scripted reference reaches the target (+1 and the progress)
 
 
+def test_env_steps_are_counted_below_the_action_repeat(tmp_path):
+    """The penetration mission decides every 4 env steps: the store counts each episode's env
+    steps, checked by replaying its stored actions on the bare env (each held 4 steps until
+    the episode ends), and its decisions apart; CartPole's are the same number."""
+    import gymnasium as gym
+
+    from vmavc.envs.penetration import ENV_ID
+
+    collect("penetration", tmp_path / "p.h5", episodes=4, seed=3, policy="random")
+    with EpisodeStore(tmp_path / "p.h5") as st:
+        assert st.n_env_steps == int(st.env_steps.sum()) and st.n_steps == int(st.lengths.sum())
+        for e in range(st.n_episodes):
+            ep = st.episode(e)
+            env = gym.make(ENV_ID)
+            env.reset(seed=int(st.seeds[e]))
+            n, done = 0, False
+            for a in ep["actions"]:
+                for _ in range(4):
+                    _, _, te, tr, _ = env.step(int(a))
+                    n += 1
+                    if te or tr:
+                        done = True
+                        break
+            assert done and n == st.env_steps[e]
+            assert 4 * (len(ep["actions"]) - 1) < n <= 4 * len(ep["actions"])
+        assert st.n_env_steps > 3 * st.n_steps
+    collect("cartpole", tmp_path / "c.h5", episodes=3, seed=0)
+    with EpisodeStore(tmp_path / "c.h5") as st:
+        assert st.n_env_steps == st.n_steps == len(st.read("actions"))
+
+
 @pytest.mark.parametrize(
     "args,match",
     [

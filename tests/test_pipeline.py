@@ -13,6 +13,8 @@ import pytest
 import torch
 from conftest import SMOKE, one_error_line, run_script
 
+from vmavc.data import EpisodeStore
+
 EVAL_KEYS = {"env", "episodes", "mean_return", "std_return", "returns", "real_env_steps", "seed", "checkpoints",
              "dream_mean_return", "reset_seeds"}
 
@@ -208,6 +210,8 @@ def test_penetration_smoke_pipeline(tmp_path):
     report = json.loads((ck / "eval.json").read_text())
     assert report["action_repeat"] == 4 and report["env_id"] == "vmavc/Penetration-v0"
     assert all(1 <= n <= 100 for n in report["lengths"])  # decisions: at most 400 env steps / 4
+    with EpisodeStore(tmp_path / "data" / "penetration" / "episodes.h5") as st:  # the data's env steps, its decisions apart
+        assert report["real_decisions"] == st.n_steps and report["real_env_steps"] == int(st.env_steps.sum()) > 3 * st.n_steps
     outcomes = report["outcomes"]
     assert len(outcomes) == 3 and report["success_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
     assert report["success_rate"] + report["shot_down_rate"] + report["fuel_out_rate"] <= 1.0

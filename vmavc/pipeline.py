@@ -191,6 +191,8 @@ def evaluate(cfg: RunConfig) -> dict:
         attention_figure(cfg.ckpt_dir, cfg.episodes_path, cfg.ckpt_dir / "attention.png", env=cfg.env)
     spec = get_spec(cfg.env)
     extra = "".join(f", {k} {r[k]:.2f}" for k in spec.outcomes if k in r)
+    if r.get("real_decisions") not in (None, r["real_env_steps"]):
+        extra = f" in {r['real_decisions']} decisions" + extra
     print(f"evaluate: {r['env_id']} real return {r['mean_return']:.1f} +- {r['std_return']:.1f} over {r['episodes']} "
           f"{e.split} episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")
     if "members" in r:  # an ensemble controller: each member alone on the same episodes

@@ -168,13 +168,17 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
             members.append({"member": j, **summarise(spec, m["returns"], m["lengths"], m["infos"])})
         agent.controller = ensemble
     with EpisodeStore(episodes_path) as store:
-        header, real_steps = store.attrs, store.n_steps
+        header, decisions, env_steps = store.attrs, store.n_steps, store.n_env_steps
+    if env_steps is None and real["action_repeat"] == 1:
+        env_steps = decisions  # an older file: without action repeat a decision is an env step
     r = np.array(real["returns"], np.float64)
     report = {
         "env": env, "env_id": spec.gym_id, "episodes": episodes,
         "mean_return": float(r.mean()), "std_return": float(r.std()), "returns": real["returns"],
         "mean_length": float(np.mean(real["lengths"])), "lengths": real["lengths"],
-        "real_env_steps": real_steps, "seed": seed,
+        # the world model's data: env steps, and the agent's decisions (fewer where actions repeat;
+        # None: an older episode file with action repeat, which did not count its env steps)
+        "real_env_steps": env_steps, "real_decisions": decisions, "seed": seed,
         "reset_seeds": f"episode_seed({seed}, i) for i in 0..{episodes - 1}", "action_repeat": real["action_repeat"],
         **({"split": split} if split else {}),
         "checkpoints": {n: str((ckpt_dir / n).resolve()) for n in ("vae.pt", "mdnrnn.pt", "controller.pt")},

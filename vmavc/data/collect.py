@@ -44,6 +44,7 @@ def to_episode(rec: EpisodeRecord, extras: Callable[[np.ndarray], dict]) -> Epis
         frames=np.stack(rec.obs), state=state, actions=np.array(rec.actions, np.int64),
         rewards=np.array(rec.rewards, np.float32), terminated=np.array(rec.terminated, bool),
         truncated=np.array(rec.truncated, bool), seed=rec.seed, extras=extras(state),
+        env_steps=rec.infos[-1].get("env_steps"),
     )
 
 

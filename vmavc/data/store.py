@@ -23,6 +23,10 @@ dataset                     shape, dtype           meaning
 ``episodes/return``         (E,) float64           sum of rewards
 ``episodes/policy``         (E,) int16             index into the ``policies`` attribute
 ``episodes/split``          (E,) uint8             0 = train, 1 = test (seeded, by episode)
+``episodes/env_steps``      (E,) int64             env steps the episode took: its length
+                                                   times the action repeat, less where it
+                                                   ended inside a repeat (optional: files
+                                                   written before it have none)
 ``extras/<name>``           (F, ...) float32       env-specific per-frame extras (MountainCar:
                                                    ``dis``, the car's distance to the goal)
 ==========================  =====================  =========================================
@@ -95,6 +99,8 @@ class Episode:
     truncated: np.ndarray
     seed: int
     extras: dict[str, np.ndarray]
+    env_steps: int | None = None
+    """env steps the episode took (None: its length, for an env without action repeat)"""
 
     def __post_init__(self):
         t = len(self.actions)
@@ -243,8 +249,9 @@ class EpisodeWriter:
                              chunks=(1024, self.state_dim), fletcher32=True)
             for k in _STEP_KEYS:
                 f.create_dataset(k, (0,), _STEP_DTYPES[k], maxshape=(None,), chunks=(4096,), fletcher32=True)
-            for k in _EPISODE_KEYS:
-                f.create_dataset(f"episodes/{k}", (0,), _EPISODE_DTYPES[k], maxshape=(None,), chunks=(1024,), fletcher32=True)
+            for k in (*_EPISODE_KEYS, "env_steps"):
+                f.create_dataset(f"episodes/{k}", (0,), _EPISODE_DTYPES.get(k, np.int64), maxshape=(None,), chunks=(1024,),
+                                 fletcher32=True)
             for k, shape in self.extras_shapes.items():
                 f.create_dataset(f"extras/{k}", (0, *shape), np.float32, maxshape=(None, *shape), chunks=(1024, *shape),
                                  fletcher32=True)
@@ -302,6 +309,9 @@ class EpisodeWriter:
             }
             for k, v in ep.items():
                 _append(f[f"episodes/{k}"], v.astype(_EPISODE_DTYPES[k]))
+            if "episodes/env_steps" in f:  # (files written before it have none: their count stays unknown)
+                _append(f["episodes/env_steps"], np.array([e.length if e.env_steps is None else e.env_steps for e in eps],
+                                                          np.int64))
             total = n_e + len(eps)
             f["episodes/split"].resize((total,))
             f["episodes/split"][:] = split_assignment(total, self.test_fraction, self.split_seed)
@@ -351,6 +361,7 @@ class EpisodeStore:
             self.returns = f["episodes/return"][:]
             self.seeds = f["episodes/seed"][:]
             self.policy = f["episodes/policy"][:]  # index into self.policies
+            self.env_steps = f["episodes/env_steps"][:] if "episodes/env_steps" in f else None
             n_actions_ds = len(f["actions"])
         except (OSError, KeyError) as e:
             self._f.close()
@@ -392,6 +403,14 @@ class EpisodeStore:
     @property
     def n_steps(self) -> int:
         return int(self.lengths.sum())
+
+    @property
+    def n_env_steps(self) -> int | None:
+        """Env steps of all episodes (``n_steps`` counts the agent's decisions, fewer where
+        actions repeat); None for a file written before the store counted them."""
+        if self.env_steps is None or len(self.env_steps) != len(self.lengths):
+            return None
+        return int(self.env_steps.sum())
 
     @property
     def n_frames(self) -> int:

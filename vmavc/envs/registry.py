@@ -165,14 +165,29 @@ def make_pixel_env(name: str, obs: str | None = None, size: tuple[int, int] | No
 
     A preset with ``action_repeat`` k > 1 wraps the bare env in gymnasium's ``RepeatAction``:
     one ``step`` plays k env steps (fewer when the episode ends), returns the summed reward and
-    the last frame; the time limit still counts env steps.
+    the last frame; the time limit still counts env steps. Every ``info`` carries
+    ``env_steps``: the env steps since the reset (with action repeat, more than the decisions).
     """
     spec = get_spec(name)
     preset = spec.preset(obs, size)
-    base = (spec.make or _make_rgb(spec.gym_id))(preset, **make_kwargs)
+    base = CountEnvSteps((spec.make or _make_rgb(spec.gym_id))(preset, **make_kwargs))
     if preset.action_repeat > 1:
         base = gym.wrappers.RepeatAction(base, preset.action_repeat)
     return PixelObservation(base, preset, spec.state_of)
+
+
+class CountEnvSteps(gym.Wrapper):
+    """``info["env_steps"]``: env steps since the last reset (below any action repeat)."""
+
+    def reset(self, **kwargs):
+        self._n = 0
+        obs, info = self.env.reset(**kwargs)
+        return obs, dict(info, env_steps=0)
+
+    def step(self, action):
+        self._n += 1
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        return obs, reward, terminated, truncated, dict(info, env_steps=self._n)
 
 
 def agent_steps(env_steps: int, action_repeat: int) -> int:
