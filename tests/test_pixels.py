@@ -100,11 +100,16 @@ def test_frames_fall_back_to_render_where_no_surface_is_drawn():
         def render(self):
             return np.full((4, 6, 3), 7, np.uint8)
 
-    env = Painted()
-    for _ in range(2):
-        frame = render_frame(env)
-        np.testing.assert_array_equal(np.asarray(frame.window()), np.full((4, 6, 3), 7, np.uint8))
-    assert env._vmavc_fast_render is False
+    class Strict(Painted):  # refuses render modes it does not know
+        def render(self):
+            assert self.render_mode == "rgb_array"
+            return super().render()
+
+    for env in (Painted(), Strict()):
+        for _ in range(2):
+            frame = render_frame(env)
+            np.testing.assert_array_equal(np.asarray(frame.window()), np.full((4, 6, 3), 7, np.uint8))
+        assert env._vmavc_fast_render is False
 
 
 @pytest.mark.parametrize(

@@ -125,6 +125,11 @@ def render_frame(env: gym.Env) -> Frame:
     base.render_mode = _DRAW_ONLY
     try:
         drawn = base.render()
+    except Exception:
+        if fast:  # the env's own error, in a mode it has drawn in before
+            raise
+        base._vmavc_fast_render = False  # an env that refuses modes it does not know: the ordinary way
+        return Frame(env.render())
     finally:
         base.render_mode = "rgb_array"
     screen = getattr(base, "screen", None)
