@@ -124,14 +124,16 @@ def render_frame(env: gym.Env) -> Frame:
 
     base.render_mode = _DRAW_ONLY
     try:
-        drawn = base.render()
+        drawn, refused = base.render(), False
     except Exception:
         if fast:  # the env's own error, in a mode it has drawn in before
             raise
-        base._vmavc_fast_render = False  # an env that refuses modes it does not know: the ordinary way
-        return Frame(env.render())
+        drawn, refused = None, True  # an env that refuses modes it does not know
     finally:
         base.render_mode = "rgb_array"
+    if refused:
+        base._vmavc_fast_render = False
+        return Frame(env.render())
     screen = getattr(base, "screen", None)
     rawmode = _surface_rawmode(screen) if isinstance(screen, pygame.Surface) else None
     if drawn is not None or rawmode is None:
