@@ -47,3 +47,25 @@ def test_bench_collect_measures_raw_and_every_worker_count(capsys):
     assert out["raw"] > 0 and out["workers_1"] > 0 and out["workers_2"] > 0
     assert len(out["workers_2_all"]) == 1
     assert "collect, 2 worker(s)" in capsys.readouterr().out
+
+
+def test_sample_efficiency_draws_each_seed_through_its_rounds(tmp_path):
+    import json
+
+    from vmavc.errors import VmavcError
+
+    tool = _tool("sample_efficiency")
+    rows = [{"seed": 2, "mean_return": 150.0, "real_env_steps": 900,
+             "rounds": [{"mean_return": 100.0, "real_env_steps": 700}, {"mean_return": 150.0, "real_env_steps": 900}]},
+            {"seed": 1, "mean_return": 200.0, "real_env_steps": 5000, "rounds": []}]
+    (tmp_path / "e.json").write_text(json.dumps({"env": "cartpole", "rows": rows}))
+    assert tool.curves({"rows": rows}) == [(1, [5000], [200.0]), (2, [700, 900], [100.0, 150.0])]
+    out = tool.main(tool.Config(experiments=(tmp_path / "e.json",), target=195, budget=1000, out=tmp_path / "f.png"))
+    assert out.stat().st_size > 5000
+    with pytest.raises(VmavcError, match="labels"):
+        tool.main(tool.Config(experiments=(tmp_path / "e.json",), labels=("a", "b"), out=tmp_path / "g.png"))
+    with pytest.raises(VmavcError, match="no experiment results"):
+        tool.main(tool.Config(experiments=(tmp_path / "none.json",), out=tmp_path / "g.png"))
+    rows[0]["rounds"][0]["real_env_steps"] = None
+    with pytest.raises(VmavcError, match="without its real env steps"):
+        tool.curves({"rows": rows})
