@@ -176,8 +176,13 @@ def make_pixel_env(name: str, obs: str | None = None, size: tuple[int, int] | No
     return PixelObservation(base, preset, spec.state_of)
 
 
-class CountEnvSteps(gym.Wrapper):
+class CountEnvSteps(gym.Wrapper, gym.utils.RecordConstructorArgs):
     """``info["env_steps"]``: env steps since the last reset (below any action repeat)."""
+
+    def __init__(self, env: gym.Env):
+        gym.utils.RecordConstructorArgs.__init__(self)
+        gym.Wrapper.__init__(self, env)
+        self._n = 0
 
     def reset(self, **kwargs):
         self._n = 0
