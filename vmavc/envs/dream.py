@@ -217,7 +217,7 @@ class DreamVecEnv(VectorEnv):
         if len(ended):
             info["final_obs"] = self._out(obs)
             info["_final_obs"] = self._out(done)
-            # the new episodes' first observations, written over the finished rows only
+            # the finished rows start new episodes (written by index: the others are untouched)
             self.z.index_copy_(0, ended, self._start_z(len(ended)))
             self.state[0].index_fill_(0, ended, 0.0)
             self.state[1].index_fill_(0, ended, 0.0)
@@ -225,8 +225,7 @@ class DreamVecEnv(VectorEnv):
                 st[0][done[s]] = 0.0
                 st[1][done[s]] = 0.0
             self.t.index_fill_(0, ended, 0)
-            obs = obs.clone()
-            obs.index_copy_(0, ended, torch.cat([self.z.index_select(0, ended), self.state[0].index_select(0, ended)], -1))
+            obs = self._obs()
         return self._out(obs), self._out(reward), self._out(terminated), self._out(truncated), info
 
 
