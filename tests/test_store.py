@@ -162,3 +162,39 @@ def test_sigkill_then_resume(tmp_path):
         assert (a.lengths == b.lengths).all() and (a.seeds == b.seeds).all()
         assert np.array_equal(a.frames[:], b.frames[:])
         assert np.array_equal(a.read("actions"), b.read("actions"))
+
+
+def test_row_reads_match_h5py(tiny_cartpole):
+    """Index-array reads go chunk by chunk: the same rows as h5py's own selection, in the order
+    asked for (repeats and negative indices included), and a clear error out of range."""
+    path = tiny_cartpole / "data" / "cartpole" / "episodes.h5"
+    with EpisodeStore(path) as s, h5py.File(path) as f:
+        n = s.n_frames
+        rng = np.random.default_rng(3)
+        idx = np.sort(rng.choice(n, size=n // 3, replace=False))
+        assert np.array_equal(s.read("frames", idx), f["frames"][idx])
+        shuffled = rng.permutation(idx)
+        assert np.array_equal(s.read("frames", shuffled), f["frames"][:][shuffled])
+        assert np.array_equal(s.read("state", [5, 5, -1, 0]), f["state"][:][[5, 5, n - 1, 0]])
+        mask = np.zeros(n, bool)
+        mask[[1, 7, n - 2]] = True
+        assert np.array_equal(s.read("frames", mask), f["frames"][[1, 7, n - 2]])
+        assert s.read("frames", np.array([], np.int64)).shape == (0, *s.obs_shape)
+        with pytest.raises(IndexError, match="out of range"):
+            s.read("frames", [0, n])
+
+
+def test_epochs_from_the_kept_frames_match_a_fresh_read(tiny_cartpole):
+    """When the split fits in one shuffle buffer its frames are read once and kept: a later
+    epoch draws exactly the batches a newly opened store draws for that epoch's generator."""
+    path = tiny_cartpole / "data" / "cartpole" / "episodes.h5"
+    with EpisodeStore(path) as kept, EpisodeStore(path) as fresh:
+        first = list(kept.iter_frames(32, "train", np.random.default_rng([0, 0])))
+        assert "train" in kept._epoch_frames  # the frames were kept
+        again = list(kept.iter_frames(32, "train", np.random.default_rng([0, 1])))
+        anew = list(fresh.iter_frames(32, "train", np.random.default_rng([0, 1])))
+        assert len(again) == len(anew) and all(np.array_equal(a, b) for a, b in zip(again, anew))
+        assert sum(map(len, first)) == kept.frame_mask("train").sum()
+        # a buffer smaller than the split keeps nothing and still yields every frame once
+        small = list(fresh.iter_frames(32, "test", np.random.default_rng(0), buffer_frames=64))
+        assert "test" not in fresh._epoch_frames and sum(map(len, small)) == fresh.frame_mask("test").sum()

@@ -14,12 +14,9 @@ kernel for SIGKILL when their parent dies, so a killed collector leaves no proce
 
 from __future__ import annotations
 
-import ctypes
 import multiprocessing as mp
 import os
 import queue
-import signal
-import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +30,7 @@ from vmavc.envs.episodes import BatchPolicy, EpisodeRecord, run_episodes
 from vmavc.envs.registry import get_spec, make_pixel_env
 from vmavc.errors import VmavcError
 from vmavc.seeding import episode_seed
+from vmavc.workers import context, start_worker
 
 PolicyFactory = Callable[[str, str, int], BatchPolicy]
 
@@ -68,22 +66,8 @@ def _play(env, policy, job: _Job, i: int) -> Episode:
     return to_episode(rec, get_spec(job.env).episode_extras)
 
 
-def _die_with_parent(parent: int) -> None:
-    if sys.platform.startswith("linux"):
-        PR_SET_PDEATHSIG = 1
-        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-    if os.getppid() != parent:  # the parent died before the request took effect
-        os._exit(1)
-
-
 def _worker(job: _Job, tasks: mp.Queue, results: mp.Queue, parent: int) -> None:
-    _die_with_parent(parent)
-    if job.policy.startswith("controller:") or "torch" in sys.modules:
-        import torch
-
-        # one thread per worker process: the workers share the cores; and a forked child must
-        # not use the parent's OpenMP pool (with one thread it never starts one)
-        torch.set_num_threads(1)
+    start_worker(parent, torch_threads=job.policy.startswith("controller:"))
     env, policy = _make(job)
     while True:
         i = tasks.get()
@@ -185,13 +169,7 @@ def collect(
 
 
 def _collect_parallel(job: _Job, workers: int, start: int, take, done) -> None:
-    # fork starts workers in milliseconds (spawn re-imports everything: about 1.4 s, a sixth of
-    # collecting 400 CartPole episodes). A forked child of a process that used torch runs torch
-    # on one thread (as PyTorch's DataLoader workers do), so the parent's OpenMP pool is never
-    # touched; CUDA cannot be forked once initialised, so spawn then.
-    torch = sys.modules.get("torch")
-    fork_ok = "fork" in mp.get_all_start_methods() and not (torch is not None and torch.cuda.is_initialized())
-    ctx = mp.get_context("fork" if fork_ok else "spawn")
+    ctx = context()  # fork where safe (see vmavc.workers)
     tasks, results = ctx.Queue(), ctx.Queue()
     procs = [ctx.Process(target=_worker, args=(job, tasks, results, os.getpid()), daemon=True) for _ in range(workers)]
     for p in procs:

@@ -350,6 +350,7 @@ class EpisodeStore:
         self.path = Path(path)
         self.attrs = read_header(self.path)
         self._f = h5py.File(self.path, "r")
+        self._epoch_frames: dict = {}  # iter_frames: a split's frames when they fit in one buffer
         f = self._f
         try:
             self.frames = f["frames"]
@@ -381,11 +382,36 @@ class EpisodeStore:
             raise damaged(self.path, "its episode index does not match its frames and steps")
 
     def read(self, name: str, sel=slice(None)) -> np.ndarray:
-        """``dataset[sel]``; a damaged chunk is a clear error, not a traceback."""
+        """``dataset[sel]``; a damaged chunk is a clear error, not a traceback. ``sel`` may be
+        an array of row indices in any order (repeats allowed): each compressed chunk holding
+        some of them is then read once, as a whole (h5py's own point selection decompresses a
+        chunk again for every run of rows: 4,096 scattered frames took 5 s, a full read's time)."""
         try:
+            if isinstance(sel, (np.ndarray, list)) and np.ndim(sel) == 1:
+                return self._rows(self._f[name], np.asarray(sel))
             return self._f[name][sel]
         except OSError as e:
             raise damaged(self.path, e) from e
+
+    @staticmethod
+    def _rows(ds, idx: np.ndarray) -> np.ndarray:
+        if idx.dtype == bool:
+            idx = np.flatnonzero(idx)
+        if len(idx) and (idx.min() < -len(ds) or idx.max() >= len(ds)):
+            raise IndexError(f"row index out of range for {ds.name} of {len(ds)} rows")
+        idx = np.where(idx < 0, idx + len(ds), idx).astype(np.int64)
+        out = np.empty((len(idx), *ds.shape[1:]), ds.dtype)
+        if not len(idx):
+            return out
+        chunk = ds.chunks[0] if ds.chunks else len(ds)
+        order = np.argsort(idx, kind="stable")
+        rows = idx[order]
+        block = rows // chunk
+        starts = np.flatnonzero(np.r_[True, block[1:] != block[:-1]])
+        for a, b in zip(starts, np.r_[starts[1:], len(rows)]):
+            lo = int(block[a]) * chunk
+            out[order[a:b]] = ds[lo : min(lo + chunk, len(ds))][rows[a:b] - lo]
+        return out
 
     def close(self) -> None:
         self._f.close()
@@ -456,7 +482,9 @@ class EpisodeStore:
 
         Streams whole HDF5 chunks in random order into a shuffle buffer of at most
         ``buffer_frames`` frames (memory stays bounded for files larger than RAM); each
-        frame of the split appears exactly once per epoch.
+        frame of the split appears exactly once per epoch. When the whole split fits in one
+        buffer, its frames are read (and decompressed) once and kept for the next epochs, which
+        draw the same batches as reading them again would.
         """
         rng = rng or np.random.default_rng()
         mask = self.frame_mask(split)
@@ -467,22 +495,44 @@ class EpisodeStore:
         carry = np.empty((0, *self.obs_shape), np.uint8)
         for i in range(0, n_chunks, per_load):
             ids = np.sort(order[i : i + per_load])
-            parts = []
-            for c in ids:
-                lo, hi = c * chunk, min((c + 1) * chunk, self.n_frames)
-                m = mask[lo:hi]
-                if m.any():
-                    parts.append(self.read("frames", slice(lo, hi))[m])
+            if per_load >= n_chunks:  # one load holds every chunk: read once, kept for the next epochs
+                if split not in self._epoch_frames:
+                    self._epoch_frames[split] = self._masked_frames(mask)
+                parts = [self._epoch_frames[split]] if len(self._epoch_frames[split]) else []
+            else:
+                parts = []
+                # runs of consecutive chunks (at most 64) read as one slice each: one h5py call per run
+                breaks = np.flatnonzero(np.diff(ids) != 1) + 1
+                for run in np.split(ids, breaks):
+                    for j in range(0, len(run), 64):
+                        lo, hi = int(run[j]) * chunk, min((int(run[min(j + 64, len(run)) - 1]) + 1) * chunk, self.n_frames)
+                        m = mask[lo:hi]
+                        if m.any():
+                            parts.append(self.read("frames", slice(lo, hi))[m])
             if not parts:
                 continue
-            buf = np.concatenate([carry, *parts])
-            buf = buf[rng.permutation(len(buf))]
+            buf = parts[0] if len(parts) == 1 and not len(carry) else np.concatenate([carry, *parts])
+            # batches gathered through the permutation: the same batches as permuting the buffer,
+            # without a second copy of it (fresh pages of a 400 MB copy cost seconds here)
+            perm = rng.permutation(len(buf))
             n_full = (len(buf) // batch_size) * batch_size
             for j in range(0, n_full, batch_size):
-                yield buf[j : j + batch_size]
-            carry = buf[n_full:]
+                yield buf[perm[j : j + batch_size]]
+            carry = buf[perm[n_full:]]
         if len(carry):
             yield carry
+
+    def _masked_frames(self, mask: np.ndarray, rows: int = 2048) -> np.ndarray:
+        """The frames where ``mask`` is True, in file order, read ``rows`` at a time into one array."""
+        out = np.empty((int(mask.sum()), *self.obs_shape), np.uint8)
+        k = 0
+        for lo in range(0, self.n_frames, rows):
+            m = mask[lo : lo + rows]
+            n = int(m.sum())
+            if n:
+                out[k : k + n] = self.read("frames", slice(lo, lo + rows))[m]
+                k += n
+        return out
 
     def sample_sequences(
         self, n: int, seq_len: int, split: str | None = "train", rng: np.random.Generator | None = None
