@@ -252,3 +252,25 @@ def test_controller_ensemble_is_the_mean_of_its_members(tmp_path):
         load_controller(tmp_path / "avf.pt")
     with pytest.raises(VmavcError, match="at least 2"):
         ControllerEnsemble(1, 1, 2, 0, members=1)
+
+
+def test_mixed_precision_keeps_outputs_and_heads_in_float32():
+    """Under bf16 autocast V's convolutions and M's LSTM run in bfloat16, but what the losses
+    read comes out float32, and M's mixture head is computed in float32 from h (the same
+    numbers as the head applied to h by hand), within bfloat16's rounding of the fp32 model."""
+    torch.manual_seed(0)
+    vae = VAE((16, 24, 3), 4, (8, 16))
+    x = torch.rand(5, 3, 16, 24)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        recon, mu, logstd = vae(x)
+    assert recon.dtype == mu.dtype == logstd.dtype == torch.float32
+    m = MDNRNN(4, 2, 16, 3, True)
+    z, a = torch.randn(3, 7, 4), torch.randint(0, 2, (3, 7))
+    ref, _ = m(z, a)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        out, (h, c) = m(z, a)
+    assert out.mu.dtype == out.logpi.dtype == out.done_logit.dtype == h.dtype == c.dtype == torch.float32
+    assert out.h.dtype == torch.float32
+    by_hand = torch.nn.functional.linear(out.h.float(), m.head.weight, m.head.bias)
+    assert torch.allclose(out.done_logit, by_hand[..., -2])  # [logits, mu, logsigma, done, reward]
+    assert torch.allclose(out.mu, ref.mu, atol=0.05) and not torch.equal(out.mu, ref.mu)

@@ -519,3 +519,33 @@ def test_penetration_dream_steps_are_decisions(tmp_path):
         hazard_calibration(ck, "penetration", episodes=0)
     with pytest.raises(VmavcError, match="trained for 'penetration', not 'cartpole'"):
         fly_episodes(ck, "cartpole", episodes=1)
+
+
+def test_precision_resolution(monkeypatch):
+    from vmavc.train.common import resolve_precision
+
+    cpu = torch.device("cpu")
+    assert resolve_precision("fp32", cpu) == "fp32" and resolve_precision("bf16", cpu) == "bf16"
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: True)
+    assert resolve_precision("auto", cpu) == "bf16"
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: False)
+    assert resolve_precision("auto", cpu) == "fp32"
+    with pytest.raises(VmavcError, match="precision"):
+        resolve_precision("fp16", cpu)
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_training_precision_recorded_and_weights_float32(tiny_cartpole, tmp_path, precision):
+    """Either precision trains V and M to finite losses, records which one it used, and
+    saves contiguous float32 weights that load into the plain (float32) models."""
+    root = copy_root(tiny_cartpole, tmp_path / "r")
+    ep, lat, ck = paths(root)
+    mv = train_vae(ep, ck, vae_cfg(precision=precision), seed=0, **CPU)
+    assert mv["precision"] == precision and math.isfinite(mv["loss"])
+    state = load_checkpoint(ck / "vae.pt")["state_dict"]
+    assert all(v.dtype == torch.float32 and v.is_contiguous() for v in state.values())
+    encode_episodes(ep, VAE.load(ck / "vae.pt"), ck / "vae.pt", lat, progress=False)
+    mm = train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, precision=precision), seed=0, **CPU)
+    assert mm["precision"] == precision and math.isfinite(mm["nll"])
+    assert load_checkpoint(ck / "mdnrnn.pt")["metrics"]["precision"] == precision
+    assert all(v.dtype == torch.float32 for v in load_checkpoint(ck / "mdnrnn.pt")["state_dict"].values())

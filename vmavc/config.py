@@ -64,6 +64,11 @@ class VAEConfig:
     """test-split frames used for validation each epoch"""
     buffer_frames: int = 65536
     """shuffle buffer: bounded memory for files larger than RAM"""
+    precision: Literal["auto", "fp32", "bf16"] = "fp32"
+    """``bf16``: mixed precision (the convolutions in bfloat16 under ``torch.autocast``; the
+    weights, the last layer and the loss in float32); ``auto``: bf16 where the device multiplies
+    bfloat16 natively (CUDA GPUs with bf16, CPUs with AMX). fp32 by default: on CartPole, bf16
+    trained 1.25x faster but left a 47% higher held-out pixel error after 5 epochs"""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -106,6 +111,11 @@ class MDNConfig:
     """the done and reward heads read z_{t+1} as well as h_t"""
     max_batches_per_epoch: int | None = None
     """cap on gradient steps per epoch (None = all windows)"""
+    precision: Literal["auto", "fp32", "bf16"] = "auto"
+    """``bf16``: the LSTM in bfloat16 under ``torch.autocast`` (the heads, the loss and the
+    weights in float32); ``fp32``; ``auto``: bf16 where the device multiplies bfloat16 natively
+    (CUDA GPUs with bf16, CPUs with AMX), else fp32 (on CartPole: 1.7x faster, the same
+    held-out NLL)"""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -233,6 +243,9 @@ class EvalConfig:
     """test (held-out) episode i is reset with episode_seed(seed + test_seed_offset, i)"""
     video_episodes: int = 3
     """real episodes recorded to eval_real.gif (real frame | the VAE's view)"""
+    workers: int = 2
+    """processes playing the real evaluation episodes (the same episodes whatever the number;
+    one per core is the sweet spot, as for collection)"""
     dream_episodes: int = 256
     """dream episodes for dream_mean_return"""
 
@@ -430,7 +443,8 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
                "epsilon": (_FLOAT, 0, 1, True, True)},
     "eval": {"episodes": (_INT, 1, 10**7, True, True), "seed_offset": (_INT, 0, 2**30, True, True),
              "test_seed_offset": (_INT, 0, 2**30, True, True),
-             "video_episodes": (_INT, 0, 1000, True, True), "dream_episodes": (_INT, 1, 2**20, True, True)},
+             "video_episodes": (_INT, 0, 1000, True, True), "dream_episodes": (_INT, 1, 2**20, True, True),
+             "workers": (_INT, 1, 256, True, True)},
 }
 
 

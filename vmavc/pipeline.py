@@ -97,7 +97,7 @@ def train_v(cfg: RunConfig, *, fresh: bool = False) -> dict:
         print(f"vae: already trained for {m['epochs']} epochs in {cfg.ckpt_dir} (use --fresh to retrain)")
     else:
         print(f"vae: val loss {m['loss']:.2f} (recon {m['recon']:.2f}, kl {m['kl']:.2f}, "
-              f"mse/pixel {m['mse_per_pixel']:.5f}); {m['images_per_s']:.0f} img/s; {m['seconds']:.0f} s")
+              f"mse/pixel {m['mse_per_pixel']:.5f}); {m['images_per_s']:.0f} img/s ({m['precision']}); {m['seconds']:.0f} s")
     return m
 
 
@@ -139,7 +139,8 @@ def train_m(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
         print(f"mdnrnn: already trained for {m['epochs']} epochs in {cfg.ckpt_dir} (use --fresh to retrain)")
     else:
         print(f"mdnrnn: val nll {m['nll']:.2f} vs baseline 'next z = z' {m['baseline_nll']:.2f}; "
-              f"done auc {m['done_auc']:.4f}, f1 {m['done_f1']:.3f}; {m['sequences_per_s']:.0f} seq/s; {m['seconds']:.0f} s")
+              f"done auc {m['done_auc']:.4f}, f1 {m['done_f1']:.3f}; {m['sequences_per_s']:.0f} seq/s ({m['precision']}); "
+              f"{m['seconds']:.0f} s")
     return m
 
 
@@ -184,7 +185,7 @@ def evaluate(cfg: RunConfig) -> dict:
     check_data(cfg)
     e = cfg.eval
     r = evaluate_agent(cfg.ckpt_dir, cfg.episodes_path, env=cfg.env, episodes=e.episodes, seed=eval_base_seed(cfg),
-                       video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes,
+                       video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes, workers=e.workers,
                        split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
                               "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"})
     if (cfg.ckpt_dir / "critic_avf.pt").exists() or (cfg.ckpt_dir / "avf.pt").exists():

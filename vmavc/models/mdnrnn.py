@@ -129,7 +129,9 @@ class MDNRNN(Loadable, nn.Module):
         if state is not None:
             state = (state[0].unsqueeze(0), state[1].unsqueeze(0))
         h, (hn, cn) = self.lstm(self._inputs(z, a), state)
-        return self._heads(h, z_next), (hn.squeeze(0), cn.squeeze(0))
+        # under bf16 autocast only the LSTM runs in bfloat16: the mixture's log-densities need float32
+        with torch.autocast(h.device.type, enabled=False):
+            return self._heads(h.float(), z_next), (hn.squeeze(0).float(), cn.squeeze(0).float())
 
     def sample_step(self, z: torch.Tensor, a: torch.Tensor, state, temperature: float = 1.0,
                     generator: torch.Generator | None = None, in_place: bool = False

@@ -68,13 +68,16 @@ class VAE(Loadable, nn.Module):
         return frames.permute(0, 3, 1, 2).float().div_(255.0)
 
     def _encode(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        feat = self.encoder(x).flatten(1)
-        return self.fc_mu(feat), self.fc_logstd(feat).clamp(-10.0, 4.0)
+        feat = self.encoder(x).flatten(1)  # float32 out even under bf16 autocast (.float() is free otherwise)
+        return self.fc_mu(feat).float(), self.fc_logstd(feat).float().clamp(-10.0, 4.0)
 
     def _decode(self, z: torch.Tensor) -> torch.Tensor:
         fh, fw = self.sizes[-1]
-        x = self.fc_dec(z).relu().view(len(z), -1, fh, fw)
-        return torch.sigmoid(self.decoder(x))  # (B, 3, H, W)
+        x = self.decoder[:-1](self.fc_dec(z).relu().view(len(z), -1, fh, fw))
+        # the last layer draws the pixels: in float32 even under bf16 autocast (bfloat16's 8-bit
+        # mantissa blurs the logits of a 0.0002-per-pixel reconstruction; the layer is cheap)
+        with torch.autocast(x.device.type, enabled=False):
+            return torch.sigmoid(self.decoder[-1](x.float()))  # (B, 3, H, W)
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """x float (B, 3, H, W) -> (reconstruction (B, 3, H, W), mu (B, Z), logstd (B, Z))."""

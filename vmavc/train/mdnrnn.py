@@ -19,7 +19,7 @@ from vmavc.data.latents import LatentEpisodes
 from vmavc.envs.registry import agent_steps, get_spec
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, learnt_reward, mdn_loss
-from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
+from vmavc.train.common import EpochCheckpointer, TBLogger, autocast, check_finite, dataset_identity, resolve_precision, setup_torch
 
 
 def _to(batch: dict, device) -> dict[str, torch.Tensor]:
@@ -100,9 +100,12 @@ def train_mdnrnn(
     """Train (or resume) M for ``epochs`` (default ``cfg.epochs``). ``init_from``: a fresh run
     starts from that checkpoint's weights instead of random ones (an iterative round fine-tunes
     the previous round's model for ``cfg.round_epochs``). The checkpoint carries the dream's
-    start latents, step limit and constant reward (``extra["dream"]``)."""
+    start latents, step limit and constant reward (``extra["dream"]``). ``cfg.precision``: ``bf16``
+    runs the LSTM in bfloat16 under autocast (the heads, the loss and validation in float32),
+    ``auto`` picks it where the device is fast at it (:func:`~vmavc.train.common.resolve_precision`)."""
     epochs = cfg.epochs if epochs is None else epochs
     device = setup_torch(threads, device, seed)
+    precision = resolve_precision(cfg.precision, device)
     dataset = dataset_identity(episodes_path)
     data = LatentEpisodes(latents_path, episodes_path, cfg.reward)
     dataset["vae_sha256"] = data.vae_sha256  # M belongs to the VAE whose latents it learnt
@@ -155,7 +158,8 @@ def train_mdnrnn(
                    disable=not progress, dynamic_ncols=True, leave=False)
         for j in bar:
             b = _to(data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], cfg.seq_len, rng), device)
-            out, _ = model(b["z"][:, :-1], b["actions"], z_next=b["z"][:, 1:])
+            with autocast(device, precision):
+                out, _ = model(b["z"][:, :-1], b["actions"], z_next=b["z"][:, 1:])
             parts = mdn_loss(out, b["z"][:, 1:], b["done"], b["mask"], b["rewards"] if predict_reward else None,
                              scales, cfg.done_pos_weight)
             loss = parts["loss"].item()
@@ -172,6 +176,7 @@ def train_mdnrnn(
         metrics = evaluate(model, data, val_split, cfg.seq_len, device, sigma0, predict_reward)
         metrics["sequences_per_s"] = seqs / (time.perf_counter() - t0)
         tb.scalars(step, **{f"val/{k}": v for k, v in metrics.items()})
+        metrics["precision"] = precision
         ck.end_epoch(epoch, model, opt, model.config, metrics["nll"], metrics)
         if progress:
             tqdm.write(f"mdnrnn epoch {epoch + 1}: val nll {metrics['nll']:.2f} (baseline {metrics['baseline_nll']:.2f}), "

@@ -16,7 +16,7 @@ from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_path
 from vmavc.models.vae import VAE, colour_bins, colour_weights, vae_loss
-from vmavc.train.common import EpochCheckpointer, TBLogger, check_finite, dataset_identity, setup_torch
+from vmavc.train.common import EpochCheckpointer, TBLogger, autocast, check_finite, dataset_identity, resolve_precision, setup_torch
 
 
 def _val_frames(store: EpisodeStore, n: int, seed: int) -> np.ndarray:
@@ -65,14 +65,17 @@ def train_vae(
 ) -> dict:
     """Train (or resume training) the VAE; returns the final metrics. Writes ``vae.pt`` (best),
     ``vae_last.pt`` (resume point, after every epoch), ``vae_recon.png`` and TensorBoard logs
-    under ``ckpt_dir``."""
+    under ``ckpt_dir``. ``cfg.precision``: ``fp32``, ``bf16`` (mixed) or ``auto``
+    (:func:`~vmavc.train.common.resolve_precision`); validation always runs in float32."""
     device = setup_torch(threads, device, seed)
+    precision = resolve_precision(cfg.precision, device)
     dataset = dataset_identity(episodes_path)
     store = EpisodeStore(episodes_path)
     if store.n_episodes == 0:
         store.close()
         raise VmavcError(f"{episodes_path} holds no episodes; run stages/01_collect.py")
-    model = VAE(store.obs_shape, cfg.z_dim, cfg.channels).to(device)
+    # channels-last convolutions: about 1.25x faster in float32 on the CPU, no worse in bf16
+    model = VAE(store.obs_shape, cfg.z_dim, cfg.channels).to(device, memory_format=torch.channels_last)
     opt = torch.optim.RMSprop(model.parameters(), lr=cfg.lr)
     ck = EpochCheckpointer(ckpt_dir, "vae", "vae", dataset, fresh, extra={"colour_weight": cfg.colour_weight})
     if ck.resumed is not None and ck.resumed["extra"].get("colour_weight", 0.0) != cfg.colour_weight:
@@ -105,8 +108,9 @@ def train_vae(
             if seen >= per_epoch:
                 break
             b = torch.from_numpy(frames).to(device)
-            x = VAE.to_input(b)
-            recon, mu, logstd = model(x)
+            x = VAE.to_input(b).contiguous(memory_format=torch.channels_last)
+            with autocast(device, precision):
+                recon, mu, logstd = model(x)
             parts = vae_loss(recon, x, mu, logstd, cfg.kl_tolerance, None if weights is None else weights[colour_bins(b)])
             loss = parts["loss"].item()
             check_finite(loss, f"VAE loss at epoch {epoch + 1}, step {step}", ck.best)
@@ -124,6 +128,7 @@ def train_vae(
         metrics = evaluate(model, val, device, weights=weights)
         metrics["images_per_s"] = images / (time.perf_counter() - t_start)
         tb.scalars(step, **{f"val/{k}": v for k, v in metrics.items()})
+        metrics["precision"] = precision
         ck.end_epoch(epoch, model, opt, model.config, metrics["loss"], metrics,
                      on_best=lambda: save_recon_grid(model, val, ckpt_dir / "vae_recon.png", device))
     tb.close()
