@@ -47,9 +47,12 @@ def _r2(y_test: np.ndarray, pred: np.ndarray, y_train: np.ndarray) -> np.ndarray
 
 
 def mlp_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_test: np.ndarray, *, hidden: int = 256,
-              epochs: int = 30, batch: int = 256, lr: float = 1e-3, seed: int = 0) -> np.ndarray:
+              epochs: int = 30, steps: int = 1400, batch: int = 256, lr: float = 1e-3, seed: int = 0) -> np.ndarray:
     """R^2 per column of ``y`` on the test rows of an MLP regression (inputs and targets
-    standardised on the training rows; Adam, MSE), defined as in :func:`linear_probe`."""
+    standardised on the training rows; Adam, MSE), defined as in :func:`linear_probe`. It
+    trains for the epochs that make about ``steps`` gradient steps, at most ``epochs`` (on
+    CartPole's 35,000 frames: 11 epochs, the held-out R^2 of 30 epochs' within 0.001)."""
+    epochs = max(1, min(epochs, -(-steps // -(-len(x_train) // batch))))
     g = torch.Generator().manual_seed(seed)
     xm, xs = x_train.mean(0), x_train.std(0) + 1e-6
     ym, ys = y_train.mean(0), y_train.std(0) + 1e-12
@@ -90,7 +93,7 @@ def state_probe(episodes_path: Path, latents_path: Path, vae_path: Path, target:
         test_frames = store.read("frames", idx)
         tidx = np.sort(np.random.default_rng(seed + 1).choice(np.flatnonzero(train), min(4096, int(train.sum())),
                                                               replace=False))
-        mean_frame = store.read("frames", tidx).astype(np.float64).mean(0) / 255.0
+        mean_frame = store.read("frames", tidx).mean(0, dtype=np.float64).astype(np.float32) / 255.0
     feats = spec.features(state)
     names = list(feats)
     y = np.stack([feats[k] for k in names], axis=1)
@@ -99,14 +102,14 @@ def state_probe(episodes_path: Path, latents_path: Path, vae_path: Path, target:
         r2_mlp = mlp_probe(data.mu[train], y[train], data.mu[test], y[test], seed=seed)
     vae = VAE.load(vae_path)
     mu, _ = vae.encode(test_frames)
-    recon = vae.decode(mu).numpy().astype(np.float64)
-    x = test_frames.astype(np.float64) / 255.0
+    recon = vae.decode(mu).numpy()
+    x = test_frames.astype(np.float32) / 255.0
     out = {
         "env": data.env, "z_dim": int(data.z_dim), "train_frames": int(train.sum()), "test_frames": int(test.sum()),
         "r2": {k: float(v) for k, v in zip(names, r2)}, "r2_mlp": {k: float(v) for k, v in zip(names, r2_mlp)},
         "position_like": list(spec.position_like), "target_r2": target,
-        "recon_mse_per_pixel": float(((recon - x) ** 2).mean()),
-        "mean_frame_mse_per_pixel": float(((mean_frame[None] - x) ** 2).mean()),
+        "recon_mse_per_pixel": float(np.square(recon - x).mean(dtype=np.float64)),
+        "mean_frame_mse_per_pixel": float(np.square(mean_frame[None] - x).mean(dtype=np.float64)),
     }
     out["position_like_met"] = {k: out["r2"][k] >= target for k in spec.position_like if k in out["r2"]}
     return out
