@@ -184,3 +184,27 @@ def test_a_process_that_rendered_still_dies_on_sigterm(tmp_path):
     finally:
         p.kill()
         p.wait()
+
+
+def test_gif_writer_keeps_frames_and_colours(tmp_path):
+    """One shared palette for the animation: every frame kept, each colour within a few levels
+    of the original (flat tones exactly), no temporary file left; bad frames are refused."""
+    import imageio.v3 as iio
+
+    from vmavc.io import write_gif
+
+    rng = np.random.default_rng(0)
+    frames = np.zeros((12, 20, 30, 3), np.uint8)
+    frames[:] = (255, 255, 255)
+    for t in range(12):
+        frames[t, 5:12, 2 + 2 * t : 8 + 2 * t] = (200, 30, 30)  # a moving block
+        frames[t, 15:, :] = rng.integers(0, 256, (5, 30, 3))  # a noisy band
+    path = write_gif(tmp_path / "a.gif", frames, fps=10)
+    back = iio.imread(path, index=None)[..., :3].astype(int)
+    assert back.shape == frames.shape
+    assert np.array_equal(back[:, :15], frames[:, :15])  # white and the block exactly
+    assert np.abs(back - frames).mean() < 6
+    assert [p.name for p in tmp_path.iterdir()] == ["a.gif"]
+    for bad in (frames[0], frames.astype(np.float32), frames[:0]):
+        with pytest.raises(ValueError, match="uint8 frames"):
+            write_gif(tmp_path / "b.gif", bad, fps=10)

@@ -280,3 +280,23 @@ def test_experiment_runs_seeds_and_keeps_other_seeds(tmp_path):
         merge([{"seed": 0, "obs_preset": "strip"}], [{"seed": 1, "obs_preset": "paper"}], tmp_path / "x.json")
     assert [r["seed"] for r in merge([{"seed": 2, "obs_preset": "a"}, {"seed": 0, "obs_preset": "a"}],
                                      [{"seed": 0, "obs_preset": "a", "new": True}], tmp_path / "x.json")] == [0, 2]
+
+
+def test_evaluation_workers_play_the_same_episodes(smoke_root):
+    """Episodes split over worker processes: the same returns, lengths and videos as in one
+    process, each episode in its seeded place."""
+    from vmavc.agents.agent import Agent
+    from vmavc.agents.evaluate import evaluate_real
+
+    ck = smoke_root / "checkpoints" / "cartpole"
+    kw = dict(episodes=9, seed=11, video_episodes=2, progress=False)
+    one = evaluate_real(Agent(ck, batch=2, env="cartpole"), **kw)
+    two = evaluate_real(Agent(ck, batch=2, env="cartpole"), workers=2, **kw)  # 3 shares of 4, 4, 1 episodes
+    assert len(set(one["returns"])) > 1  # episodes differ, so a misplaced one would show
+    assert one["returns"] == two["returns"] and one["lengths"] == two["lengths"]
+    assert sorted(two["videos"]) == [0, 1]
+    for i in (0, 1):
+        assert len(two["videos"][i]) == one["lengths"][i]
+        assert all(np.array_equal(a[0], b[0]) for a, b in zip(one["videos"][i], two["videos"][i]))
+    replay = _replay_greedy(ck, "cartpole", 11, 9)
+    assert [(r, n) for r, n in zip(two["returns"], two["lengths"])] == replay

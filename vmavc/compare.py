@@ -158,7 +158,7 @@ def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> di
 
         controller = SB3Controller(PPO.load(cfg.ckpt_dir / FILES[method], device="cpu"))
     agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=controller)
-    real = evaluate_real(agent, e.episodes, seed=seed, progress=progress)
+    real = evaluate_real(agent, e.episodes, seed=seed, progress=progress, workers=e.workers)
     return returns_summary(spec, real["returns"], real["lengths"], real["infos"])
 
 

@@ -126,6 +126,25 @@ def require_writable(folder: str | Path, option: str = "--root") -> Path:
     return folder
 
 
+def write_gif(path: str | Path, frames, fps: float) -> Path:
+    """An animated GIF of ``frames`` (N, H, W, 3) uint8 at ``fps``, written atomically. One
+    256-colour palette serves the whole animation (fitted on every k-th frame, 16 of them) and
+    each frame is mapped onto it without dithering: about 15x faster than a palette fitted to
+    each frame (PIL's default when given RGB frames), which cost a quarter of an evaluation's time."""
+    import numpy as np
+    from PIL import Image
+
+    frames = np.asarray(frames)
+    if frames.ndim != 4 or frames.shape[-1] != 3 or frames.dtype != np.uint8 or not len(frames):
+        raise ValueError(f"write_gif takes uint8 frames (N >= 1, H, W, 3), got {frames.dtype} {frames.shape}")
+    sample = np.concatenate(list(frames[:: max(1, len(frames) // 16)]), axis=0)
+    palette = Image.fromarray(sample).quantize(256, method=Image.Quantize.FASTOCTREE)
+    images = [Image.fromarray(f).quantize(palette=palette, dither=Image.Dither.NONE) for f in frames]
+    with atomic_path(path) as tmp:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:], duration=1000 / fps, loop=0)
+    return Path(path)
+
+
 def file_sha256(path: str | Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

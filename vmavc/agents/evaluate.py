@@ -10,6 +10,7 @@ fly the same episodes at the agent's decision rate.
 from __future__ import annotations
 
 import json
+import os
 import time
 from pathlib import Path
 
@@ -24,15 +25,17 @@ from vmavc.envs.dream import DreamVecEnv
 from vmavc.envs.episodes import run_episodes
 from vmavc.envs.registry import EnvSpec, get_spec, make_pixel_env
 from vmavc.errors import VmavcError
-from vmavc.io import atomic_path, atomic_write_json
+from vmavc.io import atomic_write_json, write_gif
 from vmavc.models.controller import ControllerEnsemble
 from vmavc.models.mdnrnn import learnt_reward
 from vmavc.seeding import episode_seed
+from vmavc.workers import context, start_worker
 
 
 class _VideoRecorder:
-    """Wraps the agent as the loop's policy and keeps, for the first episodes, each frame the
-    agent saw beside the VAE's reconstruction of it."""
+    """Wraps the agent as the loop's policy and keeps, for the episodes (by their index in the
+    loop's seeds) that ``videos`` has keys for, each frame the agent saw beside the VAE's
+    reconstruction of it."""
 
     def __init__(self, agent: Agent, videos: dict[int, list]):
         self.agent, self.videos = agent, videos
@@ -74,23 +77,60 @@ def returns_summary(spec: EnvSpec, returns: list[float], lengths: list[int], fin
     return {**s, "returns": [float(r) for r in returns], "episodes": len(returns)}
 
 
-def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episodes: int = 0,
-                  progress: bool = True) -> dict:
-    """Greedy controller in the real pixel env. Returns returns, lengths, final infos and, for
-    the first ``video_episodes`` episodes, frames and the VAE's view of them."""
-    spec = get_spec(agent.env)
+def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episodes: int, bar=None) -> dict:
+    """Episodes ``indices`` (reset with ``seeds``, the same order) through the real-env loop,
+    ``agent.batch`` at a time: {index: (return, length, outcome info)} and the videos of the
+    indices below ``video_episodes``."""
     envs = [make_pixel_env(agent.env, agent.obs_preset) for _ in range(agent.batch)]
-    videos: dict[int, list] = {i: [] for i in range(min(video_episodes, episodes))}
-    policy = _VideoRecorder(agent, videos)
-    returns, lengths, infos = [None] * episodes, [None] * episodes, [None] * episodes
-    bar = tqdm(total=episodes, desc="evaluate (real)", disable=not progress, dynamic_ncols=True)
-    for rec in run_episodes(envs, policy, [episode_seed(seed, i) for i in range(episodes)]):
-        returns[rec.index], lengths[rec.index] = rec.ret, rec.length
-        infos[rec.index] = {k: v for k, v in rec.final_info.items() if k == "outcome"}
-        bar.update(1)
-    bar.close()
+    videos: dict[int, list] = {j: [] for j, i in enumerate(indices) if i < video_episodes}
+    out = {}
+    for rec in run_episodes(envs, _VideoRecorder(agent, videos), seeds):
+        out[indices[rec.index]] = (rec.ret, rec.length, {k: v for k, v in rec.final_info.items() if k == "outcome"})
+        if bar is not None:
+            bar.update(1)
     for e in envs:
         e.close()
+    return {"episodes": out, "videos": {indices[j]: v for j, v in videos.items()}}
+
+
+_WORKER_AGENT: Agent | None = None
+
+
+def _start_eval_worker(parent: int, agent: Agent) -> None:
+    global _WORKER_AGENT
+    start_worker(parent)
+    _WORKER_AGENT = agent
+
+
+def _worker_share(job: tuple[list[int], list[int], int]) -> dict:
+    return _play_share(_WORKER_AGENT, *job)
+
+
+def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episodes: int = 0,
+                  progress: bool = True, workers: int = 1) -> dict:
+    """Greedy controller in the real pixel env on reset seeds ``episode_seed(seed, i)``.
+    Returns returns, lengths, final infos and, for the first ``video_episodes`` episodes,
+    frames and the VAE's view of them. ``workers`` > 1 (a CPU agent): shares of ``2 x
+    agent.batch`` episodes are played by that many worker processes, each with a copy of the
+    agent (the same episodes; the rendering, most of the time, runs on every core)."""
+    spec = get_spec(agent.env)
+    seeds = [episode_seed(seed, i) for i in range(episodes)]
+    bar = tqdm(total=episodes, desc="evaluate (real)", disable=not progress, dynamic_ncols=True)
+    share = 2 * agent.batch
+    if workers <= 1 or episodes <= share or agent.device.type != "cpu":
+        parts = [_play_share(agent, list(range(episodes)), seeds, video_episodes, bar)]
+    else:
+        jobs = [(list(range(i, min(i + share, episodes))), seeds[i : i + share], video_episodes)
+                for i in range(0, episodes, share)]
+        parts = []
+        with context().Pool(min(workers, len(jobs)), _start_eval_worker, (os.getpid(), agent)) as pool:
+            for part in pool.imap_unordered(_worker_share, jobs):
+                parts.append(part)
+                bar.update(len(part["episodes"]))
+    bar.close()
+    played = {i: r for p in parts for i, r in p["episodes"].items()}
+    videos = {i: v for p in parts for i, v in p["videos"].items()}
+    returns, lengths, infos = ([played[i][k] for i in range(episodes)] for k in range(3))
     return {"returns": returns, "lengths": lengths, "infos": infos, "videos": videos, "env": agent.env,
             "action_repeat": spec.preset(agent.obs_preset).action_repeat}
 
@@ -130,8 +170,6 @@ def evaluate_dream(agent: Agent, episodes: int = 256, seed: int = 0, temperature
 def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int = 3) -> Path | None:
     """GIF of real episodes: the real frame beside the VAE reconstruction of it (the
     controller's view), episodes one after another."""
-    import imageio.v3 as iio
-
     frames = []
     for e in sorted(videos):
         for real, seen in videos[e]:
@@ -139,16 +177,15 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
             frames.append(pair.repeat(scale, 0).repeat(scale, 1))
     if not frames:
         return None
-    with atomic_path(path) as tmp:
-        iio.imwrite(tmp, np.stack(frames), duration=1000 / fps, loop=0, extension=".gif")
-    return path
+    return write_gif(path, np.stack(frames), fps)
 
 
 def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
-             dream_episodes: int = 256, progress: bool = True, split: dict | None = None) -> dict:
+             dream_episodes: int = 256, progress: bool = True, split: dict | None = None, workers: int = 1) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
     ``eval_real.gif``) there and returns the report. An ensemble controller's members are also
-    evaluated alone on the same real episodes (``members``: each one's summary)."""
+    evaluated alone on the same real episodes (``members``: each one's summary). ``workers``:
+    processes playing the real episodes (:func:`evaluate_real`)."""
     if episodes <= 0:
         raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
     for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):
@@ -157,14 +194,14 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     spec = get_spec(env)
     t0 = time.perf_counter()
     agent = Agent(ckpt_dir, batch=10, env=env)  # 10 real episodes in lockstep
-    real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress)
+    real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress, workers=workers)
     dream = evaluate_dream(agent, dream_episodes, seed=seed)
     members = []
     if isinstance(agent.controller, ControllerEnsemble):  # each member alone, on the same episodes
         ensemble = agent.controller
         for j, member in enumerate(ensemble.members):
             agent.controller = member
-            m = evaluate_real(agent, episodes, seed=seed, progress=progress)
+            m = evaluate_real(agent, episodes, seed=seed, progress=progress, workers=workers)
             members.append({"member": j, **summarise(spec, m["returns"], m["lengths"], m["infos"])})
         agent.controller = ensemble
     with EpisodeStore(episodes_path) as store:

@@ -171,7 +171,7 @@ class DreamPlay:
         """Every frame shown so far -> a GIF or MP4."""
         import imageio.v3 as iio
 
-        from vmavc.io import atomic_path
+        from vmavc.io import atomic_path, write_gif
 
         if not self.shown:
             raise VmavcError("nothing was shown: no frames to record")
@@ -181,14 +181,13 @@ class DreamPlay:
         h = max(f.shape[0] for f in self.shown)
         w = max(f.shape[1] for f in self.shown)
         frames = np.stack([np.pad(f, ((0, h - f.shape[0]), (0, w - f.shape[1]), (0, 0))) for f in self.shown])
+        if path.suffix == ".gif":
+            return write_gif(path, frames, fps)
         with atomic_path(path) as tmp:
-            if path.suffix == ".gif":
-                iio.imwrite(tmp, frames, duration=1000 / fps, loop=0, extension=".gif")
-            else:
-                try:
-                    iio.imwrite(tmp, frames, fps=fps, extension=".mp4")
-                except Exception as e:  # imageio without its ffmpeg plugin
-                    raise VmavcError(f"writing {path.name} needs imageio-ffmpeg (pip install imageio-ffmpeg): {e}") from e
+            try:
+                iio.imwrite(tmp, frames, fps=fps, extension=".mp4")
+            except Exception as e:  # imageio without its ffmpeg plugin
+                raise VmavcError(f"writing {path.name} needs imageio-ffmpeg (pip install imageio-ffmpeg): {e}") from e
         return path
 
 

@@ -18,7 +18,7 @@ import torch
 from vmavc.agents.agent import Agent, load_world_model
 from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
-from vmavc.io import atomic_path
+from vmavc.io import atomic_path, write_gif
 
 
 def _to_u8(x: torch.Tensor) -> np.ndarray:
@@ -101,7 +101,6 @@ def free(ckpt_dir: Path, episodes_path: Path, policy: str = "random", steps: int
 
 def write_outputs(result: dict, out_gif: Path, fps: int = 15, scale: int = 3) -> tuple[Path, Path]:
     """GIF of the panels side by side (done probability as a red bar) and a PNG plot."""
-    import imageio.v3 as iio
     import matplotlib
 
     matplotlib.use("Agg")
@@ -109,8 +108,7 @@ def write_outputs(result: dict, out_gif: Path, fps: int = 15, scale: int = 3) ->
 
     n = min(len(p) for p in result["panels"])
     frames = np.stack([_compose([p[t] for p in result["panels"]], result["p_done"][t], scale) for t in range(n)])
-    with atomic_path(out_gif) as tmp:
-        iio.imwrite(tmp, frames, duration=1000 / fps, loop=0, extension=".gif")
+    write_gif(out_gif, frames, fps)
     fig, ax = plt.subplots(figsize=(7, 2.6))
     ax.plot(result["p_done"], label="dream P(done)")
     if not np.all(np.isnan(result["reward"])):
