@@ -153,8 +153,11 @@ CARTPOLE = EnvSpec(
     },
     default_obs="strip", constant_reward=1.0,
     state_features=_cartpole_features, position_like=("x", "cos_theta", "sin_theta"),
-    config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25}, "ppo": {"gamma": 0.95},
-            "mdn": {"predict_reward": False}},
+    # M's epochs and PPO's dream steps chosen on pipeline seed 0's validation episodes
+    # (docs/experiments.md): M's held-out NLL is within 0.2 nats of its 40-epoch value after 25
+    # epochs, and the dream return levels off after about 550,000 dream steps.
+    config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25},
+            "ppo": {"gamma": 0.95, "total_steps": 600_000}, "mdn": {"predict_reward": False, "epochs": 25}},
     description="CartPole-v0: balance the pole (+1 per step, 200 steps)",
 )
 
