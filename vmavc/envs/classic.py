@@ -153,11 +153,11 @@ CARTPOLE = EnvSpec(
     },
     default_obs="strip", constant_reward=1.0,
     state_features=_cartpole_features, position_like=("x", "cos_theta", "sin_theta"),
-    # M's epochs and PPO's dream steps chosen on pipeline seed 0's validation episodes
-    # (docs/experiments.md): M's held-out NLL is within 0.2 nats of its 40-epoch value after 25
-    # epochs, and the dream return levels off after about 550,000 dream steps.
+    # PPO's dream steps chosen on the validation episodes of pipeline seeds 0 and 5
+    # (docs/experiments.md): the dream return levels off after about 550,000 dream steps; M
+    # keeps its 40 epochs (with 25, seed 5's controller reached 140.0 on its validation episodes).
     config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25},
-            "ppo": {"gamma": 0.95, "total_steps": 600_000}, "mdn": {"predict_reward": False, "epochs": 25}},
+            "ppo": {"gamma": 0.95, "total_steps": 600_000}, "mdn": {"predict_reward": False}},
     description="CartPole-v0: balance the pole (+1 per step, 200 steps)",
 )
 
