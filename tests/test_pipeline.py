@@ -300,3 +300,23 @@ def test_evaluation_workers_play_the_same_episodes(smoke_root):
         assert all(np.array_equal(a[0], b[0]) for a, b in zip(one["videos"][i], two["videos"][i]))
     replay = _replay_greedy(ck, "cartpole", 11, 9)
     assert [(r, n) for r, n in zip(two["returns"], two["lengths"])] == replay
+
+
+def test_evaluation_keeps_to_its_threads(smoke_root, tmp_path):
+    """--threads applies to the stages without training too (an idle OpenMP thread spins: two
+    runs side by side at two threads each slowed an evaluation 7x)."""
+    import shutil
+
+    from vmavc import pipeline
+    from vmavc.config import resolve
+
+    root = tmp_path / "run"
+    shutil.copytree(smoke_root, root)
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        cfg = resolve("cartpole", "smoke", {"eval": {"workers": 1}}, root=root, threads=1)
+        pipeline.evaluate(cfg)
+        assert torch.get_num_threads() == 1
+    finally:
+        torch.set_num_threads(before)

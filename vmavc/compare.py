@@ -140,6 +140,9 @@ def train_sb3_in_dream(cfg: RunConfig, out: Path, *, progress: bool = True) -> d
 def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
     """``method`` on the run's evaluation episodes (``eval.split``): its real return (and the
     env's outcome rates) per episode."""
+    from vmavc.train.common import set_threads
+
+    set_threads(cfg.threads)
     spec, e, seed = get_spec(cfg.env), cfg.eval, eval_base_seed(cfg)
     obs = str(read_header(cfg.episodes_path)["obs_preset"])
     if method in ("random", "scripted"):

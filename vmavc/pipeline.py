@@ -44,7 +44,7 @@ from vmavc.errors import VmavcError
 from vmavc.io import atomic_copy, atomic_write_json, clean_stale_temps, require_writable
 from vmavc.models.vae import VAE
 from vmavc.train.avf import avf_complete, pretrain_avf
-from vmavc.train.common import check_same_data, dataset_identity, setup_torch
+from vmavc.train.common import check_same_data, dataset_identity, set_threads, setup_torch
 from vmavc.train.mdnrnn import train_mdnrnn
 from vmavc.train.probe import probe_figure, state_probe
 from vmavc.train.vae import train_vae
@@ -122,6 +122,7 @@ def probe(cfg: RunConfig) -> dict:
     spec's features) on the training frames, R^2 per feature on the held-out frames, and V's
     held-out reconstruction error beside the mean training frame's -> ``probe.json``, ``probe.png``."""
     check_data(cfg)
+    set_threads(cfg.threads)
     r = state_probe(cfg.episodes_path, cfg.latents_path, cfg.ckpt_dir / "vae.pt", seed=cfg.seed)
     atomic_write_json(cfg.ckpt_dir / "probe.json", r)
     probe_figure(r, cfg.ckpt_dir / "probe.png")
@@ -183,6 +184,7 @@ def evaluate(cfg: RunConfig) -> dict:
     reset seeds (``test``, held out, by default: ``episode_seed(seed + eval.test_seed_offset, i)``;
     ``validation``: ``episode_seed(seed + eval.seed_offset, i)``) and in the dream -> ``eval.json``."""
     check_data(cfg)
+    set_threads(cfg.threads)
     e = cfg.eval
     r = evaluate_agent(cfg.ckpt_dir, cfg.episodes_path, env=cfg.env, episodes=e.episodes, seed=eval_base_seed(cfg),
                        video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes, workers=e.workers,
@@ -210,6 +212,7 @@ def dream_video(cfg: RunConfig, *, mode: str = "compare", episode: int | None = 
     from vmavc.agents.visualize import free
 
     check_data(cfg)
+    set_threads(cfg.threads)
     if mode == "compare":
         r = compare(cfg.ckpt_dir, cfg.episodes_path, episode, temperature, cfg.seed, env=cfg.env)
     elif mode == "free":
@@ -227,6 +230,7 @@ def episode_figure(cfg: RunConfig, *, episodes: int = 12, out: Path | None = Non
     if spec.episode_figure is None:
         return None
     name, draw = spec.episode_figure
+    set_threads(cfg.threads)
     flown = fly_episodes(cfg.ckpt_dir, cfg.env, episodes, seed=eval_base_seed(cfg))
     path = draw(flown, out or cfg.ckpt_dir / name)
     print(f"{name}: {path} ({', '.join(f'{k} {v}' for k, v in outcome_counts(flown).items())})")

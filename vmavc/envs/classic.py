@@ -153,11 +153,10 @@ CARTPOLE = EnvSpec(
     },
     default_obs="strip", constant_reward=1.0,
     state_features=_cartpole_features, position_like=("x", "cos_theta", "sin_theta"),
-    # PPO's dream steps chosen on the validation episodes of pipeline seeds 0 and 5
-    # (docs/experiments.md): the dream return levels off after about 550,000 dream steps; M
-    # keeps its 40 epochs (with 25, seed 5's controller reached 140.0 on its validation episodes).
-    config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25},
-            "ppo": {"gamma": 0.95, "total_steps": 600_000}, "mdn": {"predict_reward": False}},
+    # M's 40 epochs and PPO's 1,000,000 dream steps stay: with 25 epochs or 600,000 steps a
+    # seed in five missed 195 on held-out episodes (docs/experiments.md, the 5-minute pipeline)
+    config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25}, "ppo": {"gamma": 0.95},
+            "mdn": {"predict_reward": False}},
     description="CartPole-v0: balance the pole (+1 per step, 200 steps)",
 )
 

@@ -16,9 +16,17 @@ from vmavc.errors import VmavcError
 from vmavc.io import fault_point
 
 
-def setup_torch(threads: int, device: str, seed: int) -> torch.device:
-    """``threads <= 0``: one per core (measured fastest here when the cores are free)."""
+def set_threads(threads: int) -> None:
+    """torch's intra-op threads: ``threads``, or one per core for ``threads <= 0`` (measured
+    fastest here when the cores are free). A stage that runs beside another must keep to its
+    share: an idle OpenMP thread spins, and two processes of two threads each on 2 cores made
+    an evaluation 7x slower than alone."""
     torch.set_num_threads(threads if threads > 0 else (os.cpu_count() or 1))
+
+
+def setup_torch(threads: int, device: str, seed: int) -> torch.device:
+    """Threads (:func:`set_threads`), the seed, and the device."""
+    set_threads(threads)
     torch.manual_seed(seed)
     return resolve_device(device)
 
