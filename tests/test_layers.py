@@ -12,7 +12,7 @@ PKG = Path(__file__).resolve().parents[1] / "vmavc"
 
 # lowest first; the longest matching prefix decides a module's layer
 LAYERS = {
-    "vmavc.errors": 0, "vmavc.version": 0, "vmavc.io": 0, "vmavc.seeding": 0, "vmavc.checkpoint": 0,
+    "vmavc.errors": 0, "vmavc.version": 0, "vmavc.io": 0, "vmavc.seeding": 0, "vmavc.checkpoint": 0, "vmavc.workers": 0,
     "vmavc.envs": 1,
     "vmavc.config": 2,
     "vmavc.data": 3,
