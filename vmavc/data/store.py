@@ -494,12 +494,12 @@ class EpisodeStore:
         per_load = max(1, buffer_frames // chunk)
         carry = np.empty((0, *self.obs_shape), np.uint8)
         for i in range(0, n_chunks, per_load):
-            ids = np.sort(order[i : i + per_load])
             if per_load >= n_chunks:  # one load holds every chunk: read once, kept for the next epochs
                 if split not in self._epoch_frames:
                     self._epoch_frames[split] = self._masked_frames(mask)
                 parts = [self._epoch_frames[split]] if len(self._epoch_frames[split]) else []
             else:
+                ids = np.sort(order[i : i + per_load])
                 parts = []
                 # runs of consecutive chunks (at most 64) read as one slice each: one h5py call per run
                 breaks = np.flatnonzero(np.diff(ids) != 1) + 1
