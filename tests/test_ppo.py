@@ -128,6 +128,41 @@ def test_avf_by_hand():
     assert v.item() == pytest.approx(2.0 + math.log(3.0) + 0.5, rel=1e-6)
 
 
+@pytest.mark.parametrize("kind", ["avf", "mlp"])
+def test_critic_on_feature_windows_equals_hidden_state_windows(kind):
+    """PPO's update gathers windows of ``state_features`` of the whole buffer: the values and
+    the parameter gradients equal those of the critic on windows of the hidden states, which
+    are computed here without the critic's own code (c = sum alpha h, V = W_v [z, c] + b_v)."""
+    torch.manual_seed(0)
+    Z, H, N, T, n = 3, 6, 5, 4, 4
+    critic = make_critic(kind, Z, H, n)
+    hb = HistoryBuffer(critic.window, T, N, H, "cpu")
+    hb.h.normal_()
+    hb.count.random_(1, critic.window + 1)
+    t_idx, e_idx = torch.tensor([0, 3, 2, 4, 1, 0]), torch.tensor([4, 0, 2, 1, 3, 3])
+    z = torch.randn(len(t_idx), Z)
+    hist, mask = hb.windows(t_idx, e_idx)
+    assert hist.shape == (6, critic.window, H)
+    assert critic.window == 1 or not mask.all()  # some windows reach an episode start
+    if kind == "avf":
+        w, wv = critic.score.weight[0], critic.value.weight[0]
+        e = (hist * w[:H]).sum(-1) + (z * w[H:]).sum(-1, keepdim=True) + critic.score.bias
+        alpha = torch.softmax(e.masked_fill(~mask, float("-inf")), -1)
+        c = (alpha[..., None] * hist).sum(1)
+        ref = (z * wv[:Z]).sum(-1) + (c * wv[Z:]).sum(-1) + critic.value.bias
+    else:
+        ref = critic.net(torch.cat([z, hist[:, -1]], -1)).squeeze(-1)
+    feats, fmask = hb.windows(t_idx, e_idx, source=critic.state_features(hb.h))
+    assert torch.equal(fmask, mask) and feats.shape[-1] == (2 if kind == "avf" else H)
+    v, _ = critic.from_features(z, feats, fmask)
+    torch.testing.assert_close(v, ref)
+    g = torch.autograd.grad((v * torch.arange(6.0)).sum(), list(critic.parameters()))
+    g_ref = torch.autograd.grad((ref * torch.arange(6.0)).sum(), list(critic.parameters()))
+    for a, b in zip(g, g_ref):
+        torch.testing.assert_close(a, b)
+    assert any(a.abs().sum() > 0 for a in g)
+
+
 def test_mlp_critic_reads_last_state():
     torch.manual_seed(0)
     c = make_critic("mlp", 3, 4, 16)

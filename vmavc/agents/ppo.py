@@ -28,7 +28,7 @@ from vmavc.config import DreamConfig, PPOConfig
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.errors import VmavcError
 from vmavc.io import fault_point, file_sha256
-from vmavc.models.avf import AVF, MLPCritic, push_history
+from vmavc.models.avf import AVF, MLPCritic
 from vmavc.models.controller import Controller, ControllerEnsemble
 from vmavc.models.mdnrnn import MDNRNN
 from vmavc.train.common import TBLogger, check_finite, setup_torch
@@ -74,6 +74,10 @@ class HistoryBuffer:
         self.h = torch.zeros(window - 1 + steps + 1, num_envs, hidden, device=device)
         self.count = torch.zeros(steps + 1, num_envs, dtype=torch.long, device=device)
 
+    def mask(self, count: torch.Tensor) -> torch.Tensor:
+        """(B, n): True at the last ``count`` places of a window (the states since the episode began)."""
+        return torch.arange(self.n, device=count.device)[None, :] >= (self.n - count)[:, None]
+
     def carry_over(self, steps: int) -> None:
         self.h[: self.n - 1] = self.h[steps : steps + self.n - 1].clone()
 
@@ -81,14 +85,15 @@ class HistoryBuffer:
         self.h[self.n - 1 + t] = h
         self.count[t] = count
 
-    def windows(self, t_idx: torch.Tensor, env_idx: torch.Tensor):
+    def windows(self, t_idx: torch.Tensor, env_idx: torch.Tensor, source: torch.Tensor | None = None):
+        """Windows (B, n, H) of the steps ``t_idx`` of envs ``env_idx``, and their masks; from
+        ``source`` (per-state features of ``self.h``, shape (rows, envs, F)) instead where given."""
+        src = self.h if source is None else source
         offs = torch.arange(self.n, device=t_idx.device)
-        n_env, hdim = self.h.shape[1], self.h.shape[2]
+        n_env, fdim = src.shape[1], src.shape[2]
         rows = ((t_idx[:, None] + offs[None, :]) * n_env + env_idx[:, None]).reshape(-1)
-        hist = self.h.reshape(-1, hdim).index_select(0, rows).view(len(t_idx), self.n, hdim)  # (B, n, H)
-        cnt = self.count[t_idx, env_idx]
-        mask = offs[None, :] >= (self.n - cnt)[:, None]
-        return hist, mask
+        hist = src.reshape(-1, fdim).index_select(0, rows).view(len(t_idx), self.n, fdim)  # (B, n, F)
+        return hist, self.mask(self.count[t_idx, env_idx])
 
 
 def make_critic(kind: str, z_dim: int, hidden: int, window: int) -> nn.Module:
@@ -224,9 +229,7 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
 
     obs, _ = env.reset(seed=seed)
     z, h = obs[:, :Z], obs[:, Z:]
-    hist = torch.zeros(N, window, H, device=device)
-    count = torch.zeros(N, dtype=torch.long, device=device)
-    hist, count, mask = push_history(hist, count, h)
+    count = torch.ones(N, dtype=torch.long, device=device)  # states in each env's window since its episode began
     ep_ret = torch.zeros(N, device=device)
     finished_returns: list[float] = []
     n_updates = max(1, total_steps // (N * T))
@@ -245,8 +248,7 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
             critic.load_state_dict(r["critic"])
             opt.load_state_dict(r["optimizer"])
             env.set_state(r["dream"])
-            z, h, hist, count, mask, ep_ret = (v.to(device) for v in (r["z"], r["h"], r["hist"], r["count"], r["mask"],
-                                                                       r["ep_ret"]))
+            z, h, count, ep_ret = (r[k].to(device) for k in ("z", "h", "count", "ep_ret"))
             hb.h[T : T + window - 1] = r["carried_h"].to(device)
             finished_returns, curve, stats = list(r["finished_returns"]), list(r["curve"]), dict(r["stats"])
             global_step, start_update = r["global_step"], r["update"]
@@ -256,7 +258,7 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
     def save_resume_point(update: int) -> None:
         save_checkpoint(last_path, "controller", actor.config, actor.state_dict(), dataset=mdn.checkpoint["dataset"],
                         train_state={"resume": resume_id, "critic": critic.state_dict(), "optimizer": opt.state_dict(),
-                                     "dream": env.get_state(), "z": z, "h": h, "hist": hist, "count": count, "mask": mask,
+                                     "dream": env.get_state(), "z": z, "h": h, "count": count,
                                      "ep_ret": ep_ret, "carried_h": hb.h[T : T + window - 1].clone(),
                                      "finished_returns": finished_returns, "curve": curve, "stats": stats,
                                      "global_step": global_step, "update": update, "torch_rng": torch.get_rng_state()})
@@ -270,13 +272,19 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
             last_save = time.monotonic()
         hb.carry_over(T)
         with torch.no_grad():
+            # the critic reads windows of per-state features (AVF: 2 numbers per h, see
+            # AVF.state_features), computed once per state with this rollout's critic
+            feats = torch.empty(window + T, N, critic.state_features(h[:1]).shape[-1], device=device)
+            feats[: window - 1] = critic.state_features(hb.h[: window - 1])
             for t in range(T):
                 logits = actor(z, h)
                 dist = torch.distributions.Categorical(logits=logits)
                 a = dist.sample()
-                v, _ = critic(z, hist, mask)
-                buf_z[t], buf_h[t], buf_a[t], buf_logp[t], buf_v[t] = z, h, a, dist.log_prob(a), v
                 hb.put(t, h, count)
+                feats[window - 1 + t] = critic.state_features(h)
+                win = feats[t : t + window].transpose(0, 1)  # (N, n, F), oldest first
+                v, _ = critic.from_features(z, win, hb.mask(count))
+                buf_z[t], buf_h[t], buf_a[t], buf_logp[t], buf_v[t] = z, h, a, dist.log_prob(a), v
                 obs, r, term, trunc, info = env.step(a)
                 done = term | trunc
                 ep_ret += r
@@ -285,17 +293,17 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
                 if done.any():
                     # value of the state the episode ended in (for truncation bootstraps)
                     fo = info["final_obs"]
-                    fh, fc, fm = push_history(hist, count, fo[:, Z:])
-                    v_final, _ = critic(fo[:, :Z], fh, fm)
+                    f_win = torch.cat([win[:, 1:], critic.state_features(fo[:, Z:]).unsqueeze(1)], dim=1)
+                    v_final, _ = critic.from_features(fo[:, :Z], f_win, hb.mask((count + 1).clamp(max=window)))
                     r = torch.where(trunc, r + gamma * v_final, r)
-                hist, count, mask = push_history(hist, count, next_h, reset=done)
-                buf_r[t], buf_d[t] = r, done.float()
-                if done.any():
                     finished_returns += ep_ret[done].tolist()
                     ep_ret[done] = 0
+                count = torch.where(done, torch.ones_like(count), (count + 1).clamp(max=window))
+                buf_r[t], buf_d[t] = r, done.float()
                 z, h = next_z, next_h
             hb.put(T, h, count)
-            v_last, _ = critic(z, hist, mask)
+            feats[window - 1 + T] = critic.state_features(h)
+            v_last, _ = critic.from_features(z, feats[T : T + window].transpose(0, 1), hb.mask(count))
             # V(s_{t+1}) is the next step's value; after a done it is masked inside gae()
             next_v = torch.cat([buf_v[1:], v_last.unsqueeze(0)])
             adv, ret = gae(buf_r, buf_v, next_v, buf_d, gamma, cfg.gae_lambda)
@@ -311,8 +319,9 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
             for k in range(cfg.minibatches):
                 idx = perm[k * mb : (k + 1) * mb]
                 dist = actor.dist(bz[idx], bh[idx])
-                hist_b, mask_b = hb.windows(b_t[idx], b_e[idx])
-                v, _ = critic(bz[idx], hist_b, mask_b)
+                # the AVF needs 2 numbers per hidden state: project the buffer once, gather windows of those
+                feats_b, mask_b = hb.windows(b_t[idx], b_e[idx], source=critic.state_features(hb.h))
+                v, _ = critic.from_features(bz[idx], feats_b, mask_b)
                 a_n = badv[idx]
                 a_n = (a_n - a_n.mean()) / (a_n.std() + 1e-8)
                 parts = ppo_loss(dist.log_prob(ba[idx]), blogp[idx], a_n, dist.entropy(), v, bret[idx],
