@@ -9,7 +9,7 @@ import pytest
 from conftest import one_error_line, run_inproc, run_script
 
 from vmavc import VmavcError
-from vmavc.config import RunConfig, resolve, to_dict
+from vmavc.config import RunConfig, first_collection_budget, first_collection_episodes, resolve, to_dict
 
 
 def test_resolution_order():
@@ -61,6 +61,26 @@ def test_resolution_order():
 def test_bad_settings(overrides, msg):
     with pytest.raises(VmavcError, match=msg):
         resolve("cartpole", "default", overrides)
+
+
+def test_first_collection_budget_by_hand():
+    """Rounds take their episodes from an episode budget; from a step budget they keep back
+    (rounds x episodes + 1) of the env's longest episodes (CartPole-v0: 200 steps)."""
+    assert first_collection_budget(resolve("cartpole")) == {"episodes": 2000, "steps": None}
+    cfg = resolve("cartpole", "default", {"data": {"episodes": 315}, "rounds": {"rounds": 1, "episodes": 15}})
+    assert first_collection_budget(cfg) == {"episodes": 300, "steps": None}
+    assert first_collection_episodes(cfg, [10] * 320) == 300
+    cfg = resolve("cartpole", "default", {"data": {"episodes": None, "steps": 10_000},
+                                          "rounds": {"rounds": 2, "episodes": 10}})
+    assert first_collection_budget(cfg) == {"episodes": None, "steps": 10_000 - 21 * 200}  # 5,800
+    # the first collection ends with the episode that reached 5,800 steps: 289 x 20 = 5,780, then 35
+    assert first_collection_episodes(cfg, [20] * 289 + [35] + [200] * 20) == 290
+    assert first_collection_episodes(cfg, [20] * 290 + [200] * 20) == 290  # exactly 5,800
+    assert first_collection_episodes(cfg, [20] * 289) == 289  # not reached yet (a killed collection)
+    acro = resolve("acrobot", "default", {"rounds": {"rounds": 1, "episodes": 5}})
+    assert first_collection_budget(acro) == {"episodes": None, "steps": 29_500 - 6 * 500}
+    with pytest.raises(VmavcError, match="leave nothing of the 2000-step budget"):
+        resolve("acrobot", "default", {"data": {"steps": 2000}, "rounds": {"rounds": 1, "episodes": 5}})
 
 
 def test_unknown_env_and_preset():

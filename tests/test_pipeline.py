@@ -167,8 +167,33 @@ def test_iterative_rounds(tmp_path):
         assert f.attrs["updated"] == updated
 
 
+def test_rounds_within_a_step_budget(tmp_path):
+    """A budget in steps with rounds: random episodes up to what the rounds leave, then the
+    rounds' controller episodes; the file never holds more than --data.steps steps, and a rerun
+    finds the first collection complete and collects nothing."""
+    budget = 1300  # (1 round x 2 episodes + 1) x 200 kept back: the first collection stops at >= 700
+    args = ("--root", tmp_path, *SMOKE, "--data.episodes", "None", "--data.steps", str(budget),
+            "--rounds.rounds", "1", "--rounds.episodes", "2")
+    res = run_script("run_pipeline.py", *args, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ck, ep = tmp_path / "checkpoints" / "cartpole", tmp_path / "data" / "cartpole" / "episodes.h5"
+    with h5py.File(ep) as f:
+        lengths, policy, updated = f["episodes/length"][:], list(f["episodes/policy"][:]), f.attrs["updated"]
+    n_random = len(lengths) - 2
+    assert policy == [0] * n_random + [1, 1]
+    assert lengths[: n_random - 1].sum() < 700 <= lengths[:n_random].sum()
+    assert lengths.sum() <= budget
+    assert json.loads((ck / "eval.json").read_text())["real_env_steps"] == lengths.sum()
+    again = run_script("run_pipeline.py", *args, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "(0 new" in again.stdout and "controller: complete" in again.stdout, again.stdout
+    with h5py.File(ep) as f:
+        assert f.attrs["updated"] == updated
+
+
 @pytest.mark.parametrize("args,msg", [
-    (["--env", "acrobot", "--rounds.rounds", "1", "--rounds.episodes", "5"], "need an episode budget"),
+    (["--env", "acrobot", "--data.steps", "2000", "--rounds.rounds", "1", "--rounds.episodes", "5"],
+     "leave nothing of the 2000-step budget"),
     (["--env", "penetration", "--rounds.rounds", "5", "--rounds.episodes", "200"], "leave nothing"),
     (["--rounds.rounds", "-1"], "--rounds.rounds must be in [0,"),
     (["--rounds.rounds", "2", "--rounds.episodes", "3", "--rounds.epsilon", "1.5"], "--rounds.epsilon must be in [0, 1]"),

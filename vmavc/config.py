@@ -11,6 +11,7 @@ each stage writes it to ``checkpoints/<env>/config.json``. Stages read it and ne
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,7 +27,8 @@ class DataConfig:
     episodes: int | None = 1000
     """real episodes to collect (the data budget in episodes; or give --data.steps)"""
     steps: int | None = None
-    """real env steps to collect (the data budget in steps, MountainCar and Acrobot)"""
+    """real steps to collect (the data budget in steps; with rounds, an upper bound on the
+    file's steps, rounds included)"""
     test_fraction: float = 0.2
     """share of episodes held out (the paper's train/test split, by episode)"""
     policy: str = "random"
@@ -225,7 +227,8 @@ class RoundsConfig:
     M, retrain the AVF, train C on from the previous round's (World Models' section 5)"""
     episodes: int = 0
     """real episodes per round; the first collection is shortened so that the total stays the
-    data budget"""
+    data budget (a budget in steps keeps rounds x episodes + 1 of the env's longest episodes
+    back, so the file never holds more than --data.steps steps)"""
     epsilon: float = 0.2
     """share of uniform-random actions of a round's collecting controller"""
 
@@ -500,11 +503,14 @@ def validate(cfg: RunConfig) -> None:
     if r.rounds > 0:
         if r.episodes < 1:
             raise VmavcError(f"--rounds.episodes must be positive with --rounds.rounds {r.rounds}, got {r.episodes}")
-        if d.episodes is None:
-            raise VmavcError(f"{cfg.env}'s data budget is in steps; iterative rounds need an episode budget (--data.episodes)")
-        if d.episodes - r.rounds * r.episodes < 1:
+        first = first_collection_budget(cfg)
+        if d.episodes is not None and first["episodes"] < 1:
             raise VmavcError(f"{r.rounds} rounds of {r.episodes} episodes leave nothing of the {d.episodes}-episode "
                              "budget for the first collection")
+        if d.steps is not None and first["steps"] < 1:
+            raise VmavcError(f"{r.rounds} rounds of {r.episodes} episodes leave nothing of the {d.steps}-step budget "
+                             f"for the first collection: {r.rounds * r.episodes + 1} episodes of up to "
+                             f"{get_spec(cfg.env).max_episode_steps} steps are kept for the rounds")
     if cfg.eval.seed_offset == cfg.eval.test_seed_offset:
         raise VmavcError(f"--eval.seed-offset and --eval.test-seed-offset must differ (both {cfg.eval.seed_offset}): "
                          "the held-out range must not be the validation range")
@@ -529,9 +535,25 @@ def to_dict(cfg) -> dict[str, Any]:
                      else _plain(getattr(cfg, f.name))) for f in dataclasses.fields(cfg)}
 
 
-def first_collection_episodes(cfg: RunConfig) -> int | None:
-    """Episodes of the first collection: the budget less what the rounds collect (None: the
-    budget is in steps and there are no rounds)."""
-    if cfg.rounds.rounds == 0:
-        return cfg.data.episodes
-    return cfg.data.episodes - cfg.rounds.rounds * cfg.rounds.episodes
+def first_collection_budget(cfg: RunConfig) -> dict[str, int | None]:
+    """The first collection's budget, ``{"episodes": E, "steps": None}`` or the reverse: the
+    whole data budget without rounds, with rounds what they leave. An episode budget gives the
+    rounds their episodes. A budget in steps keeps ``rounds x episodes + 1`` of the env's longest
+    episodes back: the rounds' episodes and the first collection's last one, which may run past
+    its share, so that the file never holds more than ``--data.steps`` steps."""
+    d, r = cfg.data, cfg.rounds
+    if r.rounds == 0:
+        return {"episodes": d.episodes, "steps": d.steps}
+    if d.episodes is not None:
+        return {"episodes": d.episodes - r.rounds * r.episodes, "steps": None}
+    return {"episodes": None, "steps": d.steps - (r.rounds * r.episodes + 1) * get_spec(cfg.env).max_episode_steps}
+
+
+def first_collection_episodes(cfg: RunConfig, lengths) -> int:
+    """Episodes of the file (``lengths``: its episode lengths, in order) that belong to the
+    first collection: those up to the one that reached its budget."""
+    first = first_collection_budget(cfg)
+    if first["episodes"] is not None:
+        return min(first["episodes"], len(lengths))
+    reached = [i for i, total in enumerate(itertools.accumulate(int(n) for n in lengths)) if total >= first["steps"]]
+    return reached[0] + 1 if reached else len(lengths)

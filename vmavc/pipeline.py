@@ -35,7 +35,7 @@ from vmavc.agents.policies import make_policy
 from vmavc.agents.ppo import train_controller
 from vmavc.agents.visualize import attention_figure, compare, write_outputs
 from vmavc.checkpoint import check_env, load_checkpoint, resolve_device, versions
-from vmavc.config import RunConfig, eval_base_seed, first_collection_episodes, to_dict
+from vmavc.config import RunConfig, eval_base_seed, first_collection_budget, first_collection_episodes, to_dict
 from vmavc.data.collect import collect as collect_episodes
 from vmavc.data.latents import encode_episodes, latents_valid
 from vmavc.data.store import EpisodeStore, read_header
@@ -71,13 +71,13 @@ def check_data(cfg: RunConfig) -> dict:
 
 
 # ---- the stages ------------------------------------------------------------------------------------
-def collect(cfg: RunConfig, *, episodes: int | None = None, policy: str | None = None, out: Path | None = None,
-            progress: bool = True) -> dict:
-    """Stage 1: collect real episodes until the file holds the budget (``episodes``: another
-    episode budget, e.g. a round's); resumes what is there."""
+def collect(cfg: RunConfig, *, episodes: int | None = None, steps: int | None = None, policy: str | None = None,
+            out: Path | None = None, progress: bool = True) -> dict:
+    """Stage 1: collect real episodes until the file holds the budget (``episodes`` or
+    ``steps``: another budget, e.g. the first collection's or a round's); resumes what is there."""
     d = cfg.data
-    if episodes is not None:
-        budget = {"episodes": episodes, "steps": None}
+    if episodes is not None or steps is not None:
+        budget = {"episodes": episodes, "steps": steps}
     else:
         budget = {"episodes": d.episodes, "steps": d.steps}
     s = collect_episodes(cfg.env, out or cfg.episodes_path, make_policy=make_policy, policy=policy or d.policy,
@@ -244,7 +244,6 @@ def main(cfg: RunConfig) -> dict:
     times: dict[str, float] = {}
     t_all = time.perf_counter()
     rounds, k, eps = cfg.rounds.rounds, cfg.rounds.episodes, cfg.rounds.epsilon
-    first = first_collection_episodes(cfg)
     ckpt = cfg.ckpt_dir
 
     def run(name: str, fn, *args, **kwargs):
@@ -257,8 +256,9 @@ def main(cfg: RunConfig) -> dict:
         """Keep a copy of ``src`` (a round's model or evaluation) as ``dst``, atomically."""
         return atomic_copy(ckpt / src, ckpt / dst)
 
-    run("collect", collect, cfg, episodes=first)
+    run("collect", collect, cfg, **first_collection_budget(cfg))
     with EpisodeStore(cfg.episodes_path) as store:
+        first = first_collection_episodes(cfg, store.lengths)
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
     result = None
     run("vae", train_v, cfg)
