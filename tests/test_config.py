@@ -19,6 +19,7 @@ def test_resolution_order():
     assert pen.mdn.epochs == 200 and pen.data.policy == "mix:0.5" and pen.dream.failure_hazard == 4.0
     assert pen.data.obs == "ego4zt" and pen.rounds.rounds == 5 and pen.ppo.final_controllers == 5
     assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole").data.episodes == 2000
+    assert resolve("cartpole").mdn.epochs == 25
     mc = resolve("mountaincar")
     assert mc.data.episodes == 200 and mc.data.steps is None and mc.data.policy == "sticky:8"
     assert mc.mdn.predict_reward and mc.mdn.reward == "shaped" and mc.rounds.rounds == 2

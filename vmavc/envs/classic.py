@@ -153,10 +153,10 @@ CARTPOLE = EnvSpec(
     },
     default_obs="strip", constant_reward=1.0,
     state_features=_cartpole_features, position_like=("x", "cos_theta", "sin_theta"),
-    # M's 40 epochs and PPO's 1,000,000 dream steps stay: with 25 epochs or 600,000 steps a
-    # seed in five missed 195 on held-out episodes (docs/experiments.md, the 5-minute pipeline)
+    # M 25 epochs with PPO's 1,000,000 dream steps: solved on seeds 1-5 held out within 5 minutes
+    # (with 600,000 dream steps a seed in five missed 195; docs/experiments.md, the 5-minute pipeline)
     config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25}, "ppo": {"gamma": 0.95},
-            "mdn": {"predict_reward": False}},
+            "mdn": {"predict_reward": False, "epochs": 25}},
     description="CartPole-v0: balance the pole (+1 per step, 200 steps)",
 )
 
