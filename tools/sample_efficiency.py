@@ -54,7 +54,7 @@ def main(cfg: Config) -> Path:
 
     if cfg.labels and len(cfg.labels) != len(cfg.experiments):
         raise VmavcError(f"{len(cfg.labels)} labels for {len(cfg.experiments)} experiment files")
-    fig, ax = plt.subplots(figsize=(7, 4.2))
+    fig, ax = plt.subplots(figsize=(8, 5))
     for k, path in enumerate(cfg.experiments):
         if not Path(path).is_file():
             raise VmavcError(f"no experiment results at {path}: run tools/experiment.py first")
@@ -76,11 +76,11 @@ def main(cfg: Config) -> Path:
     ax.set_xlabel("real env steps behind the world model (log scale)")
     ax.set_ylabel("real mean return (100 held-out episodes)")
     ax.set_title("real return against real steps; lines: a seed's rounds")
-    ax.legend(fontsize=8, loc="lower right")
+    ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2)
     fig.tight_layout()
     cfg.out.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(cfg.out) as tmp:
-        fig.savefig(tmp, dpi=110, format="png")
+        fig.savefig(tmp, dpi=110, format="png", bbox_inches="tight")
     plt.close(fig)
     print(f"sample efficiency: {cfg.out}")
     return cfg.out
