@@ -555,5 +555,5 @@ def first_collection_episodes(cfg: RunConfig, lengths) -> int:
     first = first_collection_budget(cfg)
     if first["episodes"] is not None:
         return min(first["episodes"], len(lengths))
-    reached = [i for i, total in enumerate(itertools.accumulate(int(n) for n in lengths)) if total >= first["steps"]]
-    return reached[0] + 1 if reached else len(lengths)
+    totals = itertools.accumulate(int(n) for n in lengths)
+    return next((i + 1 for i, total in enumerate(totals) if total >= first["steps"]), len(lengths))
