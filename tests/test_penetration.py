@@ -456,3 +456,38 @@ def test_advance_is_the_env_step_kinematics():
         before = (env.x, env.y, env.heading)
         *_, info = env.step(a)
         assert (info["x"], info["y"], info["heading"]) == dynamics.advance(*before, a)
+
+
+def test_ego_quantities_by_hand():
+    """The probe's state: the target's bearing (positive to the left) and distance, the nearest
+    engagement edge (negative inside) and that site's centre in the aircraft's own frame."""
+    from vmavc.envs.penetration.spec import PENETRATION, STATE_KEYS, ego_quantities
+
+    # heading north; target 300 m east (90 degrees to the right); two sites, the nearer edge first
+    info = {"x": 500.0, "y": 200.0, "heading": 90.0, "fuel": 0.5, "target": (800.0, 200.0),
+            "sites": [(500.0, 600.0, 200.0, 100.0), (400.0, 200.0, 150.0, 120.0)]}
+    bearing, dist, margin, ahead, left = ego_quantities(info)
+    assert bearing == pytest.approx(-90.0) and dist == pytest.approx(300.0)
+    assert margin == pytest.approx(100.0 - 120.0)  # inside the second site's circle, 100 m from its centre
+    assert ahead == pytest.approx(0.0, abs=1e-9) and left == pytest.approx(100.0)  # west is to the left when heading north
+    env = make_pixel_env("penetration")
+    env.reset(seed=1)
+    env.unwrapped._set_state(x=500.0, y=200.0, heading=90.0, target=(800.0, 200.0), sites=info["sites"])
+    _, _, _, _, step = env.step(1)  # straight on 40 m: the first site's edge 260 m ahead, the second now behind-left
+    assert len(step["state"]) == len(STATE_KEYS)
+    assert step["state"][:4].tolist() == pytest.approx([500.0, 240.0, 90.0, step["fuel"]])
+    assert step["state"][4:].tolist() == pytest.approx([-90.0 - math.degrees(math.atan2(40, 300)), math.hypot(300, 40),
+                                                        math.hypot(100, 40) - 120.0, -40.0, 100.0], rel=1e-5)
+    f = PENETRATION.features(np.array([[0, 0, 0, 1, 170.0, 900.0, 500.0, -300.0, 450.0]], np.float32))
+    assert f["cos_target"][0] == pytest.approx(math.cos(math.radians(170)), rel=1e-6)
+    # clipped to what the 800 m heading-up view shows: 640 m ahead, 160 behind, 400 to either side
+    assert [f[k][0] for k in ("target_distance", "engage_margin", "site_ahead", "site_left")] == [640.0, 320.0, -160.0, 400.0]
+
+
+def test_rate_interval_is_wilsons():
+    """95% Wilson intervals, from the textbook formula's values: 9 of 10 and 0 of 20 episodes."""
+    from vmavc.agents.evaluate import rate_interval
+
+    assert rate_interval(9, 10) == pytest.approx([0.5958, 0.9821], abs=1e-4)
+    assert rate_interval(0, 20) == pytest.approx([0.0, 3.8415 / 23.8415], abs=1e-4)
+    assert rate_interval(180, 200)[0] < 0.9 < rate_interval(180, 200)[1]

@@ -146,7 +146,7 @@ def test_penetration_action_repeat():
         assert np.array_equal(o1, bare.unwrapped.draw_egocentric((64, 64), view=800.0, tape=4))
         assert r1 == pytest.approx(r2) and not t1 and not t2
         assert (i1["x"], i1["y"], i1["heading"], i1["fuel"]) == (i2["x"], i2["y"], i2["heading"], i2["fuel"])
-        assert np.allclose(i1["state"], [i2["x"], i2["y"], i2["heading"], i2["fuel"]])
+        assert np.allclose(i1["state"][:4], [i2["x"], i2["y"], i2["heading"], i2["fuel"]])
     agent.unwrapped._set_state(x=995.0, y=500.0, heading=0.0, target=(900.0, 150.0), sites=[])
     _, r, term, _, info = agent.step(1)
     assert term and info["outcome"] == "off_map" and info["x"] == pytest.approx(1005.0)

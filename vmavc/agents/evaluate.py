@@ -65,8 +65,19 @@ def summarise(spec: EnvSpec, returns: list[float], lengths: list[int], final_inf
         outcomes = [i.get("outcome") for i in final_infos]
         out["outcomes"] = outcomes  # per episode, in the seeded order
         for key, name in spec.outcomes.items():
-            out[key] = float(np.mean([o == name for o in outcomes]))
+            hits = sum(o == name for o in outcomes)
+            out[key] = hits / len(outcomes)
+            out[f"{key}_ci95"] = rate_interval(hits, len(outcomes))
     return out
+
+
+def rate_interval(hits: int, n: int, confidence: float = 0.95) -> list[float]:
+    """The Wilson score interval of a rate of ``hits`` in ``n`` episodes (``scipy.stats``):
+    ``[low, high]``, which keeps inside [0, 1] and does not collapse at 0 or n hits."""
+    from scipy.stats import binomtest
+
+    ci = binomtest(int(hits), int(n)).proportion_ci(confidence_level=confidence, method="wilson")
+    return [float(ci.low), float(ci.high)]
 
 
 def returns_summary(spec: EnvSpec, returns: list[float], lengths: list[int], final_infos: list[dict]) -> dict:

@@ -5,10 +5,12 @@ the measurements behind each)."""
 
 from __future__ import annotations
 
+import math
+
 import gymnasium as gym
 import numpy as np
 
-from vmavc.envs.penetration.dynamics import decision_hazard
+from vmavc.envs.penetration.dynamics import _wrap_deg, decision_hazard
 from vmavc.envs.penetration.env import ENV_ID, MAX_EPISODE_STEPS, register_envs
 from vmavc.envs.penetration.plots import routes_figure
 from vmavc.envs.penetration.reference import scripted_policy
@@ -29,13 +31,45 @@ def _make(preset: ObsPreset, **kwargs) -> gym.Env:
     return gym.make(ENV_ID, obs_size=(16, 16), **kwargs)
 
 
+# what the agent's view can show of the quantities that decide an ending (the state probe's
+# features): the view reaches 640 m ahead, 160 m behind and 400 m to either side
+VIEW_AHEAD, VIEW_BEHIND, VIEW_SIDE = 0.8 * EGO_VIEW_M, 0.2 * EGO_VIEW_M, 0.5 * EGO_VIEW_M
+MARGIN_RANGE = (-150.0, 320.0)  # metres from the nearest engagement circle's edge (negative: inside)
+NO_SITE_MARGIN = 1e4
+STATE_KEYS = ("x", "y", "heading", "fuel", "target_bearing", "target_distance", "engage_margin", "site_ahead", "site_left")
+
+
+def ego_quantities(info: dict) -> tuple[float, float, float, float, float]:
+    """The quantities that decide a shot-down or an arrival, in the aircraft's own frame: the
+    target's bearing relative to the heading (degrees, (-180, 180], positive to the left) and
+    distance (m); the distance from the nearest engagement circle's edge (m, negative inside),
+    and that site's centre ahead of and to the left of the aircraft (m); (NO_SITE_MARGIN, 0, 0) without sites."""
+    x, y, hd = info["x"], info["y"], math.radians(info["heading"])
+    tx, ty = info["target"]
+    bearing = _wrap_deg(math.degrees(math.atan2(ty - y, tx - x)) - info["heading"])
+    margin, ahead, left = NO_SITE_MARGIN, 0.0, 0.0
+    for sx, sy, _, r_e in info["sites"]:
+        dx, dy = sx - x, sy - y
+        if math.hypot(dx, dy) - r_e < margin:
+            margin = math.hypot(dx, dy) - r_e
+            ahead, left = dx * math.cos(hd) + dy * math.sin(hd), -dx * math.sin(hd) + dy * math.cos(hd)
+    return bearing, math.hypot(tx - x, ty - y), margin, ahead, left
+
+
 def _state(obs, info: dict) -> np.ndarray:
-    return np.array([info["x"], info["y"], info["heading"], info["fuel"]], np.float32)
+    """``STATE_KEYS``: the env's own state (position, heading, fuel), then :func:`ego_quantities`."""
+    return np.array([info["x"], info["y"], info["heading"], info["fuel"], *ego_quantities(info)], np.float32)
 
 
 def _features(s: np.ndarray) -> dict[str, np.ndarray]:
-    h = np.radians(s[:, 2])
-    return {"x": s[:, 0], "y": s[:, 1], "cos_heading": np.cos(h), "sin_heading": np.sin(h), "fuel": s[:, 3]}
+    """The probe's features: the map state (not drawn as such in the heading-up view), and the
+    ego quantities clipped to what the view can show (the bearing tape shows the target's
+    bearing at any distance; a site beyond the view's edge is read as at the edge)."""
+    h, b = np.radians(s[:, 2]), np.radians(s[:, 4])
+    return {"x": s[:, 0], "y": s[:, 1], "cos_heading": np.cos(h), "sin_heading": np.sin(h), "fuel": s[:, 3],
+            "cos_target": np.cos(b), "sin_target": np.sin(b), "target_distance": np.minimum(s[:, 5], VIEW_AHEAD),
+            "engage_margin": np.clip(s[:, 6], *MARGIN_RANGE), "site_ahead": np.clip(s[:, 7], -VIEW_BEHIND, VIEW_AHEAD),
+            "site_left": np.clip(s[:, 8], -VIEW_SIDE, VIEW_SIDE)}
 
 
 PENETRATION = EnvSpec(
@@ -46,7 +80,9 @@ PENETRATION = EnvSpec(
         description="the aircraft's own heading-up view, 800 m across (640 m ahead, 12.5 m per pixel), with a 4-row "
                     "bearing tape under the fuel gauge; one decision every 4 env steps")},
     default_obs="ego4zt", state_of=_state, constant_reward=0.0,
-    state_features=_features, position_like=("x", "y", "cos_heading", "sin_heading"),
+    state_features=_features,
+    # what decides a shot-down or an arrival, as the heading-up view shows it
+    position_like=("cos_target", "sin_target", "target_distance", "engage_margin", "site_ahead", "site_left"),
     outcomes={"success_rate": "success", "shot_down_rate": "shot_down", "fuel_out_rate": "fuel_empty"},
     reference=scripted_policy, references=("random", "scripted"),
     episode_figure=("routes.png", routes_figure), decision_hazard=decision_hazard,
@@ -63,6 +99,8 @@ PENETRATION = EnvSpec(
         "ppo": {"controller_width": 64, "total_steps": 2_000_000, "round_steps": 1_000_000, "final_controllers": 5},
         # the done head under-rates the rare shot-downs inside engagement circles
         "dream": {"failure_hazard": 4.0},
+        # a success rate from 200 episodes: a 95% interval about +-4 points wide at 90%
+        "eval": {"episodes": 200},
     },
     description="the penetration mission: fly through an air-defence area to a target (success, shot down, fuel out)",
 )
