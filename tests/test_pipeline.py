@@ -240,6 +240,8 @@ def test_penetration_smoke_pipeline(tmp_path):
     outcomes = report["outcomes"]
     assert len(outcomes) == 3 and report["success_rate"] in (0.0, 1 / 3, 2 / 3, 1.0)
     assert report["success_rate"] + report["shot_down_rate"] + report["fuel_out_rate"] <= 1.0
+    lo, hi = report["success_rate_ci95"]  # Wilson's interval of 3 episodes: wide, around the rate
+    assert lo <= report["success_rate"] <= hi and hi - lo > 0.4
     scripted = report["references"]["scripted"]
     assert scripted["outcomes"] == _scripted_outcomes(1_000_000, 3, 4)  # the same episodes, the agent's rate
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()

@@ -84,7 +84,9 @@ def main(cfg: Config) -> dict:
     for r in rows:
         print(f"{r['seed']:>4} {r['mean_return']:>10.2f} {r['std_return']:>6.2f} {r['min_return']:>6.2f} "
               f"{r['dream_mean_return']:>7.2f} {str(r['real_env_steps']):>10} {r['pipeline_seconds'] / 60:>8.1f}"
-              + "".join(f" {r[k]:>9.2f}" for k in keys if k in r))
+              + "".join(f" {r[k]:>9.3f}" for k in keys if k in r)
+              + "".join(" {} [{:.3f}, {:.3f}]".format(k.removesuffix("_rate"), *r[f"{k}_ci95"]) for k in keys[:1]
+                        if f"{k}_ci95" in r))
     print(f"report: {out}")
     return report
 
