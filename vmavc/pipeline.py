@@ -193,8 +193,7 @@ def evaluate(cfg: RunConfig) -> dict:
     if (cfg.ckpt_dir / "critic_avf.pt").exists() or (cfg.ckpt_dir / "avf.pt").exists():
         attention_figure(cfg.ckpt_dir, cfg.episodes_path, cfg.ckpt_dir / "attention.png", env=cfg.env)
     spec = get_spec(cfg.env)
-    extra = "".join(f", {k} {r[k]:.3f}" + (" [{:.3f}, {:.3f}]".format(*r[f"{k}_ci95"]) if f"{k}_ci95" in r else "")
-                    for k in spec.outcomes if k in r)
+    extra = "".join(f", {k} {r[k]:.3f}" + " [{:.3f}, {:.3f}]".format(*r[f"{k}_ci95"]) for k in spec.outcomes)
     if r.get("real_decisions") not in (None, r["real_env_steps"]):
         extra = f" in {r['real_decisions']} decisions" + extra
     print(f"evaluate: {r['env_id']} real return {r['mean_return']:.1f} +- {r['std_return']:.1f} over {r['episodes']} "

@@ -74,6 +74,19 @@ def advance(x: float, y: float, heading_deg: float, action: int, wrap: bool = Tr
     return x + SPEED * math.cos(r), y + SPEED * math.sin(r), heading_deg
 
 
+def relative_bearing(x: float, y: float, heading_deg: float, px: float, py: float) -> float:
+    """Bearing of the point ``(px, py)`` from the aircraft at ``(x, y)``, relative to its
+    heading: degrees in (-180, 180], positive to the left (counter-clockwise)."""
+    return _wrap_deg(math.degrees(math.atan2(py - y, px - x)) - heading_deg)
+
+
+def ego_offset(x: float, y: float, heading_deg: float, px: float, py: float) -> tuple[float, float]:
+    """The point ``(px, py)`` in the aircraft's own frame: metres ``(ahead, left)`` of it."""
+    hd = math.radians(heading_deg)
+    dx, dy = px - x, py - y
+    return dx * math.cos(hd) + dy * math.sin(hd), -dx * math.sin(hd) + dy * math.cos(hd)
+
+
 def engagement_probability(d: float, r_engage: float, p_max: float = P_MAX, k: float = P_EXPONENT) -> float:
     """Per-step shot-down probability at distance ``d`` (m) from a site with radius ``r_engage``.
 

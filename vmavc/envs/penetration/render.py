@@ -12,7 +12,7 @@ import sys
 import gymnasium as gym
 import numpy as np
 
-from vmavc.envs.penetration.dynamics import MAP_SIZE, TARGET_RADIUS, _wrap_deg
+from vmavc.envs.penetration.dynamics import MAP_SIZE, TARGET_RADIUS, ego_offset, relative_bearing
 
 COLOR_BACKGROUND = (24, 32, 48)
 COLOR_RADAR = (40, 72, 112)
@@ -222,15 +222,12 @@ class DrawingMixin:
     def tape_column(self, width: int) -> float:
         """Continuous column of the target's bearing on :meth:`draw_egocentric`'s bearing tape:
         ``width / 2`` dead ahead, less to the left, 0 or ``width`` straight behind."""
-        rel = _wrap_deg(math.degrees(math.atan2(self.target[1] - self.y, self.target[0] - self.x)) - self.heading)
+        rel = relative_bearing(self.x, self.y, self.heading, *self.target)
         return width / 2.0 - rel / 360.0 * width
 
     def ego_pixel(self, x: float, y: float, size: tuple[int, int], view: float = EGO_VIEW,
                   behind: float = EGO_BEHIND) -> tuple[float, float]:
         """Map position (m) -> continuous ``(col, row)`` in :meth:`draw_egocentric`'s frame."""
         h, w = size
-        hd = math.radians(self.heading)
-        dx, dy = x - self.x, y - self.y
-        ahead = dx * math.cos(hd) + dy * math.sin(hd)
-        left = -dx * math.sin(hd) + dy * math.cos(hd)
+        ahead, left = ego_offset(self.x, self.y, self.heading, x, y)
         return w / 2.0 - left * w / view, h * (1.0 - behind) - ahead * h / view

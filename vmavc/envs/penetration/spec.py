@@ -10,7 +10,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from vmavc.envs.penetration.dynamics import _wrap_deg, decision_hazard
+from vmavc.envs.penetration.dynamics import decision_hazard, ego_offset, relative_bearing
 from vmavc.envs.penetration.env import ENV_ID, MAX_EPISODE_STEPS, register_envs
 from vmavc.envs.penetration.plots import routes_figure
 from vmavc.envs.penetration.reference import scripted_policy
@@ -44,16 +44,14 @@ def ego_quantities(info: dict) -> tuple[float, float, float, float, float]:
     target's bearing relative to the heading (degrees, (-180, 180], positive to the left) and
     distance (m); the distance from the nearest engagement circle's edge (m, negative inside),
     and that site's centre ahead of and to the left of the aircraft (m); (NO_SITE_MARGIN, 0, 0) without sites."""
-    x, y, hd = info["x"], info["y"], math.radians(info["heading"])
+    x, y, heading = info["x"], info["y"], info["heading"]
     tx, ty = info["target"]
-    bearing = _wrap_deg(math.degrees(math.atan2(ty - y, tx - x)) - info["heading"])
-    margin, ahead, left = NO_SITE_MARGIN, 0.0, 0.0
+    margin, nearest = NO_SITE_MARGIN, None
     for sx, sy, _, r_e in info["sites"]:
-        dx, dy = sx - x, sy - y
-        if math.hypot(dx, dy) - r_e < margin:
-            margin = math.hypot(dx, dy) - r_e
-            ahead, left = dx * math.cos(hd) + dy * math.sin(hd), -dx * math.sin(hd) + dy * math.cos(hd)
-    return bearing, math.hypot(tx - x, ty - y), margin, ahead, left
+        if math.hypot(sx - x, sy - y) - r_e < margin:
+            margin, nearest = math.hypot(sx - x, sy - y) - r_e, (sx, sy)
+    ahead, left = ego_offset(x, y, heading, *nearest) if nearest else (0.0, 0.0)
+    return relative_bearing(x, y, heading, tx, ty), math.hypot(tx - x, ty - y), margin, ahead, left
 
 
 def _state(obs, info: dict) -> np.ndarray:
