@@ -29,7 +29,7 @@ def compared(smoke_run, tmp_path_factory):
     runs = tmp_path_factory.mktemp("cmp") / "runs"
     shutil.copytree(smoke_run, runs / "cartpole" / "seed0")
     args = ("--seeds", "0", "--runs", runs, *SMOKE, "--methods", "vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo",
-            "sb3_dqn", "sb3_dream", "random")
+            "sb3_dqn", "sb3_dream", "random", "--curve-episodes", "2")
     out = run_inproc("compare.py", *args, folder="tools")
     assert out.returncode == 0, out.stderr[-3000:]
     return runs, args, out
@@ -54,11 +54,18 @@ def test_compare_trains_and_flies_every_method_on_the_held_out_range(compared):
     with EpisodeStore(runs / "cartpole" / "seed0" / "data" / "cartpole" / "episodes.h5") as store:
         budget = store.n_steps
     dqn = per["methods"]["sb3_dqn"]["train"]
-    # the world model's real steps (DQN stops at the end of a train_freq of 4 steps)
-    assert dqn["identity"]["steps"] == budget and budget <= dqn["real_env_steps"] < budget + 4
-    ppo = per["methods"]["sb3_ppo"]["train"]  # PPO stops at the end of a rollout of 8 x 128 steps
-    assert ppo["identity"]["steps"] == budget and budget <= ppo["real_env_steps"] < budget + 1024
+    # the world model's real steps: DQN (one env) stops on the step that reaches them
+    assert dqn["identity"]["steps"] == budget and dqn["real_env_steps"] == dqn["decisions"] == budget
+    ppo = per["methods"]["sb3_ppo"]["train"]  # PPO's 8 envs step together: up to 7 steps over
+    assert ppo["identity"]["steps"] == budget and budget <= ppo["real_env_steps"] < budget + 8
     assert per["methods"]["sb3_dream"]["train"]["dream_steps"] >= 1024  # at least the smoke PPO's dream steps
+    from vmavc.agents.ppo import SNAPSHOTS
+
+    for m in ("vmavc", "vmavc_mlp"):  # Fig. 7's real return: every snapshot, the last one the final controller
+        rc, r = per["methods"][m]["real_curve"], per["methods"][m]
+        # the smoke PPO: 2 updates of 32 envs x 16 steps, fewer than SNAPSHOTS: the start and each update
+        assert SNAPSHOTS > 2 and [c["step"] for c in rc] == [0, 512, 1024] and all(c["episodes"] == 2 for c in rc)
+        assert rc[-1]["mean_return"] == pytest.approx(sum(r["returns"][:2]) / 2)
     v = per["gradient_variance"]
     assert set(v) == {"start", "end"} and set(v["end"]["variance_total"]) == {"none", "scalar", "vector"}
     report = json.loads((runs / "cartpole" / "comparison.json").read_text())

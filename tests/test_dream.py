@@ -427,6 +427,17 @@ def test_ppo_learns_safe_action_in_dream(tmp_path, critic):
             probs.append(torch.softmax(ctrl(obs[:, :Z], obs[:, Z:]), -1)[:, 0])
             obs, *_ = env.step(ctrl.act(obs[:, :Z], obs[:, Z:], greedy=False))
     assert torch.cat(probs).mean() > 0.9
+    # the weights kept along the run (Fig. 7's real return): 32 updates of 1,024 dream steps,
+    # the untrained controller first (a uniform policy), then after updates 3, 6, 10, ... 32
+    from vmavc.agents.ppo import snapshot_controllers
+
+    snaps = snapshot_controllers(d / "controller.pt")
+    assert [step for step, _ in snaps] == [1024 * u for u in (0, 3, 6, 10, 13, 16, 19, 22, 26, 29, 32)]
+    with torch.no_grad():
+        first = torch.softmax(snaps[0][1](obs[:, :Z], obs[:, Z:]), -1)
+        assert torch.allclose(first, torch.full_like(first, 1 / A))
+    for k, v in ctrl.state_dict().items():
+        assert torch.equal(snaps[-1][1].state_dict()[k], v)
     # a finished run on the same MDN-RNN is skipped
     assert train(d, **cfg)["skipped"] is True
     assert train(d, seed=1, **cfg)["skipped"] is False  # another seed is another controller

@@ -50,3 +50,8 @@ def test_sigkill_then_resume_equals_uninterrupted(smoke_run, tmp_path, script, a
     wa, wb = _weights(a / "checkpoints" / "cartpole" / out), _weights(ck / out)
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
     assert not all(torch.equal(before[k], wb[k]) for k in wb if k in before)  # the resumed part did train
+    if out == "controller.pt":  # the weights kept along the run (Fig. 7) survive the kill as well
+        sa, sb = (torch.load(p, weights_only=False)["train_state"]["snapshots"]
+                  for p in (a / "checkpoints" / "cartpole" / out, ck / out))
+        assert [s["step"] for s in sa] == [s["step"] for s in sb] == [0, 512, 1024, 1536, 2048, 2560]
+        assert all(torch.equal(x["state_dict"][k], y["state_dict"][k]) for x, y in zip(sa, sb) for k in x["state_dict"])

@@ -100,3 +100,21 @@ def test_an_sb3_policy_flies_the_real_env_as_the_agents_controller(smoke_run):
     assert len(real["returns"]) == 2 and all(r >= 1 for r in real["returns"])
     with pytest.raises(VmavcError, match="controller must be"):
         Agent(ck, controller=3)
+
+
+@pytest.mark.parametrize("env,repeat", [("cartpole", 1), ("penetration", 4)])
+def test_model_free_budget_counts_env_steps_not_decisions(tmp_path, env, repeat):
+    from vmavc.agents import model_free
+    from vmavc.envs import get_spec
+
+    obs = get_spec(env).default_obs
+    meta = model_free.train("dqn", env, obs, 240, tmp_path / "dqn.zip", seed=0)
+    # one env: training stops on the step that brings the env steps to the budget; CartPole's
+    # random episodes end every ~20 steps, so a count that missed a reset would run long
+    assert 240 <= meta["real_env_steps"] < 240 + repeat
+    if repeat == 1:
+        assert meta["decisions"] == meta["real_env_steps"] == 240
+    else:  # 4 env steps a decision (fewer only on an episode's last one)
+        assert 60 <= meta["decisions"] < 120
+    again = model_free.train("dqn", env, obs, 240, tmp_path / "dqn.zip", seed=0)  # complete: not trained again
+    assert again.pop("skipped") is True and meta.pop("skipped") is False and again == meta

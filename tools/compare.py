@@ -40,6 +40,9 @@ class Config(RunConfig):
     """a Ray cluster to join (empty: start Ray on this machine with every core)"""
     gradient_variance: bool = True
     """measure PGPE's gradient variance with each baseline on every seed that trains PGPE"""
+    curve_episodes: int = 20
+    """Fig. 7's real return over training: each PPO run's weight snapshots flown on this many of
+    the evaluation episodes (0: not measured)"""
     aggregate_only: bool = False
     """train and fly nothing: aggregate what each seed's compare.json already holds (every
     method measured on any of the seeds; --methods is ignored)"""
@@ -51,13 +54,14 @@ def run_seeds(cfg: Config, methods: tuple[str, ...]) -> list[dict]:
     base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
     cfgs = [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in cfg.seeds]
     if not cfg.ray:
-        return [compare.one_seed(c, methods, variance=cfg.gradient_variance) for c in cfgs]
+        return [compare.one_seed(c, methods, variance=cfg.gradient_variance, curve_episodes=cfg.curve_episodes)
+                for c in cfgs]
     import ray
 
     ray.init(address=cfg.ray_address or None, include_dashboard=False, configure_logging=False)
     try:
         task = ray.remote(num_cpus=1)(compare.one_seed)
-        return ray.get([task.remote(c, methods, False, cfg.gradient_variance) for c in cfgs])
+        return ray.get([task.remote(c, methods, False, cfg.gradient_variance, cfg.curve_episodes) for c in cfgs])
     finally:
         ray.shutdown()
 
@@ -71,6 +75,8 @@ def main(cfg: Config) -> dict:
     spec = get_spec(cfg.env)
     folder = cfg.runs / cfg.env
     require_writable(folder, "--runs")
+    if cfg.curve_episodes < 0:
+        raise VmavcError(f"--curve-episodes must be >= 0, got {cfg.curve_episodes}")
     if cfg.aggregate_only:
         reports = []
         for seed in cfg.seeds:

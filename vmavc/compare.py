@@ -13,7 +13,7 @@ method         controller                                                      f
 ``vmc_cma``    World Models' VM-C: CMA-ES on the same controller's parameters  ``controller_cma.pt``
 ``pgpe_vob``   PGPE with the optimal vector baseline                           ``controller_pgpe.pt``
 ``pgpe_ob``    PGPE with the optimal scalar baseline                           ``controller_pgpe_ob.pt``
-``sb3_ppo``    model-free SB3 PPO from the same pixels, as many real steps     ``sb3_ppo.zip``
+``sb3_ppo``    model-free SB3 PPO from the same pixels, as many env steps      ``sb3_ppo.zip``
 ``sb3_dqn``    model-free SB3 DQN, likewise                                    ``sb3_dqn.zip``
 ``sb3_dream``  SB3 PPO (``MlpPolicy`` on [z, h]) in the same dream, as many     ``sb3_dream_ppo.zip``
                dream steps as ours (:func:`vmavc.envs.dream_sb3`)
@@ -99,13 +99,13 @@ def train_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
                         out_name=FILES[method], **common)
     if method == "sb3_dream":
         return train_sb3_in_dream(cfg, ckpt / FILES[method], progress=progress)
-    if method.startswith("sb3_"):  # model-free: as many real steps as the world model was trained on
+    if method.startswith("sb3_"):  # model-free: as many real env steps as the world model was trained on
         from vmavc.agents import model_free
         from vmavc.train.common import setup_torch
 
         dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
         with EpisodeStore(cfg.episodes_path) as store:
-            steps, obs = store.n_steps, str(store.attrs["obs_preset"])
+            steps, obs = store.n_env_steps or store.n_steps, str(store.attrs["obs_preset"])
         return model_free.train(method[4:], cfg.env, obs, steps, ckpt / FILES[method], seed=cfg.seed, device=str(dev),
                                 progress=progress)
     raise VmavcError(f"{method} has no controller to train")
@@ -165,10 +165,29 @@ def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> di
     return returns_summary(spec, real["returns"], real["lengths"], real["infos"])
 
 
-def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool = True) -> dict:
+def real_curve(cfg: RunConfig, method: str, episodes: int, *, progress: bool = True) -> list[dict]:
+    """Fig. 7's real return over training: each weight snapshot a PPO method's run kept
+    (:func:`vmavc.agents.ppo.snapshot_controllers`) flown on the first ``episodes`` episodes of
+    the run's evaluation range. Empty when its checkpoint has no snapshots."""
+    from vmavc.agents.ppo import snapshot_controllers
+
+    seed, out = eval_base_seed(cfg), []
+    snaps = snapshot_controllers(cfg.ckpt_dir / FILES[method])
+    for step, controller in snaps:
+        agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=controller)
+        real = evaluate_real(agent, episodes, seed=seed, progress=False, workers=cfg.eval.workers)
+        out.append({"step": step, "mean_return": float(np.mean(real["returns"])), "episodes": episodes})
+        if progress:
+            print(f"compare: seed {cfg.seed} {method} after {step} dream steps: real return {out[-1]['mean_return']:.2f} "
+                  f"over {episodes} episodes")
+    return out
+
+
+def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
     """Train (or find trained) and evaluate every method on one seed's world model ->
     ``<ckpt>/compare.json``; a method whose controller and evaluation range are unchanged is
-    not evaluated again."""
+    not evaluated again. ``curve_episodes`` > 0: the PPO methods' real return over training
+    (:func:`real_curve`) as well, on that many of the evaluation episodes."""
     methods = check_methods(methods, cfg.env)
     out = cfg.ckpt_dir / "compare.json"
     old = json.loads(out.read_text()) if out.exists() else {}
@@ -176,20 +195,27 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
     where = {"split": cfg.eval.split, "base_seed": base, "episodes": cfg.eval.episodes,
              "reset_seeds": f"episode_seed({base}, i) for i in 0..{cfg.eval.episodes - 1}"}
     results = dict(old.get("methods", {})) if old.get("evaluation") == where else {}
+    def save() -> None:
+        atomic_write_json(out, {"env": cfg.env, "seed": cfg.seed, "evaluation": where, "methods": results,
+                                **({"gradient_variance": old["gradient_variance"]} if "gradient_variance" in old else {})})
+
     for m in methods:
         t0 = time.perf_counter()
         train = train_method(cfg, m, progress=progress) if m in FILES else {}
         sha = file_sha256(cfg.ckpt_dir / FILES[m]) if m in FILES else None
-        if m in results and results[m].get("controller_sha256") == sha:
-            continue
-        train = {k: v for k, v in train.items() if k != "curve"}
-        ev = evaluate_method(cfg, m, progress=progress)
-        results[m] = {**ev, "controller_sha256": sha, "train": train, "seconds": time.perf_counter() - t0}
-        print(f"compare: seed {cfg.seed} {m}: real return {ev['mean_return']:.2f} over {ev['episodes']} {cfg.eval.split} "
-              f"episodes" + (f" (dream {train['dream_return']:.1f} after {train.get('dream_steps')} dream steps)"
-                             if train.get("dream_return") is not None else ""))
-        atomic_write_json(out, {"env": cfg.env, "seed": cfg.seed, "evaluation": where, "methods": results,
-                                **({"gradient_variance": old["gradient_variance"]} if "gradient_variance" in old else {})})
+        if not (m in results and results[m].get("controller_sha256") == sha):
+            train = {k: v for k, v in train.items() if k != "curve"}
+            ev = evaluate_method(cfg, m, progress=progress)
+            results[m] = {**ev, "controller_sha256": sha, "train": train, "seconds": time.perf_counter() - t0}
+            print(f"compare: seed {cfg.seed} {m}: real return {ev['mean_return']:.2f} over {ev['episodes']} "
+                  f"{cfg.eval.split} episodes" + (f" (dream {train['dream_return']:.1f} after {train.get('dream_steps')} "
+                                                 "dream steps)" if train.get("dream_return") is not None else ""))
+            save()
+        have = results[m].get("real_curve")
+        if m in ("vmavc", "vmavc_mlp") and curve_episodes > 0 and not (have and have[0]["episodes"] == curve_episodes):
+            if curve := real_curve(cfg, m, curve_episodes, progress=progress):
+                results[m]["real_curve"] = curve
+                save()
     report = json.loads(out.read_text())
     if variance and any(m.startswith("pgpe") for m in methods) and "gradient_variance" not in report:
         report["gradient_variance"] = pgpe_variance(cfg)
@@ -197,7 +223,7 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
     return report
 
 
-def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = True) -> dict:
+def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
     """One seed's world model (the whole pipeline first, where ``cfg.root`` has no finished
     run) and every method on it: :func:`run_seed`'s report. A Ray task of the comparison."""
     if not (cfg.ckpt_dir / "eval.json").exists():
@@ -205,7 +231,7 @@ def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = Tr
 
         print(f"compare: seed {cfg.seed} has no finished pipeline under {cfg.root}: running it")
         pipeline.main(cfg)
-    return run_seed(cfg, methods, progress=progress, variance=variance)
+    return run_seed(cfg, methods, progress=progress, variance=variance, curve_episodes=curve_episodes)
 
 
 def pgpe_variance(cfg: RunConfig) -> dict:
@@ -267,27 +293,32 @@ def table(agg: dict, key: str = "mean_return") -> str:
 
 def critic_curves(ckpt_dirs: list[Path]) -> dict:
     """Fig. 7's data from the PPO runs of each seed: per critic, the dream return and the
-    critic's value loss at each update (from the controllers' training records)."""
+    critic's value loss at each update (from the controllers' training records) and, where the
+    seed's ``compare.json`` has it, the real return over training (:func:`real_curve`)."""
     out: dict[str, list] = {"avf": [], "mlp": []}
+    real: dict[str, list] = {"avf": [], "mlp": []}
     for d in ckpt_dirs:
-        for critic, name in (("avf", "controller.pt"), ("mlp", "controller_mlp.pt")):
-            p = d / name
+        compared = json.loads((d / "compare.json").read_text()).get("methods", {}) if (d / "compare.json").exists() else {}
+        for critic, method in (("avf", "vmavc"), ("mlp", "vmavc_mlp")):
+            p = d / FILES[method]
             if not p.exists():
                 continue
             ck = load_checkpoint(p)
             curve = ck.get("train_state", {}).get("curve")
             if curve is None and ck["kind"] == "controller_ensemble":
-                member = d / f"{Path(name).stem}_member0.pt"
+                member = d / f"{Path(FILES[method]).stem}_member0.pt"
                 curve = load_checkpoint(member).get("train_state", {}).get("curve") if member.exists() else None
             if curve:
                 out[critic].append({"step": [c["step"] for c in curve], "value": [c["value"] for c in curve],
                                     "dream_return": [c["dream_return"] for c in curve]})
-    return out
+            if rc := compared.get(method, {}).get("real_curve"):
+                real[critic].append({"step": [c["step"] for c in rc], "real_return": [c["mean_return"] for c in rc]})
+    return {**out, "real": real}
 
 
 def critic_figure(curves: dict, path: Path, title: str) -> Path:
-    """Fig. 7: dream return and value loss over PPO training, AVF against MLP, mean and the
-    range over seeds."""
+    """Fig. 7: the real return (where measured), the dream return and the value loss over PPO
+    training, AVF against MLP, mean and the range over seeds."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -295,23 +326,26 @@ def critic_figure(curves: dict, path: Path, title: str) -> Path:
 
     from vmavc.io import atomic_path
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
-    for critic, colour in (("avf", "C0"), ("mlp", "C3")):
-        runs = curves.get(critic, [])
-        if not runs:
-            continue
-        n = min(len(r["step"]) for r in runs)
-        step = np.asarray(runs[0]["step"][:n]) / 1e6
-        for ax, key in zip(axes, ("dream_return", "value")):
+    real = curves.get("real", {})
+    panels = [("real", "real_return", "real return (greedy, evaluation episodes)")] if any(real.values()) else []
+    panels += [("train", "dream_return", "dream return (last 500 episodes)"), ("train", "value", "critic value loss")]
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 3.6))
+    for ax, (source, key, label) in zip(axes, panels):
+        for critic, colour in (("avf", "C0"), ("mlp", "C3")):
+            runs = (real if source == "real" else curves).get(critic, [])
+            if not runs:
+                continue
+            n = min(len(r["step"]) for r in runs)
+            step = np.asarray(runs[0]["step"][:n]) / 1e6
             y = np.array([r[key][:n] for r in runs], np.float64)
-            ax.plot(step, np.nanmean(y, 0), color=colour, label=f"{critic.upper()} ({len(runs)} seeds)")
+            ax.plot(step, np.nanmean(y, 0), color=colour, marker="o" if source == "real" else None, ms=3,
+                    label=f"{critic.upper()} ({len(runs)} seeds)")
             ax.fill_between(step, np.nanmin(y, 0), np.nanmax(y, 0), color=colour, alpha=0.2)
-    axes[0].set_ylabel("dream return (last 500 episodes)")
-    axes[1].set_ylabel("critic value loss")
-    axes[1].set_yscale("log")
-    for ax in axes:
+        ax.set_ylabel(label)
         ax.set_xlabel("dream steps (millions)")
         ax.legend()
+        if key == "value":
+            ax.set_yscale("log")
     fig.suptitle(title)
     fig.tight_layout()
     with atomic_path(path) as tmp:

@@ -3,7 +3,9 @@
 the comparison's evaluation episodes through the one real-env loop.
 
 The observation is the env's pixel preset (the frame the VAE sees, e.g. CartPole's 48x80
-strip), so the model-free rows differ from VMAV-C only in how they learn. Settings: RL Zoo's
+strip, with its action repeat), so the model-free rows differ from VMAV-C only in how they
+learn. The budget counts env steps, as the world model's data does (with an action repeat of k
+a decision plays up to k of them): training stops when the env steps played reach it. Settings: RL Zoo's
 Atari defaults for both, scaled to a budget of tens of thousands of steps (DQN: replay as
 large as the budget, learning from step 1,000, the target net every 1,000 steps, exploration
 over the first 10%).
@@ -49,9 +51,9 @@ def settings(algo: str, steps: int) -> dict:
 
 def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0, device: str = "cpu",
           progress: bool = False) -> dict:
-    """Train SB3 ``algo`` on ``steps`` real steps of ``env``'s pixels -> ``out`` (the SB3 zip)
-    and ``out.json`` (its settings and training time); skipped when complete for the same
-    settings."""
+    """Train SB3 ``algo`` on ``steps`` real env steps of ``env``'s pixels -> ``out`` (the SB3
+    zip) and ``out.json`` (its settings, ``real_env_steps`` played, the agent's ``decisions``
+    and the training time); skipped when complete for the same settings."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecFrameStack
 
@@ -62,12 +64,13 @@ def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0
         return {"skipped": True, **done}
     vec = VecFrameStack(make_vec_env(lambda: make_pixel_env(env, obs), n_envs=s["n_envs"], seed=seed), N_STACK)
     model = cls("CnnPolicy", vec, seed=seed, device=device, verbose=0, **s["kwargs"])
+    budget = _EnvStepBudget(int(steps), s["n_envs"], f"sb3 {algo} (real env)" if progress else None)
     t0 = time.perf_counter()
-    model.learn(total_timesteps=int(steps), callback=_Progress(int(steps), f"sb3 {algo} (real env)") if progress else None)
+    model.learn(total_timesteps=int(steps), callback=budget)  # a decision is at least one env step
     seconds = time.perf_counter() - t0
     vec.close()
-    return {"skipped": False, **save_model(model, out, {"identity": identity, "real_env_steps": int(model.num_timesteps),
-                                                        "seconds": seconds})}
+    return {"skipped": False, **save_model(model, out, {"identity": identity, "real_env_steps": budget.env_steps,
+                                                        "decisions": int(model.num_timesteps), "seconds": seconds})}
 
 
 def trained(out: Path, identity: dict) -> dict | None:
@@ -89,25 +92,37 @@ def save_model(model, out: Path, meta: dict) -> dict:
     return meta
 
 
-def _Progress(total: int, desc: str):
-    """A tqdm bar over the real steps (SB3's own bar needs ``rich``)."""
+def _EnvStepBudget(budget: int, n_envs: int, desc: str | None):
+    """An SB3 callback that counts the env steps played (each env's ``info["env_steps"]``,
+    below any action repeat) and stops training when they reach ``budget``; a tqdm bar over
+    them when ``desc`` is given (SB3's own bar needs ``rich``)."""
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm import tqdm
 
-    class Progress(BaseCallback):
+    class EnvStepBudget(BaseCallback):
+        def __init__(self):
+            super().__init__()
+            self.env_steps, self.last = 0, np.zeros(n_envs, np.int64)
+            self.bar = None
+
         def _on_training_start(self) -> None:
-            self.bar = tqdm(total=total, desc=desc, dynamic_ncols=True)
+            self.bar = tqdm(total=budget, desc=desc, dynamic_ncols=True) if desc else None
 
         def _on_step(self) -> bool:
-            self.bar.n = self.num_timesteps
-            self.bar.refresh() if self.n_calls % 256 == 0 else None
-            return True
+            for i, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"])):
+                n = int(info["env_steps"])
+                self.env_steps += n - int(self.last[i])
+                self.last[i] = 0 if done else n  # the next step's count starts after the reset
+            if self.bar is not None and (self.n_calls % 256 == 0 or self.env_steps >= budget):
+                self.bar.n = min(self.env_steps, budget)
+                self.bar.refresh()
+            return self.env_steps < budget
 
         def _on_training_end(self) -> None:
-            self.bar.n = self.num_timesteps
-            self.bar.close()
+            if self.bar is not None:
+                self.bar.close()
 
-    return Progress()
+    return EnvStepBudget()
 
 
 class SB3Policy:

@@ -10,6 +10,11 @@ A run is resumable: at most every ``checkpoint_seconds`` it writes ``controller_
 (weights, optimizer, the dream's state, the rollout's carried state, RNG) at an update
 boundary; a killed run started again goes on from there and ends with the same controller
 as an uninterrupted one.
+
+A controller's checkpoint keeps ``SNAPSHOTS`` + 1 copies of its weights along the run (before
+the first update, then evenly spaced; ``train_state["snapshots"]``, a few kB for the linear
+controller): :func:`snapshot_controllers` gives them back, for the real return over training
+(the comparison's Fig. 7).
 """
 
 from __future__ import annotations
@@ -101,6 +106,27 @@ def make_critic(kind: str, z_dim: int, hidden: int, window: int) -> nn.Module:
 
 
 MEMBER_SEED_STRIDE = 1000  # member j of an ensemble trains with PPO seed seed + 1000 j
+
+
+SNAPSHOTS = 10
+
+
+def snapshot_controllers(path: Path) -> list[tuple[int, Controller]]:
+    """The weights a PPO run kept along its training, as (dream steps, controller) pairs,
+    oldest first; an ensemble's are its member 0's. Empty for a checkpoint without them."""
+    ck = load_checkpoint(path)
+    if ck["kind"] == "controller_ensemble":
+        member = path.with_name(f"{path.stem}_member0.pt")
+        if not member.exists():
+            return []
+        ck = load_checkpoint(member, "controller")
+    out = []
+    for snap in ck.get("train_state", {}).get("snapshots", []):
+        c = Controller(**ck["config"])
+        c.load_state_dict(snap["state_dict"])
+        c.checkpoint = ck
+        out.append((int(snap["step"]), c.eval()))
+    return out
 
 
 def run_identity(ppo: PPOConfig, dream: DreamConfig, window: int, total_steps: int) -> dict:
@@ -234,6 +260,10 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
     finished_returns: list[float] = []
     n_updates = max(1, total_steps // (N * T))
     t0, global_step, curve = time.perf_counter(), 0, []
+    snap_at = {max(0, round(n_updates * k / SNAPSHOTS) - 1) for k in range(1, SNAPSHOTS + 1)}
+    snapshot = lambda: {"step": global_step, "state_dict": {k: v.detach().cpu().clone()  # noqa: E731
+                                                            for k, v in actor.state_dict().items()}}
+    snapshots = [snapshot()]
     stats: dict = {}
     start_update = 0
     last_path = out_path.with_name(f"{out_path.stem}_last.pt")
@@ -251,6 +281,7 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
             z, h, count, ep_ret = (r[k].to(device) for k in ("z", "h", "count", "ep_ret"))
             hb.h[T : T + window - 1] = r["carried_h"].to(device)
             finished_returns, curve, stats = list(r["finished_returns"]), list(r["curve"]), dict(r["stats"])
+            snapshots = list(r.get("snapshots", []))
             global_step, start_update = r["global_step"], r["update"]
             torch.set_rng_state(r["torch_rng"])
     last_save = time.monotonic()
@@ -261,6 +292,7 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
                                      "dream": env.get_state(), "z": z, "h": h, "count": count,
                                      "ep_ret": ep_ret, "carried_h": hb.h[T : T + window - 1].clone(),
                                      "finished_returns": finished_returns, "curve": curve, "stats": stats,
+                                     "snapshots": snapshots,
                                      "global_step": global_step, "update": update, "torch_rng": torch.get_rng_state()})
         fault_point(last_path.stem)
 
@@ -336,6 +368,8 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
         stats["dream_return"] = float(np.mean(recent)) if recent else float("nan")
         stats["steps_per_s"] = global_step / (time.perf_counter() - t0)
         curve.append({"step": global_step, **stats})
+        if update in snap_at:
+            snapshots.append(snapshot())
         tb.scalars(global_step, **{f"ppo/{k}": v for k, v in stats.items()})
         bar.set_postfix(dream_ret=f"{stats['dream_return']:.1f}", v_loss=f"{stats['value']:.3f}",
                         ent=f"{stats['entropy']:.2f}", sps=f"{stats['steps_per_s']:.0f}")
@@ -349,6 +383,6 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
                         critic.config, critic.state_dict(), dataset=dataset, metrics=metrics)
     save_checkpoint(out_path, "controller", actor.config, actor.state_dict(), dataset=dataset, metrics=metrics,
                     train_state={"complete": True, "identity": identity, "curve": curve, "seed": seed,
-                                 "init_sha256": init_sha})
+                                 "init_sha256": init_sha, "snapshots": snapshots})
     last_path.unlink(missing_ok=True)
     return {**metrics, "curve": curve}
