@@ -115,8 +115,19 @@ def test_report_tables_every_compared_env(compared):
     assert f"1 seeds: {agg['vmc_cma']['per_seed'][0]:.1f}" in row
     with pytest.raises(Exception, match="no <env>/comparison.json"):
         report.build(runs / "cartpole" / "seed0")
+    # what each method spent: a model-based row its world model's real steps, a model-free row its own
+    cost = json.loads((runs / "cartpole" / "comparison.json").read_text())["cost"]
+    ck = runs / "cartpole" / "seed0" / "checkpoints" / "cartpole"
+    world = json.loads((ck / "eval.json").read_text())["real_env_steps"]
+    sb3 = json.loads((ck / "compare.json").read_text())["methods"]["sb3_ppo"]["train"]["real_env_steps"]
+    assert cost["vmc_cma"]["real_env_steps"] == [world] and cost["sb3_ppo"]["real_env_steps"] == [sb3]
+    assert cost["random"]["real_env_steps"] == [0] and cost["sb3_ppo"]["dream_steps"] == [None]
+    assert f"| SB3 PPO from pixels, same real steps | {sb3:,} | - |" in md
     report.main(report.Config(runs=runs))  # report.md and the page beside it
     assert (runs / "report.md").read_text() == md
+    assert "(img/critics_cartpole.png)" in md and (runs / "img" / "critics_cartpole.png").exists()
+    report.main(report.Config(runs=runs, out=runs.parent / "docs" / "report.md"))  # elsewhere: its figures beside it
+    assert (runs.parent / "docs" / "img" / "critics_cartpole.png").read_bytes() == (runs / "cartpole" / "critics.png").read_bytes()
     page = (runs / "report.html").read_text()
     assert "CartPole-v0: real test episode" in page and "Table 1: classic control" in page
 

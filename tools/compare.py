@@ -95,9 +95,13 @@ def main(cfg: Config) -> dict:
              "test": "episode_seed(seed + %d, i)" % cfg.eval.test_seed_offset,
              "base_seeds": {s: eval_base_seed(dataclasses.replace(cfg, seed=s)) for s in cfg.seeds}}
     variance = {r["seed"]: r["gradient_variance"] for r in reports if r.get("gradient_variance")}
+    world = {}
+    for seed, ck in zip(cfg.seeds, ckpts):
+        ev = json.loads((ck / "eval.json").read_text()) if (ck / "eval.json").exists() else {}
+        world[seed] = ev.get("real_env_steps")
     report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
               "seeds": list(cfg.seeds), "methods": {m: compare.METHODS[m] for m in methods}, "evaluation": split,
-              "aggregate": agg, "gradient_variance": variance,
+              "aggregate": agg, "gradient_variance": variance, "cost": compare.costs(reports, methods, world),
               "per_seed": [{"seed": r["seed"], **{m: {k: v for k, v in r["methods"][m].items() if k != "returns"}
                                                   for m in methods if m in r["methods"]}} for r in reports]}
     atomic_write_json(folder / "comparison.json", report)

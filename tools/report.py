@@ -1,15 +1,22 @@
 """The paper's tables from every env's comparison (``RUNS/<env>/comparison.json``, written by
 ``tools/compare.py``) -> ``RUNS/report.md`` and the page ``RUNS/report.html`` (:mod:`vmavc.viewer`):
 Table 1 (classic control: the real return, mean and IQM with 95% stratified-bootstrap intervals
-over seeds, per method and env) and Table 2 (the penetration mission: success, shot-down and fuel-out rates), each cell with its seeds.
+over seeds, per method and env) and Table 2 (the penetration mission: success, shot-down and fuel-out rates), each cell with its seeds;
+what each method spent (real env steps, dream steps, training time) and Fig. 7 (AVF against MLP
+critic: real and dream return and value loss over training, copied beside the report as
+``img/critics_<env>.png``) per env.
     python tools/report.py --runs runs
+    python tools/report.py --runs runs --out docs/report.md   # the committed report
 """
 
 from __future__ import annotations
 
 import json
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from vmavc.cli import run_tool
 from vmavc.compare import METHODS
@@ -22,6 +29,8 @@ from vmavc.io import atomic_write_text
 class Config:
     runs: Path = Path("runs")
     """folder holding <env>/comparison.json"""
+    out: Path | None = None
+    """the report's markdown file (default RUNS/report.md); its figures go to img/ beside it"""
 
 
 def cell(a: dict | None, scale: float = 1.0, digits: int = 1) -> str:
@@ -41,7 +50,36 @@ def comparisons(runs: Path) -> dict[str, dict]:
     return found
 
 
-def build(runs: Path, found: dict[str, dict] | None = None) -> str:
+def _mean(xs) -> str:
+    xs = [x for x in xs if x is not None]
+    return f"{np.mean(xs):,.0f}" if xs else "-"
+
+
+def cost_table(c: dict) -> list[str]:
+    """What each method spent, mean over its seeds (``comparison.json``'s ``cost``)."""
+    if not c.get("cost"):
+        return []
+    lines = [f"What each method spent, mean per seed ({c.get('machine', 'machine not recorded')}; a model-based row's "
+             "real steps are its world model's data; training time as measured, beside other runs where several ran "
+             "at once):", "", "| method | real env steps | dream steps | training (s) |", "|---|---|---|---|"]
+    for m, v in c["cost"].items():
+        lines.append(f"| {METHODS[m]} | {_mean(v['real_env_steps'])} | {_mean(v['dream_steps'])} | {_mean(v['seconds'])} |")
+    return lines + [""]
+
+
+def figure(runs: Path, env: str, out_dir: Path) -> list[str]:
+    """Fig. 7 of ``env`` (``RUNS/<env>/critics.png``) copied to ``out_dir/img``, as report lines."""
+    src = runs / env / "critics.png"
+    if not src.exists():
+        return []
+    dst = out_dir / "img" / f"critics_{env}.png"
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    if src.resolve() != dst.resolve():
+        shutil.copyfile(src, dst)
+    return [f"![Fig. 7, {get_spec(env).gym_id}: AVF against MLP critic over PPO training](img/{dst.name})", ""]
+
+
+def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None = None) -> str:
     found = found or comparisons(runs)
     lines = ["# Results: VMAV-C against the comparison methods", "",
              "Real return over the held-out evaluation episodes of each seed (each seed's world model shared by the "
@@ -59,6 +97,8 @@ def build(runs: Path, found: dict[str, dict] | None = None) -> str:
         lines += ["", "Evaluation episodes: " + "; ".join(
             f"{get_spec(e).gym_id} {found[e]['evaluation']['episodes']} per seed, {found[e]['evaluation']['name']} range "
             f"({found[e]['evaluation'][found[e]['evaluation']['name']]})" for e in classic), ""]
+        for e in classic:
+            lines += [f"### {get_spec(e).gym_id}", "", *cost_table(found[e]), *figure(runs, e, out_dir or runs)]
     for e in (e for e in found if get_spec(e).outcomes):
         spec, agg = get_spec(e), found[e]["aggregate"]
         keys = [k for k in ("mean_return", *spec.outcomes) if k in agg]
@@ -66,15 +106,18 @@ def build(runs: Path, found: dict[str, dict] | None = None) -> str:
         lines += [f"## Table 2: {spec.gym_id}", "", "| method | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
         for m in methods:
             lines.append(f"| {METHODS[m]} | " + " | ".join(
-                cell(agg[k].get(m), 100.0 if k != "mean_return" else 1.0, 0 if k != "mean_return" else 2) for k in keys)
+                cell(agg[k].get(m), 100.0 if k != "mean_return" else 1.0, 1 if k != "mean_return" else 2) for k in keys)
                 + " |")
-        lines.append("")
+        ev = found[e]["evaluation"]
+        lines += ["", f"Rates in %. Evaluation episodes: {ev['episodes']} per seed, {ev['name']} range ({ev[ev['name']]}).",
+                  "", *cost_table(found[e]), *figure(runs, e, out_dir or runs)]
     return "\n".join(lines)
 
 
 def main(cfg: Config) -> Path:
     found = comparisons(cfg.runs)
-    out = atomic_write_text(cfg.runs / "report.md", build(cfg.runs, found))
+    path = cfg.out or cfg.runs / "report.md"
+    out = atomic_write_text(path, build(cfg.runs, found, path.parent))
     print(out.read_text())
     print(f"report: {out}")
     # the page: each compared env's first seed, frame by frame, and these tables

@@ -281,6 +281,24 @@ def aggregate(reports: list[dict], methods, keys: tuple[str, ...] = ("mean_retur
     return out
 
 
+def costs(reports: list[dict], methods, world_steps: dict[int, int | None]) -> dict:
+    """What each method spent per seed: the real env steps behind it (a model-based row: its
+    world model's data, ``world_steps`` by seed; a model-free row: its own; the floor and the
+    ceiling: none), its dream steps and its training time in seconds (None where not recorded)."""
+    out = {}
+    for m in methods:
+        rows = [(r["seed"], r["methods"][m].get("train", {})) for r in reports if m in r["methods"]]
+        if m in ("sb3_ppo", "sb3_dqn"):
+            real = [t.get("real_env_steps") for _, t in rows]
+        elif m in ("random", "scripted"):
+            real = [0 for _ in rows]
+        else:
+            real = [world_steps.get(seed) for seed, _ in rows]
+        out[m] = {"seeds": [seed for seed, _ in rows], "real_env_steps": real,
+                  "dream_steps": [t.get("dream_steps") for _, t in rows], "seconds": [t.get("seconds") for _, t in rows]}
+    return out
+
+
 def table(agg: dict, key: str = "mean_return") -> str:
     """A markdown table of one aggregated key: method, mean [CI], IQM [CI], per seed."""
     lines = ["| method | mean [95% CI] | IQM [95% CI] | per seed |", "|---|---|---|---|"]
