@@ -91,9 +91,12 @@ clean-venv:
 compare: venv
 	$(PY) tools/compare.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
 
-# Tables 1-2 from every env's comparison: runs/report.md, and the page runs/report.html
+# Tables 1-2, the costs and Fig. 7 from every env's comparison under RUNS -> REPORT (its figures in
+# img/ beside it), and the page RUNS/report.html; trains nothing.
+RUNS    ?= runs
+REPORT  ?= docs/report.md
 report: venv
-	$(PY) tools/report.py --runs runs
+	$(PY) tools/report.py --runs $(RUNS) --out $(REPORT) $(ARGS)
 
 # The page (no server): every env trained under ROOT, frame by frame -> ROOT/viewer.html
 viewer: venv

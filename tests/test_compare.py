@@ -7,6 +7,7 @@ import json
 import shutil
 
 import pytest
+import torch
 from conftest import SMOKE, one_error_line, run_inproc
 
 from vmavc.compare import interval_estimates, table
@@ -113,6 +114,10 @@ def test_report_tables_every_compared_env(compared):
     assert "## Table 1: classic control" in md and "| method | CartPole-v0 |" in md
     row = next(line for line in md.splitlines() if line.startswith("| CMA-ES in the dream"))
     assert f"1 seeds: {agg['vmc_cma']['per_seed'][0]:.1f}" in row
+    means = {m: a["mean"] for m, a in agg.items() if m != "random"}  # the best trained row in bold, unless tied
+    top = [m for m, v in means.items() if v == max(means.values())]
+    bold = [line for line in md.splitlines() if line.startswith("| ") and "| **" in line]
+    assert len(bold) == (1 if len(top) == 1 else 0)
     with pytest.raises(Exception, match="no <env>/comparison.json"):
         report.build(runs / "cartpole" / "seed0")
     # what each method spent: a model-based row its world model's real steps, a model-free row its own
@@ -125,9 +130,17 @@ def test_report_tables_every_compared_env(compared):
     assert f"| SB3 PPO from pixels, same real steps | {sb3:,} | - |" in md
     report.main(report.Config(runs=runs))  # report.md and the page beside it
     assert (runs / "report.md").read_text() == md
-    assert "(img/critics_cartpole.png)" in md and (runs / "img" / "critics_cartpole.png").exists()
-    report.main(report.Config(runs=runs, out=runs.parent / "docs" / "report.md"))  # elsewhere: its figures beside it
-    assert (runs.parent / "docs" / "img" / "critics_cartpole.png").read_bytes() == (runs / "cartpole" / "critics.png").read_bytes()
+    for name in ("critics_cartpole.png", "cartpole_attention.png", "cartpole_dream_compare.png"):
+        assert f"(img/{name})" in md and (runs / "img" / name).stat().st_size > 3000
+    # the results alone (comparison.json and the figures beside it, no seed folders) rebuild the same report
+    results = runs.parent / "results"
+    (results / "cartpole").mkdir(parents=True)
+    for name in ("comparison.json", "attention.png", "dream_compare.png"):
+        shutil.copyfile(runs / "cartpole" / name, results / "cartpole" / name)
+    report.main(report.Config(runs=results, out=runs.parent / "docs" / "report.md"))
+    assert (runs.parent / "docs" / "report.md").read_text() == md
+    assert (runs.parent / "docs" / "img" / "critics_cartpole.png").stat().st_size > 3000
+    assert not (results / "report.html").exists()  # no trained seed there: no page
     page = (runs / "report.html").read_text()
     assert "CartPole-v0: real test episode" in page and "Table 1: classic control" in page
 
@@ -145,3 +158,41 @@ def test_compare_runs_the_seeds_as_ray_tasks(smoke_run, tmp_path):
         per = json.loads((runs / "cartpole" / f"seed{seed}" / "checkpoints" / "cartpole" / "compare.json").read_text())
         assert per["evaluation"]["base_seed"] == 1_000_000 + seed
         assert report["aggregate"]["mean_return"]["vmavc"]["per_seed"][seed] == per["methods"]["vmavc"]["mean_return"]
+
+
+def test_a_failing_seed_under_ray_is_reported_and_the_others_finish(smoke_run, tmp_path):
+    runs = tmp_path / "runs"
+    for seed in (0, 1):
+        shutil.copytree(smoke_run, runs / "cartpole" / f"seed{seed}")
+    broken = runs / "cartpole" / "seed1" / "checkpoints" / "cartpole" / "controller.pt"
+    broken.write_bytes(b"not a checkpoint")
+    args = ("--seeds", "0", "1", "--runs", runs, *SMOKE, "--methods", "vmavc", "random", "--ray")
+    line = one_error_line(run_inproc("compare.py", *args, folder="tools"))
+    assert "1 of 2 seeds failed (seed 1:" in line and "run the same command again" in line
+    report = json.loads((runs / "cartpole" / "comparison.json").read_text())
+    assert report["seeds"] == [0] and set(report["failed"]) == {"1"}
+    assert set(report["aggregate"]["mean_return"]) == {"vmavc", "random"}
+    shutil.copyfile(smoke_run / "checkpoints" / "cartpole" / "controller.pt", broken)  # mended: the same command
+    out = run_inproc("compare.py", *args, folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    report = json.loads((runs / "cartpole" / "comparison.json").read_text())
+    assert report["seeds"] == [0, 1] and report["failed"] == {}
+
+
+def test_a_ray_task_killed_mid_training_resumes_where_it_stopped(compared, smoke_run, tmp_path, monkeypatch):
+    runs = tmp_path / "runs"
+    shutil.copytree(smoke_run, runs / "cartpole" / "seed0")
+    ck = runs / "cartpole" / "seed0" / "checkpoints" / "cartpole"
+    args = ("--seeds", "0", "--runs", runs, *SMOKE, "--methods", "vmavc_mlp", "--ray", "--ray-retries", "0",
+            "--ppo.checkpoint-seconds", "0", "--curve-episodes", "0")
+    monkeypatch.setenv("VMAVC_KILL_AT", "controller_mlp_last:1")  # the worker dies after its first resume point
+    line = one_error_line(run_inproc("compare.py", *args, folder="tools"))
+    assert "seed 0" in line and "every seed failed" in line
+    assert (ck / "controller_mlp_last.pt").exists() and not (ck / "controller_mlp.pt").exists()
+    monkeypatch.delenv("VMAVC_KILL_AT")
+    out = run_inproc("compare.py", *args, folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert not (ck / "controller_mlp_last.pt").exists()
+    done = compared[0] / "cartpole" / "seed0" / "checkpoints" / "cartpole" / "controller_mlp.pt"  # never killed
+    wa, wb = (torch.load(p, weights_only=False)["state_dict"] for p in (done, ck / "controller_mlp.pt"))
+    assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)

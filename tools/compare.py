@@ -1,8 +1,10 @@
 """The comparison table of one env: per seed, the pipeline's world model (run first where the
 seed has none, as ``tools/experiment.py`` does, under ``RUNS/<env>/seed<k>``), every method's
 controller trained in its dream and flown on the same held-out real episodes; then the mean
-and IQM over seeds with 95% stratified-bootstrap intervals -> ``RUNS/<env>/comparison.json``,
-``comparison.md`` and Fig. 7's ``critics.png`` (AVF against MLP critic).
+and IQM over seeds with 95% stratified-bootstrap intervals -> ``RUNS/<env>/comparison.json`` (with
+what each method spent and Fig. 7's curves: everything ``tools/report.py`` needs), ``comparison.md``,
+Fig. 7's ``critics.png`` (AVF against MLP critic) and the first seed's ``attention.png`` and
+``dream_compare.png``.
     python tools/compare.py --env cartpole --seeds 1 2 3 4 5
     python tools/compare.py --env acrobot --seeds 1 2 3 --methods vmavc vmc_cma random
     python tools/compare.py --env cartpole --ray --threads 1   # the seeds as Ray tasks, one core each
@@ -14,6 +16,7 @@ import dataclasses
 import json
 import os
 import platform
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +27,8 @@ from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, atomic_write_text, require_writable
 from vmavc.seeding import check_seed
+
+FIGURES = ("attention.png", "dream_compare.png")  # the pipeline's Fig. 8 and its real-against-dream filmstrip
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -38,6 +43,8 @@ class Config(RunConfig):
     """run the seeds as Ray tasks (one CPU each; --threads 1 fits one task per core)"""
     ray_address: str = ""
     """a Ray cluster to join (empty: start Ray on this machine with every core)"""
+    ray_retries: int = 3
+    """times Ray runs a seed again whose worker died (it resumes from its checkpoints)"""
     gradient_variance: bool = True
     """measure PGPE's gradient variance with each baseline on every seed that trains PGPE"""
     curve_episodes: int = 20
@@ -48,22 +55,46 @@ class Config(RunConfig):
     method measured on any of the seeds; --methods is ignored)"""
 
 
-def run_seeds(cfg: Config, methods: tuple[str, ...]) -> list[dict]:
+def run_seeds(cfg: Config, methods: tuple[str, ...]) -> tuple[list[dict], dict[int, str]]:
+    """Every seed's :func:`vmavc.compare.one_seed`, one after another or as Ray tasks: the
+    reports of the seeds that finished and, by seed, why the others failed (a failing seed does
+    not stop the others; run again to resume it from its checkpoints)."""
     folder = cfg.runs / cfg.env
     # plain run configs (this script's Config class is not importable where Ray runs a task)
     base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
     cfgs = [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in cfg.seeds]
-    if not cfg.ray:
-        return [compare.one_seed(c, methods, variance=cfg.gradient_variance, curve_episodes=cfg.curve_episodes)
-                for c in cfgs]
-    import ray
+    reports, failed = [], {}
 
+    def failure(seed: int, e: BaseException) -> None:
+        e = getattr(e, "cause", None) or e  # a Ray task's error: the one its code raised
+        text = str(e).strip()
+        failed[seed] = f"{type(e).__name__}: {text.splitlines()[-1] if text else ''}"
+        print(f"compare: seed {seed} failed: {failed[seed]}", flush=True)
+
+    if not cfg.ray:
+        for c in cfgs:
+            try:
+                reports.append(compare.one_seed(c, methods, variance=cfg.gradient_variance,
+                                                curve_episodes=cfg.curve_episodes))
+            except Exception as e:  # noqa: BLE001 - reported with the seed, the others go on
+                failure(c.seed, e)
+        return reports, failed
+    import ray
+    import torch
+
+    gpus = 1 if cfg.device != "cpu" and torch.cuda.is_available() else 0
     ray.init(address=cfg.ray_address or None, include_dashboard=False, configure_logging=False)
     try:
-        task = ray.remote(num_cpus=1)(compare.one_seed)
-        return ray.get([task.remote(c, methods, False, cfg.gradient_variance, cfg.curve_episodes) for c in cfgs])
+        task = ray.remote(num_cpus=max(1, cfg.threads), num_gpus=gpus, max_retries=cfg.ray_retries)(compare.one_seed)
+        refs = [(c.seed, task.remote(c, methods, False, cfg.gradient_variance, cfg.curve_episodes)) for c in cfgs]
+        for seed, ref in refs:
+            try:
+                reports.append(ray.get(ref))
+            except Exception as e:  # noqa: BLE001 - a task's error or its worker's death
+                failure(seed, e)
     finally:
         ray.shutdown()
+    return reports, failed
 
 
 def main(cfg: Config) -> dict:
@@ -77,6 +108,9 @@ def main(cfg: Config) -> dict:
     require_writable(folder, "--runs")
     if cfg.curve_episodes < 0:
         raise VmavcError(f"--curve-episodes must be >= 0, got {cfg.curve_episodes}")
+    if cfg.ray_retries < 0:
+        raise VmavcError(f"--ray-retries must be >= 0, got {cfg.ray_retries}")
+    failed: dict[int, str] = {}
     if cfg.aggregate_only:
         reports = []
         for seed in cfg.seeds:
@@ -86,31 +120,41 @@ def main(cfg: Config) -> dict:
             reports.append(json.loads(f.read_text()))
         methods = tuple(m for m in compare.METHODS if any(m in r["methods"] for r in reports))
     else:
-        reports = run_seeds(cfg, methods)
-    ckpts = [folder / f"seed{seed}" / "checkpoints" / cfg.env for seed in cfg.seeds]
+        reports, failed = run_seeds(cfg, methods)
+        if not reports:
+            raise VmavcError("every seed failed: " + "; ".join(f"seed {s}: {m}" for s, m in failed.items()))
+    seeds = [r["seed"] for r in reports]
+    ckpts = [folder / f"seed{seed}" / "checkpoints" / cfg.env for seed in seeds]
     keys = ("mean_return", *spec.outcomes)
     agg = compare.aggregate(reports, methods, keys)
     split = {"name": cfg.eval.split, "episodes": cfg.eval.episodes,
              "validation": "episode_seed(seed + %d, i)" % cfg.eval.seed_offset,
              "test": "episode_seed(seed + %d, i)" % cfg.eval.test_seed_offset,
-             "base_seeds": {s: eval_base_seed(dataclasses.replace(cfg, seed=s)) for s in cfg.seeds}}
+             "base_seeds": {s: eval_base_seed(dataclasses.replace(cfg, seed=s)) for s in seeds}}
     variance = {r["seed"]: r["gradient_variance"] for r in reports if r.get("gradient_variance")}
     world = {}
-    for seed, ck in zip(cfg.seeds, ckpts):
+    for seed, ck in zip(seeds, ckpts):
         ev = json.loads((ck / "eval.json").read_text()) if (ck / "eval.json").exists() else {}
         world[seed] = ev.get("real_env_steps")
+    curves = compare.critic_curves(ckpts)
+    # the first seed's figures of the real and the dream episode (Figs. 8, 13-15), beside the results
+    figures = {}
+    for name in FIGURES:
+        if (ckpts[0] / name).exists():
+            shutil.copyfile(ckpts[0] / name, folder / name)
+            figures[name] = seeds[0]
     report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
-              "seeds": list(cfg.seeds), "methods": {m: compare.METHODS[m] for m in methods}, "evaluation": split,
+              "seeds": seeds, "failed": failed, "methods": {m: compare.METHODS[m] for m in methods}, "evaluation": split,
               "aggregate": agg, "gradient_variance": variance, "cost": compare.costs(reports, methods, world),
+              "critic_curves": curves, "figures": figures,
               "per_seed": [{"seed": r["seed"], **{m: {k: v for k, v in r["methods"][m].items() if k != "returns"}
                                                   for m in methods if m in r["methods"]}} for r in reports]}
     atomic_write_json(folder / "comparison.json", report)
-    md = [f"# {spec.gym_id}: {len(cfg.seeds)} seeds ({', '.join(map(str, cfg.seeds))}), "
+    md = [f"# {spec.gym_id}: {len(seeds)} seeds ({', '.join(map(str, seeds))}), "
           f"{cfg.eval.episodes} {cfg.eval.split} episodes each", ""]
     for key in keys:
         md += [f"## {key}", "", compare.table(agg, key), ""]
     atomic_write_text(folder / "comparison.md", "\n".join(md))
-    curves = compare.critic_curves(ckpts)
     if curves["avf"] and curves["mlp"]:
         compare.critic_figure(curves, folder / "critics.png", f"{spec.gym_id}: PPO in the dream, AVF vs MLP critic")
     print("\n" + "\n".join(md))
@@ -119,6 +163,10 @@ def main(cfg: Config) -> dict:
               + "; ".join(f"seed {s}: " + ", ".join(f"{k} {x:.4g}" for k, x in v["end"]["variance_total"].items())
                           for s, v in variance.items() if "end" in v))
     print(f"report: {folder / 'comparison.json'}")
+    if failed:
+        raise VmavcError(f"{len(failed)} of {len(cfg.seeds)} seeds failed (" + "; ".join(
+            f"seed {s}: {m}" for s, m in failed.items()) + f"); {folder / 'comparison.json'} has the others; "
+            "run the same command again to resume them")
     return report
 
 

@@ -67,16 +67,44 @@ def cost_table(c: dict) -> list[str]:
     return lines + [""]
 
 
-def figure(runs: Path, env: str, out_dir: Path) -> list[str]:
-    """Fig. 7 of ``env`` (``RUNS/<env>/critics.png``) copied to ``out_dir/img``, as report lines."""
-    src = runs / env / "critics.png"
-    if not src.exists():
-        return []
-    dst = out_dir / "img" / f"critics_{env}.png"
-    dst.parent.mkdir(parents=True, exist_ok=True)
-    if src.resolve() != dst.resolve():
-        shutil.copyfile(src, dst)
-    return [f"![Fig. 7, {get_spec(env).gym_id}: AVF against MLP critic over PPO training](img/{dst.name})", ""]
+def figures(runs: Path, env: str, c: dict, out_dir: Path) -> list[str]:
+    """Fig. 7 of ``env`` drawn from its comparison's curves, and the first seed's attention
+    weights (Fig. 8) and real-against-dream filmstrip (Figs. 13-15) where ``RUNS/<env>/`` has
+    them, into ``out_dir/img``, as report lines."""
+    from vmavc.compare import critic_figure
+
+    img, lines, gym_id = out_dir / "img", [], get_spec(env).gym_id
+    img.mkdir(parents=True, exist_ok=True)
+    curves = c.get("critic_curves", {})
+    if curves.get("avf") and curves.get("mlp"):
+        critic_figure(curves, img / f"critics_{env}.png", f"{gym_id}: PPO in the dream, AVF vs MLP critic")
+        n = {k: len(v) for k, v in curves.get("real", {}).items()}
+        lines += [f"Fig. 7: AVF against MLP critic over PPO training ({len(curves['avf'])} and {len(curves['mlp'])} seeds"
+                  + (f"; the real return on the first episodes of each seed's range, {n.get('avf', 0)} and "
+                     f"{n.get('mlp', 0)} seeds" if any(n.values()) else "; the real return over training not measured")
+                  + "):", "", f"![Fig. 7, {gym_id}](img/critics_{env}.png)", ""]
+    for name, caption in (("attention.png", "Fig. 8: the AVF's attention weights along a real episode"),
+                          ("dream_compare.png", "Figs. 13-15: real frames beside the dream's")):
+        if (runs / env / name).exists():
+            dst = img / f"{env}_{name}"
+            if (runs / env / name).resolve() != dst.resolve():
+                shutil.copyfile(runs / env / name, dst)
+            lines += [f"{caption} ({gym_id}, seed {c.get('figures', {}).get(name, '?')}):", "", f"![{caption}](img/{dst.name})", ""]
+    return lines
+
+
+def best(agg: dict, key: str, higher: bool) -> str | None:
+    """The method with the best mean of ``key`` (ties: none marked)."""
+    means = {m: a["mean"] for m, a in agg.get(key, {}).items() if m not in ("random", "scripted")}
+    if not means:
+        return None
+    top = max(means.values()) if higher else min(means.values())
+    winners = [m for m, v in means.items() if abs(v - top) < 1e-9]
+    return winners[0] if len(winners) == 1 else None
+
+
+def marked(text: str, is_best: bool) -> str:
+    return f"**{text}**" if is_best else text
 
 
 def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None = None) -> str:
@@ -91,26 +119,31 @@ def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None
         lines += ["## Table 1: classic control", "",
                   "| method | " + " | ".join(get_spec(e).gym_id for e in classic) + " |",
                   "|---|" + "---|" * len(classic)]
+        top = {e: best(found[e]["aggregate"], "mean_return", True) for e in classic}
         for m in methods:
-            lines.append(f"| {METHODS[m]} | " + " | ".join(cell(found[e]["aggregate"]["mean_return"].get(m))
-                                                            for e in classic) + " |")
+            lines.append(f"| {METHODS[m]} | " + " | ".join(marked(cell(found[e]["aggregate"]["mean_return"].get(m)),
+                                                                   top[e] == m) for e in classic) + " |")
         lines += ["", "Evaluation episodes: " + "; ".join(
             f"{get_spec(e).gym_id} {found[e]['evaluation']['episodes']} per seed, {found[e]['evaluation']['name']} range "
             f"({found[e]['evaluation'][found[e]['evaluation']['name']]})" for e in classic), ""]
+        lines += ["The best trained row's mean per column in bold (none where tied).", ""]
         for e in classic:
-            lines += [f"### {get_spec(e).gym_id}", "", *cost_table(found[e]), *figure(runs, e, out_dir or runs)]
+            lines += [f"### {get_spec(e).gym_id}", "", *cost_table(found[e]), *figures(runs, e, found[e], out_dir or runs)]
     for e in (e for e in found if get_spec(e).outcomes):
         spec, agg = get_spec(e), found[e]["aggregate"]
         keys = [k for k in ("mean_return", *spec.outcomes) if k in agg]
         methods = [m for m in METHODS if m in agg["mean_return"]]
         lines += [f"## Table 2: {spec.gym_id}", "", "| method | " + " | ".join(keys) + " |", "|---|" + "---|" * len(keys)]
+        aimed = next(iter(spec.outcomes))  # the first outcome is the one aimed at, the others are failures
+        top = {k: best(agg, k, k in ("mean_return", aimed)) for k in keys}
         for m in methods:
-            lines.append(f"| {METHODS[m]} | " + " | ".join(
-                cell(agg[k].get(m), 100.0 if k != "mean_return" else 1.0, 1 if k != "mean_return" else 2) for k in keys)
-                + " |")
+            lines.append(f"| {METHODS[m]} | " + " | ".join(marked(
+                cell(agg[k].get(m), 100.0 if k != "mean_return" else 1.0, 1 if k != "mean_return" else 2), top[k] == m)
+                for k in keys) + " |")
         ev = found[e]["evaluation"]
-        lines += ["", f"Rates in %. Evaluation episodes: {ev['episodes']} per seed, {ev['name']} range ({ev[ev['name']]}).",
-                  "", *cost_table(found[e]), *figure(runs, e, out_dir or runs)]
+        lines += ["", f"Rates in %; the best trained row per column in bold ({aimed} and the return: highest; the "
+                  f"failures: lowest). Evaluation episodes: {ev['episodes']} per seed, {ev['name']} range ({ev[ev['name']]}).",
+                  "", *cost_table(found[e]), *figures(runs, e, found[e], out_dir or runs)]
     return "\n".join(lines)
 
 
@@ -120,12 +153,15 @@ def main(cfg: Config) -> Path:
     out = atomic_write_text(path, build(cfg.runs, found, path.parent))
     print(out.read_text())
     print(f"report: {out}")
-    # the page: each compared env's first seed, frame by frame, and these tables
-    from vmavc.viewer import views_of, write_page
+    # the page: each compared env's first seed, frame by frame, and these tables (where the runs are here)
+    from vmavc.viewer import trained_runs, views_of, write_page
 
     roots = [cfg.runs / env / f"seed{c['seeds'][0]}" for env, c in found.items()]
-    page = write_page(views_of(roots), cfg.runs / "report.html", out.read_text(), title="vmavc: results and the dream")
-    print(f"report: {page} (open it in a browser)")
+    if trained_runs(roots):
+        page = write_page(views_of(roots), cfg.runs / "report.html", out.read_text(), title="vmavc: results and the dream")
+        print(f"report: {page} (open it in a browser)")
+    else:
+        print(f"report: no trained seed under {cfg.runs} (results only): the page is not written")
     return out
 
 
