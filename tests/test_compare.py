@@ -141,6 +141,11 @@ def test_report_tables_every_compared_env(compared):
     assert (runs.parent / "docs" / "report.md").read_text() == md
     assert (runs.parent / "docs" / "img" / "critics_cartpole.png").stat().st_size > 3000
     assert not (results / "report.html").exists()  # no trained seed there: no page
+    assert "the real return on the first 2 episodes of each seed's range, 1 and 1 seeds" in md
+    # Fig. 7 from a rerun of the two PPO rows, where the env's results have one beside them
+    shutil.copyfile(runs / "cartpole" / "comparison.json", results / "cartpole" / "fig7.json")
+    md = report.build(results, out_dir=runs.parent / "docs")
+    assert "from a rerun of the two PPO rows on the same world models" in md
     page = (runs / "report.html").read_text()
     assert "CartPole-v0: real test episode" in page and "Table 1: classic control" in page
 

@@ -75,14 +75,22 @@ def figures(runs: Path, env: str, c: dict, out_dir: Path) -> list[str]:
 
     img, lines, gym_id = out_dir / "img", [], get_spec(env).gym_id
     img.mkdir(parents=True, exist_ok=True)
-    curves = c.get("critic_curves", {})
+    curves, rerun = c.get("critic_curves", {}), ""
+    if (runs / env / "fig7.json").exists():  # a comparison of the two PPO rows alone, rerun for Fig. 7
+        other = json.loads((runs / env / "fig7.json").read_text())
+        curves, agg = other.get("critic_curves", {}), other["aggregate"]["mean_return"]
+        rerun = (" from a rerun of the two PPO rows on the same world models (`fig7.json`; their final real returns "
+                 + ", ".join(f"{METHODS[m]} {agg[m]['mean']:.1f} [{agg[m]['mean_ci'][0]:.1f}, {agg[m]['mean_ci'][1]:.1f}]: "
+                             + " / ".join(f"{x:.1f}" for x in agg[m]["per_seed"]) for m in ("vmavc", "vmavc_mlp") if m in agg)
+                 + ")")
     if curves.get("avf") and curves.get("mlp"):
         critic_figure(curves, img / f"critics_{env}.png", f"{gym_id}: PPO in the dream, AVF vs MLP critic")
         n = {k: len(v) for k, v in curves.get("real", {}).items()}
         lines += [f"Fig. 7: AVF against MLP critic over PPO training ({len(curves['avf'])} and {len(curves['mlp'])} seeds"
-                  + (f"; the real return on the first episodes of each seed's range, {n.get('avf', 0)} and "
-                     f"{n.get('mlp', 0)} seeds" if any(n.values()) else "; the real return over training not measured")
-                  + "):", "", f"![Fig. 7, {gym_id}](img/critics_{env}.png)", ""]
+                  + (f"; the real return on the first {_curve_episodes(curves)} episodes of each seed's range, "
+                     f"{n.get('avf', 0)} and {n.get('mlp', 0)} seeds" if any(n.values())
+                     else "; the real return over training not measured") + ")" + rerun + ":", "",
+                  f"![Fig. 7, {gym_id}](img/critics_{env}.png)", ""]
     for name, caption in (("attention.png", "Fig. 8: the AVF's attention weights along a real episode"),
                           ("dream_compare.png", "Figs. 13-15: real frames beside the dream's")):
         if (runs / env / name).exists():
@@ -91,6 +99,11 @@ def figures(runs: Path, env: str, c: dict, out_dir: Path) -> list[str]:
                 shutil.copyfile(runs / env / name, dst)
             lines += [f"{caption} ({gym_id}, seed {c.get('figures', {}).get(name, '?')}):", "", f"![{caption}](img/{dst.name})", ""]
     return lines
+
+
+def _curve_episodes(curves: dict) -> str:
+    n = {r.get("episodes") for runs in curves.get("real", {}).values() for r in runs}
+    return "/".join(str(x) for x in sorted(x for x in n if x is not None)) or "?"
 
 
 def best(agg: dict, key: str, higher: bool) -> str | None:

@@ -330,7 +330,8 @@ def critic_curves(ckpt_dirs: list[Path]) -> dict:
                 out[critic].append({"step": [c["step"] for c in curve], "value": [c["value"] for c in curve],
                                     "dream_return": [c["dream_return"] for c in curve]})
             if rc := compared.get(method, {}).get("real_curve"):
-                real[critic].append({"step": [c["step"] for c in rc], "real_return": [c["mean_return"] for c in rc]})
+                real[critic].append({"step": [c["step"] for c in rc], "real_return": [c["mean_return"] for c in rc],
+                                     "episodes": rc[0]["episodes"]})
     return {**out, "real": real}
 
 
