@@ -152,8 +152,10 @@ def main(cfg: Config) -> dict:
     atomic_write_json(folder / "comparison.json", report)
     md = [f"# {spec.gym_id}: {len(seeds)} seeds ({', '.join(map(str, seeds))}), "
           f"{cfg.eval.episodes} {cfg.eval.split} episodes each", ""]
-    for key in keys:
-        md += [f"## {key}", "", compare.table(agg, key), ""]
+    for key in keys:  # the outcome rates in %; the return with 2 digits where it is a few units (outcome envs)
+        rate = key in spec.outcomes
+        md += [f"## {key}" + (" (%)" if rate else ""), "",
+               compare.table(agg, key, 100.0 if rate else 1.0, 1 if rate or not spec.outcomes else 2), ""]
     atomic_write_text(folder / "comparison.md", "\n".join(md))
     if curves["avf"] and curves["mlp"]:
         compare.critic_figure(curves, folder / "critics.png", f"{spec.gym_id}: PPO in the dream, AVF vs MLP critic")

@@ -299,13 +299,15 @@ def costs(reports: list[dict], methods, world_steps: dict[int, int | None]) -> d
     return out
 
 
-def table(agg: dict, key: str = "mean_return") -> str:
-    """A markdown table of one aggregated key: method, mean [CI], IQM [CI], per seed."""
+def table(agg: dict, key: str = "mean_return", scale: float = 1.0, digits: int = 1) -> str:
+    """A markdown table of one aggregated key: method, mean [CI], IQM [CI], per seed (each
+    value times ``scale``, e.g. 100 for a rate in %)."""
+    f = lambda x: f"{x * scale:.{digits}f}"  # noqa: E731
     lines = ["| method | mean [95% CI] | IQM [95% CI] | per seed |", "|---|---|---|---|"]
     for m, a in agg[key].items():
-        lines.append(f"| {METHODS[m]} | {a['mean']:.1f} [{a['mean_ci'][0]:.1f}, {a['mean_ci'][1]:.1f}] | "
-                     f"{a['iqm']:.1f} [{a['iqm_ci'][0]:.1f}, {a['iqm_ci'][1]:.1f}] | "
-                     + " / ".join(f"{x:.1f}" for x in a["per_seed"]) + " |")
+        lines.append(f"| {METHODS[m]} | {f(a['mean'])} [{f(a['mean_ci'][0])}, {f(a['mean_ci'][1])}] | "
+                     f"{f(a['iqm'])} [{f(a['iqm_ci'][0])}, {f(a['iqm_ci'][1])}] | "
+                     + " / ".join(f(x) for x in a["per_seed"]) + " |")
     return "\n".join(lines)
 
 
