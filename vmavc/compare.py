@@ -195,6 +195,7 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
     where = {"split": cfg.eval.split, "base_seed": base, "episodes": cfg.eval.episodes,
              "reset_seeds": f"episode_seed({base}, i) for i in 0..{cfg.eval.episodes - 1}"}
     results = dict(old.get("methods", {})) if old.get("evaluation") == where else {}
+
     def save() -> None:
         atomic_write_json(out, {"env": cfg.env, "seed": cfg.seed, "evaluation": where, "methods": results,
                                 **({"gradient_variance": old["gradient_variance"]} if "gradient_variance" in old else {})})
