@@ -93,7 +93,7 @@ compare: venv
 
 # Tables 1-2, the costs and Fig. 7 from every env's comparison under RUNS -> REPORT (its figures in
 # img/ beside it), and the page RUNS/report.html; trains nothing.
-RUNS    ?= runs
+RUNS    ?= docs/results
 REPORT  ?= docs/report.md
 report: venv
 	$(PY) tools/report.py --runs $(RUNS) --out $(REPORT) $(ARGS)

@@ -60,8 +60,9 @@ def cost_table(c: dict) -> list[str]:
     if not c.get("cost"):
         return []
     lines = [f"What each method spent, mean per seed ({c.get('machine', 'machine not recorded')}; a model-based row's "
-             "real steps are its world model's data; training time as measured, beside other runs where several ran "
-             "at once):", "", "| method | real env steps | dream steps | training (s) |", "|---|---|---|---|"]
+             "real steps are its world model's data; VMAV-C's dream steps and time are its last PPO run's, where the "
+             "pipeline ran rounds the earlier rounds' runs come on top; training time as measured, beside other runs "
+             "where several ran at once):", "", "| method | real env steps | dream steps | training (s) |", "|---|---|---|---|"]
     for m, v in c["cost"].items():
         lines.append(f"| {METHODS[m]} | {_mean(v['real_env_steps'])} | {_mean(v['dream_steps'])} | {_mean(v['seconds'])} |")
     return lines + [""]
