@@ -40,7 +40,7 @@ import numpy as np
 from vmavc.agents.agent import Agent
 from vmavc.agents.es import gradient_variance, train_es
 from vmavc.agents.evaluate import evaluate_policy, evaluate_real, returns_summary
-from vmavc.agents.ppo import train_controller
+from vmavc.agents.ppo import run_record, snapshot_controllers, train_controller
 from vmavc.checkpoint import load_checkpoint
 from vmavc.config import RunConfig, eval_base_seed
 from vmavc.data.store import EpisodeStore, read_header
@@ -169,8 +169,6 @@ def real_curve(cfg: RunConfig, method: str, episodes: int, *, progress: bool = T
     """Fig. 7's real return over training: each weight snapshot a PPO method's run kept
     (:func:`vmavc.agents.ppo.snapshot_controllers`) flown on the first ``episodes`` episodes of
     the run's evaluation range. Empty when its checkpoint has no snapshots."""
-    from vmavc.agents.ppo import snapshot_controllers
-
     seed, out = eval_base_seed(cfg), []
     snaps = snapshot_controllers(cfg.ckpt_dir / FILES[method])
     for step, controller in snaps:
@@ -324,11 +322,8 @@ def critic_curves(ckpt_dirs: list[Path]) -> dict:
             p = d / FILES[method]
             if not p.exists():
                 continue
-            ck = load_checkpoint(p)
-            curve = ck.get("train_state", {}).get("curve")
-            if curve is None and ck["kind"] == "controller_ensemble":
-                member = d / f"{Path(FILES[method]).stem}_member0.pt"
-                curve = load_checkpoint(member).get("train_state", {}).get("curve") if member.exists() else None
+            record = run_record(p)
+            curve = record.get("train_state", {}).get("curve") if record is not None else None
             if curve:
                 out[critic].append({"step": [c["step"] for c in curve], "value": [c["value"] for c in curve],
                                     "dream_return": [c["dream_return"] for c in curve]})

@@ -111,15 +111,27 @@ MEMBER_SEED_STRIDE = 1000  # member j of an ensemble trains with PPO seed seed +
 SNAPSHOTS = 10
 
 
+def member_path(path: Path, j: int) -> Path:
+    """Where member ``j`` of the ensemble ``path`` (``controller.pt``) is kept."""
+    return path.with_name(f"{path.stem}_member{j}.pt")
+
+
+def run_record(path: Path) -> dict | None:
+    """The checkpoint whose ``train_state`` records the PPO run behind controller ``path``
+    (an ensemble's: its member 0's; None where that member is gone)."""
+    ck = load_checkpoint(path)
+    if ck["kind"] == "controller_ensemble":
+        member = member_path(path, 0)
+        return load_checkpoint(member, "controller") if member.exists() else None
+    return ck
+
+
 def snapshot_controllers(path: Path) -> list[tuple[int, Controller]]:
     """The weights a PPO run kept along its training, as (dream steps, controller) pairs,
     oldest first; an ensemble's are its member 0's. Empty for a checkpoint without them."""
-    ck = load_checkpoint(path)
-    if ck["kind"] == "controller_ensemble":
-        member = path.with_name(f"{path.stem}_member0.pt")
-        if not member.exists():
-            return []
-        ck = load_checkpoint(member, "controller")
+    ck = run_record(path)
+    if ck is None:
+        return []
     out = []
     for snap in ck.get("train_state", {}).get("snapshots", []):
         c = Controller(**ck["config"])
@@ -198,7 +210,7 @@ def train_controller(ckpt_dir: Path, ppo: PPOConfig, dream: DreamConfig, *, wind
                                                tb_name="", **common)}
     members, member_seeds = [], [seed + MEMBER_SEED_STRIDE * j for j in range(K)]
     for j, member_seed in enumerate(member_seeds):
-        path = ckpt_dir / f"{out_path.stem}_member{j}.pt"
+        path = member_path(out_path, j)
         done = complete(path, "controller", seed=member_seed, init_sha256=init_sha)
         if done is not None:
             members.append({"state_dict": done["state_dict"], **done["metrics"]})
