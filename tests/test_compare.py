@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import numpy as np
 import pytest
 import torch
 from conftest import SMOKE, one_error_line, run_inproc
@@ -201,3 +202,14 @@ def test_a_ray_task_killed_mid_training_resumes_where_it_stopped(compared, smoke
     done = compared[0] / "cartpole" / "seed0" / "checkpoints" / "cartpole" / "controller_mlp.pt"  # never killed
     wa, wb = (torch.load(p, weights_only=False)["state_dict"] for p in (done, ck / "controller_mlp.pt"))
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
+
+
+def test_a_methods_interval_does_not_depend_on_the_other_rows():
+    a = interval_estimates({"vmavc": [1.0, 5.0, 2.0, 9.0, 4.0]}, reps=500)
+    b = interval_estimates({"random": [0.0, 3.0, 1.0, 7.0, 2.0], "vmavc": [1.0, 5.0, 2.0, 9.0, 4.0]}, reps=500)
+    assert a["vmavc"] == b["vmavc"]
+    assert interval_estimates({"vmavc": [1.0, 5.0, 2.0, 9.0, 4.0]}, reps=500) == a  # reproducible
+    state = np.random.get_state()[1].copy()
+    interval_estimates({"vmavc": [1.0, 5.0, 2.0, 9.0, 4.0]}, reps=500)
+    assert (np.random.get_state()[1] == state).all()  # numpy's global generator left as it was
+    assert a["vmavc"]["mean_ci"] != [3.0, 3.0]  # a real interval, not collapsed

@@ -33,6 +33,7 @@ import dataclasses
 import json
 import time
 import warnings
+import zlib
 from pathlib import Path
 
 import numpy as np
@@ -256,7 +257,9 @@ def pgpe_variance(cfg: RunConfig) -> dict:
 
 def interval_estimates(scores: dict[str, list[float]], reps: int = 20000, seed: int = 0) -> dict:
     """Per method: the mean and IQM of the per-seed scores, each with a 95% stratified-bootstrap
-    confidence interval (``rliable.library.get_interval_estimates``, percentile method)."""
+    confidence interval (``rliable.library.get_interval_estimates``, percentile method; each
+    method resampled with its own random stream, seeded from ``seed`` and its name, so that its
+    interval is the same whichever other methods are tabled beside it)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # arch's notice about its random_state argument
         from rliable import library as rly
@@ -264,7 +267,17 @@ def interval_estimates(scores: dict[str, list[float]], reps: int = 20000, seed: 
 
         data = {k: np.asarray(v, np.float64).reshape(-1, 1) for k, v in scores.items() if len(v)}
         fn = lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])  # noqa: E731
-        point, ci = rly.get_interval_estimates(data, fn, reps=reps, random_state=np.random.RandomState(seed))
+        point, ci, state = {}, {}, np.random.get_state()
+        try:
+            for k, x in data.items():  # each method its own stream: a row's interval does not move with the others
+                s = (seed + zlib.crc32(k.encode())) % 2**32
+                # rliable's StratifiedBootstrap draws its resamples from numpy's global generator, whatever
+                # random_state says (rliable 1.2, arch 7): seed that one too, and give it back as it was
+                np.random.seed(s)
+                p, c = rly.get_interval_estimates({k: x}, fn, reps=reps, random_state=np.random.RandomState(s))
+                point[k], ci[k] = p[k], c[k]
+        finally:
+            np.random.set_state(state)
     return {k: {"mean": float(point[k][0]), "iqm": float(point[k][1]), "mean_ci": [float(ci[k][0, 0]), float(ci[k][1, 0])],
                 "iqm_ci": [float(ci[k][0, 1]), float(ci[k][1, 1])], "per_seed": [float(x) for x in scores[k]],
                 "seeds": len(scores[k])} for k in data}
