@@ -8,7 +8,7 @@ WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare report viewer clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare temperature report viewer clean-venv
 
 venv: .venv/.installed
 
@@ -95,6 +95,10 @@ compare: venv
 # img/ beside it), and the page RUNS/report.html; trains nothing.
 RUNS    ?= docs/results
 REPORT  ?= docs/report.md
+# World Models' temperature table: one controller per dream tau, dream against real return
+temperature: venv
+	$(PY) tools/temperature.py --env $(ENV) $(ARGS)
+
 report: venv
 	$(PY) tools/report.py --runs $(RUNS) --out $(REPORT) $(ARGS)
 

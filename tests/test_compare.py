@@ -204,6 +204,42 @@ def test_a_ray_task_killed_mid_training_resumes_where_it_stopped(compared, smoke
     assert wa.keys() == wb.keys() and all(torch.equal(wa[k], wb[k]) for k in wa)
 
 
+def test_temperature_sweep_trains_one_controller_per_tau_and_the_report_tables_it(compared):
+    from conftest import _load_tool
+
+    from vmavc.checkpoint import load_checkpoint
+
+    runs, _, _ = compared
+    args = ("--env", "cartpole", "--seeds", "0", "--runs", runs, *SMOKE, "--taus", "0.5", "2.0")
+    out = run_inproc("temperature.py", *args, folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    ck = runs / "cartpole" / "seed0" / "checkpoints" / "cartpole"
+    for tau in (0.5, 2.0):  # each controller trained in a dream at its own tau
+        c = load_checkpoint(ck / f"controller_tau{tau:g}.pt")
+        assert c["train_state"]["complete"] and c["train_state"]["identity"]["dream"]["temperature"] == tau
+    per_seed = json.loads((ck / "temperature.json").read_text())
+    cfg = json.loads((ck / "config.json").read_text())["config"]
+    assert per_seed["evaluation"]["base_seed"] == 1000000  # the held-out range of seed 0
+    assert set(per_seed["taus"]) == {"0.5", "2"}
+    for t in per_seed["taus"].values():
+        assert t["real"]["episodes"] == cfg["eval"]["episodes"] and t["real_return"] == t["real"]["mean_return"]
+    agg = json.loads((runs / "cartpole" / "temperature.json").read_text())["aggregate"]
+    assert agg["real_return"]["0.5"]["per_seed"] == [per_seed["taus"]["0.5"]["real_return"]]
+    assert agg["dream_return"]["2"]["per_seed"] == [per_seed["taus"]["2"]["dream_return"]]
+    # again: nothing trained or flown again
+    before = (ck / "temperature.json").stat().st_mtime_ns, (ck / "controller_tau2.pt").stat().st_mtime_ns
+    assert run_inproc("temperature.py", *args, folder="tools").returncode == 0
+    assert ((ck / "temperature.json").stat().st_mtime_ns, (ck / "controller_tau2.pt").stat().st_mtime_ns) == before
+    md = _load_tool("report").build(runs)
+    row = next(line for line in md.splitlines() if line.startswith("| 0.5 |"))
+    assert f"| {per_seed['taus']['0.5']['real_return']:.1f} [" in row
+    assert (runs / "img" / "cartpole_temperature.png").stat().st_size > 3000
+    assert "(img/cartpole_temperature.png)" in md
+    for bad, why in ((("--taus", "0"),  "must be in (0, 100]"), (("--taus", "1", "1"), "a temperature twice")):
+        line = one_error_line(run_inproc("temperature.py", "--runs", runs, "--seeds", "0", *bad, folder="tools"))
+        assert why in line
+
+
 def test_a_methods_interval_does_not_depend_on_the_other_rows():
     a = interval_estimates({"vmavc": [1.0, 5.0, 2.0, 9.0, 4.0]}, reps=500)
     b = interval_estimates({"random": [0.0, 3.0, 1.0, 7.0, 2.0], "vmavc": [1.0, 5.0, 2.0, 9.0, 4.0]}, reps=500)
