@@ -116,5 +116,19 @@ def test_model_free_budget_counts_env_steps_not_decisions(tmp_path, env, repeat)
         assert meta["decisions"] == meta["real_env_steps"] == 240
     else:  # 4 env steps a decision (fewer only on an episode's last one)
         assert 60 <= meta["decisions"] < 120
+    curve = meta["learning_curve"]  # the training episodes' returns against env steps
+    assert curve["env_steps"][-1] == 240 and len(curve["env_steps"]) == model_free.CURVE_BINS
+    if env == "cartpole":  # random early episodes of ~20 steps: several end, each returning its length (>= 8)
+        assert sum(curve["episodes"]) >= 5
+        assert all(m is None or 8 <= m <= 240 for m in curve["mean_return"])
     again = model_free.train("dqn", env, obs, 240, tmp_path / "dqn.zip", seed=0)  # complete: not trained again
     assert again.pop("skipped") is True and meta.pop("skipped") is False and again == meta
+
+
+def test_learning_curve_bins_training_episodes_by_hand():
+    from vmavc.agents.model_free import learning_curve
+
+    c = learning_curve([(5, 1.0), (10, 3.0), (25, 4.0), (30, 5.0), (100, 7.0)], budget=100, bins=4)
+    assert c["env_steps"] == [25, 50, 75, 100]
+    assert c["mean_return"] == [8.0 / 3, 5.0, None, 7.0]  # (0, 25]: 1, 3 and 4; (25, 50]: 5; none; 7
+    assert c["episodes"] == [3, 1, 0, 1]

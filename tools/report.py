@@ -99,7 +99,81 @@ def figures(runs: Path, env: str, c: dict, out_dir: Path) -> list[str]:
             if (runs / env / name).resolve() != dst.resolve():
                 shutil.copyfile(runs / env / name, dst)
             lines += [f"{caption} ({gym_id}, seed {c.get('figures', {}).get(name, '?')}):", "", f"![{caption}](img/{dst.name})", ""]
-    return lines
+    if efficiency_figure(c, img / f"{env}_steps.png", f"{gym_id}: real return against real env steps"):
+        lines += ["Sample efficiency: each method's real return (mean over seeds, 95% CI) against the real env steps "
+                  "behind it (a model-based row: its world model's data; a model-free row: its own, with the returns of "
+                  "its training episodes as it learnt, exploration included, where recorded); the random floor and the "
+                  "scripted ceiling as lines:", "", f"![real return against real env steps, {gym_id}](img/{env}_steps.png)", ""]
+    return lines + sweep(runs, env, out_dir)
+
+
+def efficiency_figure(c: dict, path: Path, title: str) -> Path | None:
+    """Real return against real env steps per method, from a comparison's aggregate and cost
+    (and the model-free rows' learning curves, mean over the seeds that recorded one)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from vmavc.io import atomic_path
+
+    agg, cost = c["aggregate"]["mean_return"], c.get("cost", {})
+    points = {m: a for m, a in agg.items() if m not in ("random", "scripted") and cost.get(m)
+              and any(x for x in cost[m]["real_env_steps"] if x)}
+    if not points:
+        return None
+    fig, ax = plt.subplots(figsize=(10, 4.2))
+    xs = []
+    for i, (m, a) in enumerate(points.items()):
+        colour = f"C{list(METHODS).index(m)}"  # a method's colour the same in every env
+        x = float(np.mean([v for v in cost[m]["real_env_steps"] if v]))
+        xs.append(x)
+        ax.errorbar([x], [a["mean"]], yerr=[[a["mean"] - a["mean_ci"][0]], [a["mean_ci"][1] - a["mean"]]],
+                    fmt="osD^vP*X"[i % 8], ms=8 - 0.5 * i, color=colour, capsize=4, alpha=0.85,
+                    label=f"{METHODS[m]} ({a['seeds']} seeds)")
+        curves = [r[m]["train"]["learning_curve"] for r in c.get("per_seed", [])
+                  if m in r and r[m].get("train", {}).get("learning_curve")]
+        if curves:
+            steps = curves[0]["env_steps"]
+            y = np.array([[np.nan if v is None else v for v in k["mean_return"]] for k in curves], np.float64)
+            keep = ~np.isnan(y).all(0)
+            ax.plot(np.asarray(steps)[keep], np.nanmean(y[:, keep], 0), "--", color=colour, alpha=0.7,
+                    label=f"  its training episodes ({len(curves)} seeds)")
+    for m, style in (("random", ":"), ("scripted", "-.")):
+        if m in agg:
+            ax.axhline(agg[m]["mean"], color="grey", ls=style, label=METHODS[m])
+    ax.set_xscale("log")
+    ax.set_xlim(min(xs) / 10, max(xs) * 10)
+    ax.set_xlabel("real env steps")
+    ax.set_ylabel("real return")
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=110)
+    plt.close(fig)
+    return path
+
+
+def sweep(runs: Path, env: str, out_dir: Path) -> list[str]:
+    """The temperature sweep of ``env`` (``RUNS/<env>/temperature.json``, :mod:`tools.temperature`)
+    as a table and a figure drawn from it, where there is one."""
+    from vmavc import temperature
+
+    f = runs / env / "temperature.json"
+    if not f.exists():
+        return []
+    t, gym_id = json.loads(f.read_text()), get_spec(env).gym_id
+    temperature.figure(t["aggregate"], out_dir / "img" / f"{env}_temperature.png",
+                       f"{gym_id}: controllers trained at several dream temperatures")
+    ev = t["evaluation"]
+    return [f"The dream's temperature (World Models' table for Doom; {gym_id}, {len(t['seeds'])} seeds): one PPO "
+            f"controller (AVF critic, {t['ppo_total_steps']:,} dream steps) trained per tau in each seed's dream, scored "
+            f"over {ev['dream_episodes']} dream episodes at its tau and over {ev['episodes']} {ev['name']} episodes "
+            f"({ev[ev['name']]}) in the real env; mean over seeds [95% stratified-bootstrap CI]:", "",
+            temperature.table(t["aggregate"], 2 if get_spec(env).outcomes else 1), "",
+            f"![the dream's temperature, {gym_id}](img/{env}_temperature.png)", ""]
 
 
 def _curve_episodes(curves: dict) -> str:

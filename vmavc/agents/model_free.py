@@ -28,6 +28,7 @@ from vmavc.seeding import episode_seed
 
 ALGOS = ("ppo", "dqn")
 N_STACK = 4
+CURVE_BINS = 20
 
 
 def _algo(name: str):
@@ -70,7 +71,22 @@ def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0
     seconds = time.perf_counter() - t0
     vec.close()
     return {"skipped": False, **save_model(model, out, {"identity": identity, "real_env_steps": budget.env_steps,
-                                                        "decisions": int(model.num_timesteps), "seconds": seconds})}
+                                                        "decisions": int(model.num_timesteps), "seconds": seconds,
+                                                        "learning_curve": learning_curve(budget.episodes, int(steps))})}
+
+
+def learning_curve(episodes: list[tuple[int, float]], budget: int, bins: int = CURVE_BINS) -> dict:
+    """Training episodes (env steps played when each ended, its return; exploration included) ->
+    the mean return of the episodes that ended in each of ``bins`` equal spans of the budget,
+    at the span's end (None where none ended in it): the model-free rows' real return against
+    real env steps."""
+    edges = np.linspace(0, budget, bins + 1)
+    ends = np.array([e for e, _ in episodes], np.float64)
+    rets = np.array([r for _, r in episodes], np.float64)
+    which = np.clip(np.searchsorted(edges, ends, side="left") - 1, 0, bins - 1)
+    means = [float(rets[which == b].mean()) if (which == b).any() else None for b in range(bins)]
+    return {"env_steps": [int(x) for x in edges[1:]], "mean_return": means,
+            "episodes": [int((which == b).sum()) for b in range(bins)]}
 
 
 def trained(out: Path, identity: dict) -> dict | None:
@@ -95,7 +111,8 @@ def save_model(model, out: Path, meta: dict) -> dict:
 def _EnvStepBudget(budget: int, n_envs: int, desc: str | None):
     """An SB3 callback that counts the env steps played (each env's ``info["env_steps"]``,
     below any action repeat) and stops training when they reach ``budget``; a tqdm bar over
-    them when ``desc`` is given (SB3's own bar needs ``rich``)."""
+    them when ``desc`` is given (SB3's own bar needs ``rich``). ``episodes``: each finished
+    training episode's (env steps played when it ended, its return from SB3's ``Monitor``)."""
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm import tqdm
 
@@ -103,7 +120,7 @@ def _EnvStepBudget(budget: int, n_envs: int, desc: str | None):
         def __init__(self):
             super().__init__()
             self.env_steps, self.last = 0, np.zeros(n_envs, np.int64)
-            self.bar = None
+            self.bar, self.episodes = None, []
 
         def _on_training_start(self) -> None:
             self.bar = tqdm(total=budget, desc=desc, dynamic_ncols=True) if desc else None
@@ -113,6 +130,8 @@ def _EnvStepBudget(budget: int, n_envs: int, desc: str | None):
                 n = int(info["env_steps"])
                 self.env_steps += n - int(self.last[i])
                 self.last[i] = 0 if done else n  # the next step's count starts after the reset
+                if done and "episode" in info:
+                    self.episodes.append((self.env_steps, float(info["episode"]["r"])))
             if self.bar is not None and (self.n_calls % 256 == 0 or self.env_steps >= budget):
                 self.bar.n = min(self.env_steps, budget)
                 self.bar.refresh()
