@@ -131,7 +131,7 @@ def test_report_tables_every_compared_env(compared):
     assert f"| SB3 PPO from pixels, same real steps | {sb3:,} | - |" in md
     report.main(report.Config(runs=runs))  # report.md and the page beside it
     assert (runs / "report.md").read_text() == md
-    for name in ("critics_cartpole.png", "cartpole_attention.png", "cartpole_dream_compare.png"):
+    for name in ("critics_cartpole.png", "cartpole_attention.png", "cartpole_dream_compare.png", "cartpole_efficiency.png"):
         assert f"(img/{name})" in md and (runs / "img" / name).stat().st_size > 3000
     # the results alone (comparison.json and the figures beside it, no seed folders) rebuild the same report
     results = runs.parent / "results"

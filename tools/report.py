@@ -99,11 +99,11 @@ def figures(runs: Path, env: str, c: dict, out_dir: Path) -> list[str]:
             if (runs / env / name).resolve() != dst.resolve():
                 shutil.copyfile(runs / env / name, dst)
             lines += [f"{caption} ({gym_id}, seed {c.get('figures', {}).get(name, '?')}):", "", f"![{caption}](img/{dst.name})", ""]
-    if efficiency_figure(c, img / f"{env}_steps.png", f"{gym_id}: real return against real env steps"):
+    if efficiency_figure(c, img / f"{env}_efficiency.png", f"{gym_id}: real return against real env steps"):
         lines += ["Sample efficiency: each method's real return (mean over seeds, 95% CI) against the real env steps "
                   "behind it (a model-based row: its world model's data; a model-free row: its own, with the returns of "
                   "its training episodes as it learnt, exploration included, where recorded); the random floor and the "
-                  "scripted ceiling as lines:", "", f"![real return against real env steps, {gym_id}](img/{env}_steps.png)", ""]
+                  "scripted ceiling as lines:", "", f"![real return against real env steps, {gym_id}](img/{env}_efficiency.png)", ""]
     return lines + sweep(runs, env, out_dir)
 
 
