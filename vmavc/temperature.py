@@ -8,7 +8,8 @@ controller more robust, up to the point where the dream's noise drowns the task.
 
 Per seed, the run's world model (V and M of ``<root>/checkpoints/<env>``) is shared by every
 tau, so the controllers differ only in the dream they were trained in: PPO with the AVF critic
-at the run's PPO settings, ``dream.temperature`` replaced -> ``controller_tau<tau>.pt`` and
+at the run's PPO settings, from scratch in the run's (last round's) world model,
+``dream.temperature`` replaced -> ``controller_tau<tau>.pt`` and
 ``<ckpt>/temperature.json``; :func:`aggregate` gives the mean over seeds with 95%
 stratified-bootstrap intervals (:func:`vmavc.compare.interval_estimates`).
 """
