@@ -60,9 +60,7 @@ def run_seeds(cfg: Config, methods: tuple[str, ...]) -> tuple[list[dict], dict[i
     reports of the seeds that finished and, by seed, why the others failed (a failing seed does
     not stop the others; run again to resume it from its checkpoints)."""
     folder = cfg.runs / cfg.env
-    # plain run configs (this script's Config class is not importable where Ray runs a task)
-    base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
-    cfgs = [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in cfg.seeds]
+    cfgs = compare.seed_configs(cfg, folder, cfg.seeds)
     reports, failed = [], {}
 
     def failure(seed: int, e: BaseException) -> None:

@@ -118,8 +118,7 @@ def efficiency_figure(c: dict, path: Path, title: str) -> Path | None:
     from vmavc.io import atomic_path
 
     agg, cost = c["aggregate"]["mean_return"], c.get("cost", {})
-    points = {m: a for m, a in agg.items() if m not in ("random", "scripted") and cost.get(m)
-              and any(x for x in cost[m]["real_env_steps"] if x)}
+    points = {m: a for m, a in agg.items() if m not in ("random", "scripted") and any(cost.get(m, {}).get("real_env_steps", []))}
     if not points:
         return None
     fig, ax = plt.subplots(figsize=(10, 4.2))

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from vmavc import temperature
 from vmavc.cli import run_stage
+from vmavc.compare import seed_configs, world_model
 from vmavc.config import RunConfig, eval_base_seed
 from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
@@ -43,15 +44,9 @@ def main(cfg: Config) -> dict:
     taus = temperature.check_taus(cfg.taus)
     spec, folder = get_spec(cfg.env), cfg.runs / cfg.env
     require_writable(folder, "--runs")
-    base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
     reports = []
-    for seed in cfg.seeds:
-        c = RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed})
-        if not (c.ckpt_dir / "eval.json").exists():
-            from vmavc import pipeline
-
-            print(f"temperature: seed {seed} has no finished pipeline under {c.root}: running it")
-            pipeline.main(c)
+    for c in seed_configs(cfg, folder, cfg.seeds):
+        world_model(c)
         reports.append(temperature.run_seed(c, taus))
     agg = temperature.aggregate(reports, taus)
     report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",

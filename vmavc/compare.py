@@ -223,14 +223,27 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
     return report
 
 
-def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
-    """One seed's world model (the whole pipeline first, where ``cfg.root`` has no finished
-    run) and every method on it: :func:`run_seed`'s report. A Ray task of the comparison."""
+def seed_configs(cfg: RunConfig, folder: Path, seeds) -> list[RunConfig]:
+    """One plain run config per seed, its root ``folder/seed<k>`` (``tools/experiment.py``'s
+    layout); the rest of ``cfg``'s settings shared. Plain ``RunConfig``s: a tool's subclass is
+    not importable where Ray runs a task."""
+    base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
+    return [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in seeds]
+
+
+def world_model(cfg: RunConfig) -> None:
+    """Run the whole pipeline where ``cfg.root`` has no finished run (its ``eval.json``)."""
     if not (cfg.ckpt_dir / "eval.json").exists():
         from vmavc import pipeline
 
-        print(f"compare: seed {cfg.seed} has no finished pipeline under {cfg.root}: running it")
+        print(f"seed {cfg.seed} has no finished pipeline under {cfg.root}: running it")
         pipeline.main(cfg)
+
+
+def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
+    """One seed's world model (the whole pipeline first, where ``cfg.root`` has no finished
+    run) and every method on it: :func:`run_seed`'s report. A Ray task of the comparison."""
+    world_model(cfg)
     return run_seed(cfg, methods, progress=progress, variance=variance, curve_episodes=curve_episodes)
 
 
