@@ -57,8 +57,11 @@ def test_eval_split_ranges():
 
 
 def _true_returns_check(report: dict, reward: float) -> None:
-    # the real return is the env's own: -1 per step until the end
-    assert report["returns"] == [reward * n for n in report["lengths"]]
+    # the real return is the env's own: -1 per env step until the end (MountainCar decides every
+    # 4 env steps: 4 env steps per decision, fewer in a decision where the episode ended)
+    repeat = report["action_repeat"]
+    assert all(repeat * (d - 1) < n <= repeat * d for d, n in zip(report["lengths"], report["env_lengths"]))
+    assert report["returns"] == [reward * n for n in report["env_lengths"]]
 
 
 @pytest.mark.parametrize("env", ["mountaincar", "acrobot"])
@@ -85,7 +88,11 @@ def test_tiny_pipeline(env, tmp_path):
         with h5py.File(tmp_path / "data" / env / "episodes.h5") as f:
             pos, lengths, starts = f["state"][:, 0], f["episodes/length"][:], f["episodes/frame_start"][:]
             terminated = f["terminated"][:]
-            assert (f["rewards"][:] == -1.0).all()  # the file keeps the env's own reward
+            # the file keeps the env's own reward: -1 per env step, summed over a decision's 4
+            ends = f["episodes/step_start"][:] + lengths - 1  # an episode's last decision may be cut short
+            inner = np.setdiff1d(np.arange(len(f["rewards"])), ends)
+            assert (f["rewards"][:][inner] == -4.0).all() and np.isin(f["rewards"][:][ends], [-1.0, -2.0, -3.0, -4.0]).all()
+            assert int(f["episodes/env_steps"][:].sum()) == -int(f["rewards"][:].sum())
         # step t of an episode pays 0.1 * |position_{t+1} + 0.5|, and 10 more if it reached the flag
         expect = np.concatenate([0.1 * np.abs(pos[s + 1 : s + n + 1] + 0.5) for s, n in zip(starts, lengths)])
         expect = expect + 10.0 * terminated

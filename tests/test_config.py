@@ -21,8 +21,9 @@ def test_resolution_order():
     assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole").data.episodes == 2000
     assert resolve("cartpole").mdn.epochs == 25
     mc = resolve("mountaincar")
-    assert mc.data.episodes == 200 and mc.data.steps is None and mc.data.policy == "sticky:8"
+    assert mc.data.episodes == 200 and mc.data.steps is None and mc.data.policy == "sticky:2"
     assert mc.mdn.predict_reward and mc.mdn.reward == "shaped" and mc.rounds.rounds == 2
+    assert mc.data.obs == "paper4" and mc.rounds.final_from_scratch and not resolve("cartpole").rounds.final_from_scratch
     acro = resolve("acrobot")
     assert acro.data.steps == 29_500 and acro.data.policy == "sticky:8" and acro.vae.colour_weight == 0.5
     smoke = resolve("penetration", "smoke")

@@ -167,6 +167,26 @@ def test_iterative_rounds(tmp_path):
         assert f.attrs["updated"] == updated
 
 
+def test_last_round_from_scratch(tmp_path):
+    """--rounds.final-from-scratch: the last round's controller starts from random weights and
+    trains ppo.total_steps dream steps in the last world model; without it the round goes on
+    from the previous round's controller for ppo.round_steps."""
+    base = ("--root", tmp_path, *SMOKE, "--rounds.rounds", "1", "--rounds.episodes", "6",
+            "--ppo.total-steps", "1024", "--ppo.round-steps", "512")
+    ck = tmp_path / "checkpoints" / "cartpole"
+    res = run_script("run_pipeline.py", *base, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    chained = torch.load(ck / "controller.pt", weights_only=False)
+    assert chained["train_state"]["init_sha256"] == hashlib.sha256((ck / "controller_round0.pt").read_bytes()).hexdigest()
+    assert chained["metrics"]["dream_steps"] == 512
+    res = run_script("run_pipeline.py", *base, "--rounds.final-from-scratch", timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    scratch = torch.load(ck / "controller.pt", weights_only=False)
+    assert scratch["train_state"]["init_sha256"] is None
+    assert scratch["metrics"]["dream_steps"] == 1024
+    assert scratch["dataset"]["mdnrnn_sha256"] == chained["dataset"]["mdnrnn_sha256"]  # the same last world model
+
+
 def test_rounds_within_a_step_budget(tmp_path):
     """A budget in steps with rounds: random episodes up to what the rounds leave, then the
     rounds' controller episodes; the file never holds more than --data.steps steps, and a rerun

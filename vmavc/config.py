@@ -231,6 +231,9 @@ class RoundsConfig:
     back, so the file never holds more than --data.steps steps)"""
     epsilon: float = 0.2
     """share of uniform-random actions of a round's collecting controller"""
+    final_from_scratch: bool = False
+    """train the last round's controller from scratch (ppo.total_steps dream steps in the last
+    world model) instead of going on from the previous round's (ppo.round_steps)"""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -285,7 +285,9 @@ def main(cfg: RunConfig) -> dict:
         prev_c = ckpt / f"controller_round{r - 1}.pt"
         if not prev_c.exists():  # keep the previous round's controller; this round's goes on from it
             keep("controller.pt", prev_c.name)
-        run("controller", train_c, cfg, init_from=prev_c, total_steps=cfg.ppo.round_steps,
+        scratch = r == rounds and cfg.rounds.final_from_scratch
+        run("controller", train_c, cfg, init_from=None if scratch else prev_c,
+            total_steps=cfg.ppo.total_steps if scratch else cfg.ppo.round_steps,
             controllers=cfg.ppo.final_controllers if r == rounds else 1)
         result = run("evaluate", evaluate, cfg)
         keep("eval.json", f"eval_round{r}.json")

@@ -96,7 +96,7 @@ def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episod
     videos: dict[int, list] = {j: [] for j, i in enumerate(indices) if i < video_episodes}
     out = {}
     for rec in run_episodes(envs, _VideoRecorder(agent, videos), seeds):
-        out[indices[rec.index]] = (rec.ret, rec.length, {k: v for k, v in rec.final_info.items() if k == "outcome"})
+        out[indices[rec.index]] = (rec.ret, rec.length, {k: v for k, v in rec.final_info.items() if k in ("outcome", "env_steps")})
         if bar is not None:
             bar.update(1)
     for e in envs:
@@ -224,6 +224,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
         "env": env, "env_id": spec.gym_id, "episodes": episodes,
         "mean_return": float(r.mean()), "std_return": float(r.std()), "returns": real["returns"],
         "mean_length": float(np.mean(real["lengths"])), "lengths": real["lengths"],
+        # each episode's env steps (its decisions times the action repeat, less where it ended
+        # inside a repeated action)
+        "env_lengths": [int(i["env_steps"]) for i in real["infos"]] if all("env_steps" in i for i in real["infos"]) else None,
         # the world model's data: env steps, and the agent's decisions (fewer where actions repeat;
         # None: an older episode file with action repeat, which did not count its env steps)
         "real_env_steps": env_steps, "real_decisions": decisions, "seed": seed,

@@ -105,10 +105,10 @@ MOUNTAINCAR_DIS_SCALE = 0.1
 
 
 def _mountaincar_shaped(rewards: np.ndarray, terminated: np.ndarray, next_state: np.ndarray) -> np.ndarray:
-    """The paper's shaped reward, from what the episode file stores: each step pays
-    ``0.1 * dis`` of the state it led to (``dis = |position + 0.5|``, the distance from the
-    valley floor: swinging higher pays more), and the step that reaches the flag (terminated)
-    pays a bonus of 10. The env's own -1 per step is not part of it."""
+    """The paper's shaped reward, from what the episode file stores: each step (each decision,
+    where actions repeat) pays ``0.1 * dis`` of the state it led to (``dis = |position + 0.5|``,
+    the distance from the valley floor: swinging higher pays more), and the step that reaches
+    the flag (terminated) pays a bonus of 10. The env's own -1 per step is not part of it."""
     dis = np.abs(next_state[:, 0] + 0.5)
     return MOUNTAINCAR_DIS_SCALE * dis + MOUNTAINCAR_GOAL_BONUS * terminated.astype(np.float32)
 
@@ -161,19 +161,25 @@ CARTPOLE = EnvSpec(
 )
 
 MOUNTAINCAR = EnvSpec(
-    name="mountaincar", gym_id="MountainCar-v0", max_episode_steps=200, presets=_whole_frame(), default_obs="paper",
+    name="mountaincar", gym_id="MountainCar-v0", max_episode_steps=200, default_obs="paper4",
+    presets={**_whole_frame(),
+             "paper4": ObsPreset("paper4", (80, 120), resize_view(), action_repeat=4,
+                                 description="whole frame at 80x120, a decision every 4 env steps")},
     action_keys=("left", "down", "right"),  # accelerate left, don't, accelerate right
     extras=_mountaincar_dis, state_features=_mountaincar_features, position_like=("position",),
     shaped_rewards={"shaped": _mountaincar_shaped, "shaped_timed": _mountaincar_shaped_timed},
-    # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): 100 episodes of
-    # sticky random actions (about 20,000 steps; the car reaches both slopes and, now and then, the
-    # flag), V with the colour-rarity weighting (it draws the car; it needs 6-7 epochs to leave
-    # the plateau where it paints the track's average), M learns the paper's shaped reward (its
-    # terminal head the flag's bonus), then 2 rounds of 50 episodes by the controller.
-    config={"data": {"episodes": 200, "steps": None, "test_fraction": 0.2, "policy": "sticky:8"},
-            "vae": {"colour_weight": 0.5, "epochs": 8}, "ppo": {"gamma": 0.99, "round_steps": 500_000},
-            "mdn": {"predict_reward": True, "reward": "shaped", "terminal_reward": True},
-            "rounds": {"rounds": 2, "episodes": 50}},
+    # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): a decision every 4
+    # env steps (the car moves 4 times as far between two frames, so M sees its velocity; -102.8
+    # against -156.7 acting every step), 100 episodes of sticky random actions (each held for 2
+    # decisions on average, 8 env steps: the car reaches both slopes and now and then the flag),
+    # V with the colour-rarity weighting (30 epochs over the 4x fewer frames), M learns the
+    # paper's shaped reward (its terminal head the flag's bonus), then 2 rounds of 50 episodes by
+    # the controller, the last round's controller trained from scratch.
+    config={"data": {"episodes": 200, "steps": None, "test_fraction": 0.2, "policy": "sticky:2"},
+            "vae": {"colour_weight": 0.5, "epochs": 30}, "ppo": {"gamma": 0.99, "round_steps": 500_000},
+            "mdn": {"predict_reward": True, "reward": "shaped", "terminal_reward": True, "epochs": 160,
+                    "round_epochs": 80},
+            "rounds": {"rounds": 2, "episodes": 50, "final_from_scratch": True}},
     description="MountainCar-v0: drive up to the flag (-1 per step, 200 steps)",
 )
 
