@@ -26,8 +26,12 @@ def test_determinism_across_workers(tmp_path):
 
 
 def test_steps_budget_and_extras(tmp_path):
+    """The budget counts env steps: MountainCar decides every 4 of them (its default view), so
+    300 env steps take 2 random episodes of 200 env steps, 50 decisions each."""
     s = collect("mountaincar", tmp_path / "m.h5", steps=300, seed=0)
-    assert s["steps"] >= 300 and s["episodes"] == 2  # random MountainCar episodes last 200 steps
+    assert s["env_steps"] == 400 and s["episodes"] == 2 and s["steps"] == 100
+    again = collect("mountaincar", tmp_path / "m.h5", steps=400, seed=0)  # already holds 400 env steps
+    assert again["new_episodes"] == 0 and again["env_steps"] == 400
     with EpisodeStore(tmp_path / "m.h5") as st:
         ep = st.episode(0)
         assert ep["truncated"][-1] and not ep["terminated"].any()

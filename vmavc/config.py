@@ -27,8 +27,8 @@ class DataConfig:
     episodes: int | None = 1000
     """real episodes to collect (the data budget in episodes; or give --data.steps)"""
     steps: int | None = None
-    """real steps to collect (the data budget in steps; with rounds, an upper bound on the
-    file's steps, rounds included)"""
+    """real env steps to collect (the data budget in steps, counted below any action repeat;
+    with rounds, an upper bound on the file's env steps, rounds included)"""
     test_fraction: float = 0.2
     """share of episodes held out (the paper's train/test split, by episode)"""
     policy: str = "random"

@@ -83,7 +83,8 @@ def collect(cfg: RunConfig, *, episodes: int | None = None, steps: int | None = 
     s = collect_episodes(cfg.env, out or cfg.episodes_path, make_policy=make_policy, policy=policy or d.policy,
                          obs=d.obs, size=d.size, workers=d.workers, seed=cfg.seed, test_fraction=d.test_fraction,
                          progress=progress, **budget)
-    print(f"{s['path']}: {s['episodes']} episodes, {s['steps']} steps ({s['new_episodes']} new, "
+    steps = f"{s['steps']} steps" + (f" ({s['env_steps']} env steps)" if s["env_steps"] != s["steps"] else "")
+    print(f"{s['path']}: {s['episodes']} episodes, {steps} ({s['new_episodes']} new, "
           f"{s['frames_per_s']:.0f} frames/s)")
     return s
 
@@ -258,7 +259,7 @@ def main(cfg: RunConfig) -> dict:
 
     run("collect", collect, cfg, **first_collection_budget(cfg))
     with EpisodeStore(cfg.episodes_path) as store:
-        first = first_collection_episodes(cfg, store.lengths)
+        first = first_collection_episodes(cfg, store.lengths if store.env_steps is None else store.env_steps)
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
     result = None
     run("vae", train_v, cfg)

@@ -92,9 +92,10 @@ def collect(
     progress: bool = True,
     commit_interval: float = 1.0,
 ) -> dict:
-    """Collect until the file at ``out`` holds ``episodes`` episodes or ``steps`` steps,
-    resuming whatever is already there. Returns a summary: episodes, steps, new episodes,
-    frames/s of this run, path."""
+    """Collect until the file at ``out`` holds ``episodes`` episodes or ``steps`` env steps
+    (the real env's steps: where actions repeat, more than the agent's decisions), resuming
+    whatever is already there. Returns a summary: episodes, steps (decisions), env steps, new
+    episodes, frames/s of this run, path."""
     spec = get_spec(env)
     if (episodes is None) == (steps is None):
         raise VmavcError("give the budget as episodes or steps, exactly one of them")
@@ -109,10 +110,11 @@ def collect(
         raise VmavcError(f"{out} is a directory; give a file path such as {out / 'episodes.h5'}")
     if out.exists():  # already complete: nothing to collect, so the policy is never built
         with EpisodeStore(out) as have:
-            full = have.n_episodes >= episodes if episodes is not None else have.n_steps >= steps
+            env_steps = have.n_env_steps if have.n_env_steps is not None else have.n_steps
+            full = have.n_episodes >= episodes if episodes is not None else env_steps >= steps
             if have.env == env and have.attrs["obs_preset"] == preset.name and full:
-                return {"path": str(out), "episodes": have.n_episodes, "steps": have.n_steps, "new_episodes": 0,
-                        "new_frames": 0, "seconds": 0.0, "frames_per_s": 0.0}
+                return {"path": str(out), "episodes": have.n_episodes, "steps": have.n_steps, "env_steps": env_steps,
+                        "new_episodes": 0, "new_frames": 0, "seconds": 0.0, "frames_per_s": 0.0}
     probe = make_pixel_env(env, preset.name, preset.size)
     probe_obs, probe_info = probe.reset(seed=0)
     n_actions = int(probe.action_space.n)
@@ -130,12 +132,12 @@ def collect(
     def done() -> bool:
         if episodes is not None:
             return writer.n_episodes + len(writer._pending) >= episodes
-        return writer.n_steps + writer.pending_steps >= steps
+        return writer.n_env_steps + writer.pending_env_steps >= steps
 
     start_index = writer.n_episodes
     total = episodes if episodes is not None else steps
-    have = writer.n_episodes if episodes is not None else writer.n_steps
-    bar = tqdm(total=total, initial=min(have, total), unit="ep" if episodes else "step",
+    have = writer.n_episodes if episodes is not None else writer.n_env_steps
+    bar = tqdm(total=total, initial=min(have, total), unit="ep" if episodes else "env step",
                desc=f"collect {env}", disable=not progress, dynamic_ncols=True)
     frames_new, t0 = 0, time.perf_counter()
 
@@ -143,7 +145,7 @@ def collect(
         nonlocal frames_new
         writer.add(ep)
         frames_new += len(ep.frames)
-        bar.update(1 if episodes is not None else ep.length)
+        bar.update(1 if episodes is not None else (ep.length if ep.env_steps is None else ep.env_steps))
         bar.set_postfix(fps=f"{frames_new / max(time.perf_counter() - t0, 1e-9):.0f}")
 
     try:
@@ -162,7 +164,7 @@ def collect(
         bar.close()
     elapsed = time.perf_counter() - t0
     return {
-        "path": str(out), "episodes": writer.n_episodes, "steps": writer.n_steps,
+        "path": str(out), "episodes": writer.n_episodes, "steps": writer.n_steps, "env_steps": writer.n_env_steps,
         "new_episodes": writer.n_episodes - start_index, "new_frames": frames_new,
         "seconds": elapsed, "frames_per_s": frames_new / max(elapsed, 1e-9),
     }

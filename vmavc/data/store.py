@@ -223,6 +223,9 @@ class EpisodeWriter:
             with h5py.File(self.path, "r") as f:
                 self.n_episodes = len(f["episodes/length"])
                 self.n_steps = len(f["actions"])
+                # env steps (below any action repeat); a file written before they were counted: its decisions
+                self.n_env_steps = (int(f["episodes/env_steps"][:].sum()) if "episodes/env_steps" in f
+                                    and len(f["episodes/env_steps"]) == self.n_episodes else self.n_steps)
         else:
             require_writable(self.path.parent)
             self.policies = []
@@ -230,6 +233,7 @@ class EpisodeWriter:
             self.split_seed = seed
             self.n_episodes = 0
             self.n_steps = 0
+            self.n_env_steps = 0
             self._create(dict(identity, n_actions=n_actions, seed=seed, vmavc_version=__version__))
         if policy not in self.policies:
             self.policies.append(policy)
@@ -273,6 +277,10 @@ class EpisodeWriter:
     def pending_steps(self) -> int:
         return sum(e.length for e, _ in self._pending)
 
+    @property
+    def pending_env_steps(self) -> int:
+        return sum(e.length if e.env_steps is None else e.env_steps for e, _ in self._pending)
+
     def commit(self) -> None:
         """Write the buffered episodes: copy, append, fsync, atomic rename."""
         if not self._pending:
@@ -285,6 +293,7 @@ class EpisodeWriter:
         lengths = np.array([e.length for e in eps], np.int64)
         self.n_episodes += len(eps)
         self.n_steps += int(lengths.sum())
+        self.n_env_steps += sum(e.length if e.env_steps is None else e.env_steps for e in eps)
         self._pending.clear()
         self._last_commit = time.monotonic()
         self._last_cost = self._last_commit - t0
