@@ -22,7 +22,7 @@ def test_resolution_order():
     assert resolve("cartpole").mdn.epochs == 25
     mc = resolve("mountaincar")
     assert mc.data.episodes == 200 and mc.data.steps is None and mc.data.policy == "sticky:2"
-    assert mc.mdn.predict_reward and mc.mdn.reward == "shaped" and mc.rounds.rounds == 2
+    assert mc.mdn.predict_reward and mc.mdn.reward == "shaped_timed" and mc.rounds.rounds == 2
     assert mc.data.obs == "paper4" and mc.rounds.final_from_scratch and not resolve("cartpole").rounds.final_from_scratch
     acro = resolve("acrobot")
     assert acro.data.steps == 29_500 and acro.data.policy == "sticky:8" and acro.vae.colour_weight == 0.5

@@ -173,11 +173,13 @@ MOUNTAINCAR = EnvSpec(
     # against -156.7 acting every step), 100 episodes of sticky random actions (each held for 2
     # decisions on average, 8 env steps: the car reaches both slopes and now and then the flag),
     # V with the colour-rarity weighting (30 epochs over the 4x fewer frames), M learns the
-    # paper's shaped reward (its terminal head the flag's bonus), then 2 rounds of 50 episodes by
-    # the controller, the last round's controller trained from scratch.
+    # paper's shaped reward with the env's -1 per step added (`shaped_timed`: the paper's alone
+    # pays an extra swing about as much as an early arrival, and half the controllers took it;
+    # its terminal head the flag's bonus), then 2 rounds of 50 episodes by the controller, the
+    # last round's controller trained from scratch.
     config={"data": {"episodes": 200, "steps": None, "test_fraction": 0.2, "policy": "sticky:2"},
             "vae": {"colour_weight": 0.5, "epochs": 30}, "ppo": {"gamma": 0.99, "round_steps": 500_000},
-            "mdn": {"predict_reward": True, "reward": "shaped", "terminal_reward": True, "epochs": 160,
+            "mdn": {"predict_reward": True, "reward": "shaped_timed", "terminal_reward": True, "epochs": 160,
                     "round_epochs": 80},
             "rounds": {"rounds": 2, "episodes": 50, "final_from_scratch": True}},
     description="MountainCar-v0: drive up to the flag (-1 per step, 200 steps)",
