@@ -264,6 +264,10 @@ def test_mixed_precision_keeps_outputs_and_heads_in_float32():
     with torch.autocast("cpu", dtype=torch.bfloat16):
         recon, mu, logstd = vae(x)
     assert recon.dtype == mu.dtype == logstd.dtype == torch.float32
+    from vmavc.train.common import cpu_bf16_lstm_runs
+
+    if not cpu_bf16_lstm_runs():
+        pytest.skip("this CPU has no bfloat16 LSTM (oneDNN needs AVX-512); V's half was checked")
     m = MDNRNN(4, 2, 16, 3, True)
     z, a = torch.randn(3, 7, 4), torch.randint(0, 2, (3, 7))
     ref, _ = m(z, a)
@@ -274,3 +278,13 @@ def test_mixed_precision_keeps_outputs_and_heads_in_float32():
     by_hand = torch.nn.functional.linear(out.h.float(), m.head.weight, m.head.bias)
     assert torch.allclose(out.done_logit, by_hand[..., -2])  # [logits, mu, logsigma, done, reward]
     assert torch.allclose(out.mu, ref.mu, atol=0.05) and not torch.equal(out.mu, ref.mu)
+
+
+def test_bf16_lstm_where_the_cpu_cannot_is_a_clear_error(monkeypatch):
+    from vmavc.errors import VmavcError
+    from vmavc.train import common
+
+    monkeypatch.setattr(common, "cpu_bf16_lstm_runs", lambda: False)
+    with pytest.raises(VmavcError, match="cannot run the LSTM in bfloat16"):
+        common.check_lstm_precision("bf16", torch.device("cpu"))
+    assert common.check_lstm_precision("fp32", torch.device("cpu")) == "fp32"

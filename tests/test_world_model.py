@@ -545,6 +545,13 @@ def test_training_precision_recorded_and_weights_float32(tiny_cartpole, tmp_path
     state = load_checkpoint(ck / "vae.pt")["state_dict"]
     assert all(v.dtype == torch.float32 and v.is_contiguous() for v in state.values())
     encode_episodes(ep, VAE.load(ck / "vae.pt"), ck / "vae.pt", lat, progress=False)
+    from vmavc.train.common import cpu_bf16_lstm_runs
+
+    if precision == "bf16" and not cpu_bf16_lstm_runs():  # this CPU: M's bf16 is refused, before anything is written
+        with pytest.raises(VmavcError, match="cannot run the LSTM in bfloat16"):
+            train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, precision=precision), seed=0, **CPU)
+        assert not (ck / "mdnrnn.pt").exists()
+        return
     mm = train_mdnrnn(ep, lat, ck, mdn_cfg(epochs=1, precision=precision), seed=0, **CPU)
     assert mm["precision"] == precision and math.isfinite(mm["nll"])
     assert load_checkpoint(ck / "mdnrnn.pt")["metrics"]["precision"] == precision

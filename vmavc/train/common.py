@@ -3,6 +3,7 @@ epoch loops over self-describing checkpoints, TensorBoard logging, the non-finit
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from pathlib import Path
@@ -43,6 +44,26 @@ def resolve_precision(precision: str, device: torch.device) -> str:
         return "bf16" if torch.cuda.is_bf16_supported() else "fp32"
     amx = getattr(torch.cpu, "_is_amx_tile_supported", None)  # private but stable since torch 2.3
     return "bf16" if device.type == "cpu" and amx is not None and amx() else "fp32"
+
+
+@functools.cache
+def cpu_bf16_lstm_runs() -> bool:
+    """Whether this CPU runs an LSTM under bfloat16 autocast: oneDNN has no bf16 LSTM on CPUs
+    without AVX-512 (it fails with 'could not create a primitive descriptor')."""
+    try:
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            torch.nn.LSTM(2, 2, batch_first=True)(torch.zeros(1, 1, 2))
+        return True
+    except RuntimeError:
+        return False
+
+
+def check_lstm_precision(precision: str, device: torch.device) -> str:
+    """``precision`` for an LSTM on ``device``: a clear error where bf16 cannot run there."""
+    if precision == "bf16" and device.type == "cpu" and not cpu_bf16_lstm_runs():
+        raise VmavcError("this CPU cannot run the LSTM in bfloat16 (oneDNN needs AVX-512 for it): "
+                         "use --mdn.precision fp32 (or auto)")
+    return precision
 
 
 def autocast(device: torch.device, precision: str):

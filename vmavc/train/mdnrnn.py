@@ -19,7 +19,16 @@ from vmavc.data.latents import LatentEpisodes
 from vmavc.envs.registry import agent_steps, get_spec
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, learnt_reward, mdn_loss
-from vmavc.train.common import EpochCheckpointer, TBLogger, autocast, check_finite, dataset_identity, resolve_precision, setup_torch
+from vmavc.train.common import (
+    EpochCheckpointer,
+    TBLogger,
+    autocast,
+    check_finite,
+    check_lstm_precision,
+    dataset_identity,
+    resolve_precision,
+    setup_torch,
+)
 
 
 def _to(batch: dict, device) -> dict[str, torch.Tensor]:
@@ -105,7 +114,7 @@ def train_mdnrnn(
     ``auto`` picks it where the device is fast at it (:func:`~vmavc.train.common.resolve_precision`)."""
     epochs = cfg.epochs if epochs is None else epochs
     device = setup_torch(threads, device, seed)
-    precision = resolve_precision(cfg.precision, device)
+    precision = check_lstm_precision(resolve_precision(cfg.precision, device), device)
     dataset = dataset_identity(episodes_path)
     data = LatentEpisodes(latents_path, episodes_path, cfg.reward)
     dataset["vae_sha256"] = data.vae_sha256  # M belongs to the VAE whose latents it learnt
