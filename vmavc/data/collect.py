@@ -145,7 +145,7 @@ def collect(
         nonlocal frames_new
         writer.add(ep)
         frames_new += len(ep.frames)
-        bar.update(1 if episodes is not None else (ep.length if ep.env_steps is None else ep.env_steps))
+        bar.update(1 if episodes is not None else ep.env_length)
         bar.set_postfix(fps=f"{frames_new / max(time.perf_counter() - t0, 1e-9):.0f}")
 
     try:

@@ -111,6 +111,11 @@ class Episode:
                 raise ValueError(f"{k} has {len(getattr(self, k))} entries for {t} steps")
 
     @property
+    def env_length(self) -> int:
+        """Env steps the episode took: ``env_steps``, or its length where that is None."""
+        return self.length if self.env_steps is None else self.env_steps
+
+    @property
     def length(self) -> int:
         return len(self.actions)
 
@@ -279,7 +284,7 @@ class EpisodeWriter:
 
     @property
     def pending_env_steps(self) -> int:
-        return sum(e.length if e.env_steps is None else e.env_steps for e, _ in self._pending)
+        return sum(e.env_length for e, _ in self._pending)
 
     def commit(self) -> None:
         """Write the buffered episodes: copy, append, fsync, atomic rename."""
@@ -293,7 +298,7 @@ class EpisodeWriter:
         lengths = np.array([e.length for e in eps], np.int64)
         self.n_episodes += len(eps)
         self.n_steps += int(lengths.sum())
-        self.n_env_steps += sum(e.length if e.env_steps is None else e.env_steps for e in eps)
+        self.n_env_steps += sum(e.env_length for e in eps)
         self._pending.clear()
         self._last_commit = time.monotonic()
         self._last_cost = self._last_commit - t0
@@ -319,7 +324,7 @@ class EpisodeWriter:
             for k, v in ep.items():
                 _append(f[f"episodes/{k}"], v.astype(_EPISODE_DTYPES[k]))
             if "episodes/env_steps" in f:  # (files written before it have none: their count stays unknown)
-                _append(f["episodes/env_steps"], np.array([e.length if e.env_steps is None else e.env_steps for e in eps],
+                _append(f["episodes/env_steps"], np.array([e.env_length for e in eps],
                                                           np.int64))
             total = n_e + len(eps)
             f["episodes/split"].resize((total,))
