@@ -24,6 +24,8 @@ def test_resolution_order():
     assert mc.data.episodes == 200 and mc.data.steps is None and mc.data.policy == "sticky:2"
     assert mc.mdn.predict_reward and mc.mdn.reward == "shaped_timed" and mc.rounds.rounds == 2
     assert mc.data.obs == "paper4" and mc.rounds.final_from_scratch and not resolve("cartpole").rounds.final_from_scratch
+    assert mc.ppo.gae_lambda == 1.0 and mc.ppo.total_steps == 2_000_000 and mc.ppo.round_steps == 500_000
+    assert resolve("cartpole").ppo.gae_lambda == 0.95 and resolve("cartpole").ppo.total_steps == 1_000_000
     acro = resolve("acrobot")
     assert acro.data.steps == 29_500 and acro.data.policy == "sticky:8" and acro.vae.colour_weight == 0.5
     smoke = resolve("penetration", "smoke")

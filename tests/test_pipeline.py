@@ -185,6 +185,42 @@ def test_last_round_from_scratch(tmp_path):
     assert scratch["train_state"]["init_sha256"] is None
     assert scratch["metrics"]["dream_steps"] == 1024
     assert scratch["dataset"]["mdnrnn_sha256"] == chained["dataset"]["mdnrnn_sha256"]  # the same last world model
+    # tools/final_round.py replays that last round as the pipeline ran it: from random weights,
+    # ppo.total_steps, the same PPO seed -> the same controller
+    out = tmp_path / "replay"
+    rep = run_script("final_round.py", "--root", tmp_path, "--env", "cartpole", *SMOKE, "--out", out,
+                     "--ppo.total-steps", "1024", "--ppo.round-steps", "512", "--rounds.final-from-scratch",
+                     "--episodes", "2", timeout=300, folder="tools")
+    assert rep.returncode == 0, rep.stderr[-3000:]
+    replayed = torch.load(out / "checkpoints" / "cartpole" / "controller.pt", weights_only=False)
+    assert replayed["train_state"]["init_sha256"] is None and replayed["metrics"]["dream_steps"] == 1024
+    assert all(torch.equal(v, scratch["state_dict"][k]) for k, v in replayed["state_dict"].items())
+
+
+def test_final_round_replays_a_run_without_rounds(smoke_root, tmp_path):
+    """tools/final_round.py on a run without rounds trains its only controller again from random
+    weights for ppo.total_steps in the run's world model: the same PPO seed gives the same
+    controller; another PPO seed another one; an ensemble dream has no previous round to start from."""
+    ck = smoke_root / "checkpoints" / "cartpole"
+    ran = torch.load(ck / "controller.pt", weights_only=False)
+    out = tmp_path / "replay"
+    rep = run_script("final_round.py", "--root", smoke_root, "--env", "cartpole", *SMOKE, "--out", out, "--episodes", "2",
+                     timeout=300, folder="tools")
+    assert rep.returncode == 0, rep.stderr[-3000:]
+    replayed = torch.load(out / "checkpoints" / "cartpole" / "controller.pt", weights_only=False)
+    assert replayed["train_state"]["init_sha256"] is None
+    assert replayed["metrics"]["dream_steps"] == ran["metrics"]["dream_steps"]
+    assert replayed["dataset"]["mdnrnn_sha256"] == ran["dataset"]["mdnrnn_sha256"]
+    assert all(torch.equal(v, ran["state_dict"][k]) for k, v in replayed["state_dict"].items())
+    assert json.loads((out / "checkpoints" / "cartpole" / "eval.json").read_text())["episodes"] == 2
+    other = run_script("final_round.py", "--root", smoke_root, "--env", "cartpole", *SMOKE, "--out", tmp_path / "other",
+                       "--ppo-seed", "7", "--episodes", "2", timeout=300, folder="tools")
+    assert other.returncode == 0, other.stderr[-3000:]
+    seven = torch.load(tmp_path / "other" / "checkpoints" / "cartpole" / "controller.pt", weights_only=False)
+    assert not all(torch.equal(v, ran["state_dict"][k]) for k, v in seven["state_dict"].items())
+    ens = run_script("final_round.py", "--root", smoke_root, "--env", "cartpole", *SMOKE, "--out", tmp_path / "ens",
+                     "--members", "1", timeout=60, folder="tools")
+    assert "holds no rounds" in one_error_line(ens)
 
 
 def test_rounds_within_a_step_budget(tmp_path):

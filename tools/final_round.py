@@ -1,5 +1,6 @@
-"""The last round, replayed: from a finished pipeline's last-but-one controller and its final
-world model, train the last controller again (other dream settings, another PPO seed, an
+"""The last round, replayed: from a finished pipeline's last-but-one controller (from random
+weights with ``--rounds.final-from-scratch`` or in a run without rounds, as the pipeline) and
+its final world model, train the last controller again (other dream settings, another PPO seed, an
 ensemble dream) and evaluate it on more real episodes than the pipeline does.
 -> <out>/checkpoints/<env>/eval.json
 
@@ -46,12 +47,12 @@ class Config(RunConfig):
     """real evaluation episodes (the first 100 are the pipeline's own evaluation's)"""
 
 
-def last_round(ckpt_dir: Path) -> int:
+def last_round(ckpt_dir: Path) -> int | None:
+    """The round the last controller went on from (its ``controller_round<r>.pt``); None for a
+    run without iterative rounds, whose only controller was trained from scratch."""
     rounds = [int(m.group(1)) for p in ckpt_dir.glob("controller_round*.pt")
               if (m := re.fullmatch(r"controller_round(\d+)\.pt", p.name))]
-    if not rounds:
-        raise VmavcError(f"{ckpt_dir} holds no controller_round<r>.pt: replay needs a run with iterative rounds")
-    return max(rounds)
+    return max(rounds) if rounds else None
 
 
 def new_root(out: Path, env: str, src_data: Path) -> Path:
@@ -71,6 +72,9 @@ def main(cfg: Config) -> dict:
     if cfg.ppo_seed is not None:
         check_seed(cfg.ppo_seed, "--ppo-seed")
     r = last_round(src)
+    if r is None and cfg.members:
+        raise VmavcError(f"--members fine-tunes each dream member from the previous round's MDN-RNN, and {src} "
+                         "holds no rounds (no controller_round<r>.pt)")
     dst = new_root(cfg.out, cfg.env, cfg.data_dir)
     for p in src.iterdir():  # the run's models; not its final controller, critic or reports
         if p.suffix == ".pt" and p.name not in ("controller.pt", "controller_last.pt") and \
@@ -86,8 +90,11 @@ def main(cfg: Config) -> dict:
         members.append(mdst / "mdnrnn.pt")
     run = dataclasses.replace(cfg, root=cfg.out, seed=cfg.seed if cfg.ppo_seed is None else cfg.ppo_seed,
                               dream=dataclasses.replace(cfg.dream, members=tuple(members) + tuple(cfg.dream.members)))
-    pipeline.train_c(run, fresh=True, init_from=dst / f"controller_round{r}.pt", total_steps=cfg.ppo.round_steps,
-                     controllers=cfg.controllers)
+    # as the pipeline's last controller: from random weights for ppo.total_steps without rounds or
+    # with --rounds.final-from-scratch, else on from the last-but-one round's for ppo.round_steps
+    scratch = r is None or cfg.rounds.final_from_scratch
+    pipeline.train_c(run, fresh=True, init_from=None if scratch else dst / f"controller_round{r}.pt",
+                     total_steps=cfg.ppo.total_steps if scratch else cfg.ppo.round_steps, controllers=cfg.controllers)
     ev = pipeline.evaluate(dataclasses.replace(
         cfg, root=cfg.out, eval=dataclasses.replace(cfg.eval, episodes=cfg.episodes, video_episodes=0)))
     if "outcomes" in ev:

@@ -176,9 +176,13 @@ MOUNTAINCAR = EnvSpec(
     # paper's shaped reward with the env's -1 per step added (`shaped_timed`: the paper's alone
     # pays an extra swing about as much as an early arrival, and half the controllers took it;
     # its terminal head the flag's bonus), then 2 rounds of 50 episodes by the controller, the
-    # last round's controller trained from scratch.
+    # last round's controller trained from scratch. PPO: 2,000,000 dream steps from scratch and
+    # Monte Carlo advantages (GAE lambda 1): the AVF is linear in [z, c], and MountainCar's value
+    # is not; its bias held PPO at -140 on one world model where the MLP critic reached -102
+    # (chosen on the last world models of seeds 1, 2 and 5, their validation reset seeds).
     config={"data": {"episodes": 200, "steps": None, "test_fraction": 0.2, "policy": "sticky:2"},
-            "vae": {"colour_weight": 0.5, "epochs": 30}, "ppo": {"gamma": 0.99, "round_steps": 500_000},
+            "vae": {"colour_weight": 0.5, "epochs": 30},
+            "ppo": {"gamma": 0.99, "gae_lambda": 1.0, "total_steps": 2_000_000, "round_steps": 500_000},
             "mdn": {"predict_reward": True, "reward": "shaped_timed", "terminal_reward": True, "epochs": 160,
                     "round_epochs": 80},
             "rounds": {"rounds": 2, "episodes": 50, "final_from_scratch": True}},
