@@ -68,6 +68,15 @@ def test_colour_weights():
     bins = colour_bins(frames)
     assert bins.shape == (2, 10, 10) and bins[0, 0, 0].item() == 511 and bins[1, 0, 0].item() == 0
     assert colour_bins(np.array([[32, 64, 255]], np.uint8)).item() == (1 * 8 + 2) * 8 + 7
+    # every colour against the definition, channel by channel: floor(v / 32) per channel
+    rng = np.random.default_rng(0)  # every value in every channel, in shuffled combinations
+    every = np.stack([rng.permutation(256) for _ in range(3)], -1).astype(np.uint8)
+    q = every.astype(np.int64) // 32
+    assert np.array_equal(colour_bins(every).numpy(), (q[..., 0] * 8 + q[..., 1]) * 8 + q[..., 2])
+    q6 = every.astype(np.int64) // (256 // 6)  # a step that is not a power of two
+    assert np.array_equal(colour_bins(every, levels=6).numpy(), (q6[..., 0] * 6 + q6[..., 1]) * 6 + q6[..., 2])
+    with pytest.raises(ValueError, match="uint8"):
+        colour_bins(np.zeros((1, 3), np.float32))
     w = colour_weights(frames, 0.5)
     # freq 0.98 and 0.02, weights freq ** -0.5 normalised to a pixel mean of 1
     raw_black, raw_white = 0.98**-0.5, 0.02**-0.5

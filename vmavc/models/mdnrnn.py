@@ -190,12 +190,16 @@ class MDNRNN(Loadable, nn.Module):
         g = torch.addmm(lstm.bias_ih_l0 + lstm.bias_hh_l0, x, lstm.weight_ih_l0.t(), out=g)
         g.addmm_(h, lstm.weight_hh_l0.t())
         g[:, : 2 * hd].sigmoid_()  # input and forget gates
-        g[:, 2 * hd : 3 * hd].tanh_()
         g[:, 3 * hd :].sigmoid_()  # output gate
+        # the cell gate's tanh on a contiguous copy (the same values): ATen's tanh on a strided
+        # slice took about 10x as long as a copy and tanh on this CPU. In place, the copy goes
+        # into h's memory, which the matmuls above have read and the new h overwrites below.
         if in_place:
-            c.mul_(g[:, hd : 2 * hd]).addcmul_(g[:, :hd], g[:, 2 * hd : 3 * hd])
+            cell = h.copy_(g[:, 2 * hd : 3 * hd]).tanh_()
+            c.mul_(g[:, hd : 2 * hd]).addcmul_(g[:, :hd], cell)
             return torch.tanh(c, out=h).mul_(g[:, 3 * hd :]), c
-        c = torch.addcmul(g[:, hd : 2 * hd].mul_(c), g[:, :hd], g[:, 2 * hd : 3 * hd])
+        cell = g[:, 2 * hd : 3 * hd].contiguous().tanh_()
+        c = torch.addcmul(g[:, hd : 2 * hd].mul_(c), g[:, :hd], cell)
         return c.tanh().mul_(g[:, 3 * hd :]), c
 
     def step(self, z: torch.Tensor, a: torch.Tensor, state) -> tuple[MDNOutput, tuple]:

@@ -45,7 +45,7 @@ class VAE(Loadable, nn.Module):
         self.sizes = conv_plan(h, w, max_layers=len(channels))
         chans = [c, *channels[: len(self.sizes) - 1]]
         self.encoder = nn.Sequential(
-            *[m for i in range(len(chans) - 1) for m in (nn.Conv2d(chans[i], chans[i + 1], 4, 2, 1), nn.ReLU())]
+            *[m for i in range(len(chans) - 1) for m in (nn.Conv2d(chans[i], chans[i + 1], 4, 2, 1), nn.ReLU(inplace=True))]
         )
         fh, fw = self.sizes[-1]
         self.flat = chans[-1] * fh * fw
@@ -58,7 +58,7 @@ class VAE(Loadable, nn.Module):
             pad = (oh - 2 * ih, ow - 2 * iw)  # 0 or 1: undo the floor of the encoder's halving
             layers.append(nn.ConvTranspose2d(chans[i], chans[i - 1] if i > 1 else c, 4, 2, 1, output_padding=pad))
             if i > 1:
-                layers.append(nn.ReLU())
+                layers.append(nn.ReLU(inplace=True))  # in place: no second copy of each feature map
         self.decoder = nn.Sequential(*layers)
 
     # ------------------------------------------------------------------ interface
@@ -102,9 +102,14 @@ class VAE(Loadable, nn.Module):
 
 
 def colour_bins(frames: torch.Tensor | np.ndarray, levels: int = COLOUR_LEVELS) -> torch.Tensor:
-    """uint8 frames (..., 3) -> each pixel's colour bin (...,) in [0, levels**3): every channel
-    quantised to ``levels`` equal steps."""
-    q = torch.as_tensor(frames).long() // (256 // levels)
+    """uint8 frames (..., 3) -> each pixel's colour bin (...,) in [0, levels**3), int32: every
+    channel quantised to ``levels`` equal steps. Quantised in uint8 (a shift where the step is a
+    power of two): int64 floor division cost about 13% of V's training step on the CPU."""
+    f = torch.as_tensor(frames)
+    if f.dtype != torch.uint8:
+        raise ValueError(f"colour_bins takes uint8 frames, got {f.dtype}")
+    step = 256 // levels
+    q = (torch.bitwise_right_shift(f, step.bit_length() - 1) if step & (step - 1) == 0 else f // step).int()
     return (q[..., 0] * levels + q[..., 1]) * levels + q[..., 2]
 
 
@@ -120,7 +125,7 @@ def colour_weights(frames: np.ndarray, power: float, max_weight: float = 100.0, 
     the background's weight) makes them worth learning. ``power = 0`` gives all-ones weights,
     i.e. the paper's loss.
     """
-    counts = torch.bincount(colour_bins(frames).flatten(), minlength=levels**3).double()
+    counts = torch.bincount(colour_bins(frames).flatten().long(), minlength=levels**3).double()
     freq = counts / counts.sum()
     w = torch.ones_like(freq)
     present = counts > 0
