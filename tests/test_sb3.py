@@ -132,3 +132,19 @@ def test_learning_curve_bins_training_episodes_by_hand():
     assert c["env_steps"] == [25, 50, 75, 100]
     assert c["mean_return"] == [8.0 / 3, 5.0, None, 7.0]  # (0, 25]: 1, 3 and 4; (25, 50]: 5; none; 7
     assert c["episodes"] == [3, 1, 0, 1]
+
+
+def test_silenced_models_leave_no_log_folder_behind(tmp_path, monkeypatch):
+    from stable_baselines3 import PPO
+
+    from vmavc.agents.model_free import silence
+
+    env = dream_sb3(save_mdn(tmp_path / "ck", constant_done_mdn(0.5)), num_envs=2, seed=0)
+    kwargs = dict(n_steps=16, batch_size=32, n_epochs=1, seed=0, verbose=0)
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "plain"))  # where SB3 puts its folder when none is given
+    PPO("MlpPolicy", env, **kwargs).learn(32)
+    assert (tmp_path / "plain").is_dir()  # the folder the default logger makes on every learn()
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "silenced"))
+    model = silence(PPO("MlpPolicy", env, **kwargs))
+    model.learn(32)
+    assert model.num_timesteps >= 32 and not (tmp_path / "silenced").exists()

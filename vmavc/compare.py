@@ -118,7 +118,7 @@ def train_sb3_in_dream(cfg: RunConfig, out: Path, *, progress: bool = True) -> d
     skipped when complete for the same settings and M."""
     from stable_baselines3 import PPO
 
-    from vmavc.agents.model_free import save_model, trained
+    from vmavc.agents.model_free import save_model, silence, trained
     from vmavc.envs.sb3 import dream_sb3
     from vmavc.train.common import setup_torch
 
@@ -130,7 +130,7 @@ def train_sb3_in_dream(cfg: RunConfig, out: Path, *, progress: bool = True) -> d
         return {"skipped": True, **done}
     dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
     env = dream_sb3(cfg.ckpt_dir, num_envs=64, seed=cfg.seed, temperature=cfg.dream.temperature, device=str(dev))
-    model = PPO("MlpPolicy", env, seed=cfg.seed, device=str(dev), verbose=0, **kwargs)
+    model = silence(PPO("MlpPolicy", env, seed=cfg.seed, device=str(dev), verbose=0, **kwargs))
     t0 = time.perf_counter()
     model.learn(cfg.ppo.total_steps)
     seconds = time.perf_counter() - t0

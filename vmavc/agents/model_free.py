@@ -39,6 +39,16 @@ def _algo(name: str):
     return {"ppo": PPO, "dqn": DQN}[name]
 
 
+def silence(model):
+    """Give an SB3 model a logger that writes nothing: with ``verbose=0`` and no tensorboard
+    folder, ``learn()`` would otherwise make an empty ``SB3-<date>`` folder in the system's
+    temporary directory on every call."""
+    from stable_baselines3.common.logger import Logger
+
+    model.set_logger(Logger(None, []))
+    return model
+
+
 def settings(algo: str, steps: int) -> dict:
     """The SB3 keyword arguments of ``algo`` for a budget of ``steps`` real steps."""
     if algo == "ppo":  # RL Zoo's Atari PPO (8 envs x 128 steps, 4 epochs, clip 0.1)
@@ -64,7 +74,7 @@ def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0
     if (done := trained(out, identity)) is not None:
         return {"skipped": True, **done}
     vec = VecFrameStack(make_vec_env(lambda: make_pixel_env(env, obs), n_envs=s["n_envs"], seed=seed), N_STACK)
-    model = cls("CnnPolicy", vec, seed=seed, device=device, verbose=0, **s["kwargs"])
+    model = silence(cls("CnnPolicy", vec, seed=seed, device=device, verbose=0, **s["kwargs"]))
     budget = _EnvStepBudget(int(steps), s["n_envs"], f"sb3 {algo} (real env)" if progress else None)
     t0 = time.perf_counter()
     model.learn(total_timesteps=int(steps), callback=budget)  # a decision is at least one env step
