@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from vmavc.train.probe import linear_probe, mlp_probe
+from vmavc.train.probe import in_range_probe, linear_probe, mlp_probe
 
 
 def test_linear_probe_known_answers():
@@ -44,12 +44,27 @@ def test_linear_probe_by_hand():
     assert r2[0] == pytest.approx(0.2)
 
 
+def test_in_range_probe_by_hand():
+    # train x = y = (0, 1, 2): the fit is y_hat = x. Test x = (1, 1.5, 9), y = (1, 1.5, 3): the third
+    # row lies outside the training range [0, 2] and is mispredicted by 6.
+    xtr = ytr = np.array([[0.0], [1.0], [2.0]])
+    xte, yte = np.array([[1.0], [1.5], [9.0]]), np.array([[1.0], [1.5], [3.0]])
+    # all rows: SSE 36, SST against the train mean 1: 0 + 0.25 + 4 -> 1 - 36 / 4.25
+    assert linear_probe(xtr, ytr, xte, yte)[0] == pytest.approx(1 - 36 / 4.25)
+    r2, outside = in_range_probe(xtr, ytr, xte, yte)
+    assert r2[0] == pytest.approx(1.0) and outside[0] == pytest.approx(1 / 3)  # the two rows inside: exact
+    r2, outside = in_range_probe(xtr, ytr, np.array([[9.0]]), np.array([[3.0]]))
+    assert np.isnan(r2[0]) and outside[0] == 1.0  # nothing inside the range: no figure, not a 0 or a 1
+
+
 def test_probe_on_a_run(smoke_run):
     report = json.loads((smoke_run / "checkpoints" / "cartpole" / "probe.json").read_text())
     assert list(report["r2"]) == ["x", "x_dot", "cos_theta", "sin_theta", "theta_dot"]
     assert report["position_like"] == ["x", "cos_theta", "sin_theta"] and set(report["position_like_met"]) == {
         "x", "cos_theta", "sin_theta"}
     assert all(np.isfinite(v) and v <= 1.0 for v in report["r2"].values())
+    assert set(report["r2_in_train_range"]) == set(report["test_outside_train_range"]) == set(report["r2"])
+    assert all(0.0 <= v <= 1.0 for v in report["test_outside_train_range"].values())
     assert 0 < report["recon_mse_per_pixel"] and 0 < report["mean_frame_mse_per_pixel"]
     assert report["train_frames"] + report["test_frames"] > 600
     assert (smoke_run / "checkpoints" / "cartpole" / "probe.png").stat().st_size > 3000

@@ -129,6 +129,12 @@ def probe(cfg: RunConfig) -> dict:
     probe_figure(r, cfg.ckpt_dir / "probe.png")
     print("probe: held-out R^2 " + ", ".join(f"{k} {v:.3f}" for k, v in r["r2"].items())
           + f"; recon mse/pixel {r['recon_mse_per_pixel']:.5f} (mean frame {r['mean_frame_mse_per_pixel']:.5f})")
+    for k in r["position_like"]:
+        if not r["position_like_met"].get(k, True) and r["test_outside_train_range"].get(k, 0.0) > 0:
+            inside = r["r2_in_train_range"][k]
+            print(f"probe: {k} misses {r['target_r2']} on the held-out frames; "
+                  f"{100 * r['test_outside_train_range'][k]:.2f}% of them lie outside the training frames' range, "
+                  f"R^2 {'n/a' if inside is None else f'{inside:.3f}'} on the rest")
     return r
 
 

@@ -8,10 +8,15 @@ mean to the env's true state, and V's reconstruction error against a trivial one
   it reads a feature that the linear probe cannot, the latent holds the feature but not as a
   straight line (e.g. an angle wrapped onto a curve), which a linear controller on z alone
   cannot use directly.
+- :func:`in_range_probe`: the linear probe's R^2 on the held-out frames whose feature lies
+  inside the range the training frames cover, and the share that lies outside. A low R^2
+  with a share outside says that V never saw those states (e.g. CartPole's cart far from the
+  centre, which random episodes reach rarely), not that it draws them poorly.
 - :func:`state_probe`: the probe on an encoded episode file: features from the env's spec
   (``state_features``: angles as cos/sin), the held-out reconstruction MSE per pixel of V
   beside that of the mean training frame, and which position-like features (the spec's
-  ``position_like``) reach a target R^2.
+  ``position_like``) reach a target R^2 (on every held-out frame: the in-range figures
+  explain a miss, they do not replace the target).
 """
 
 from __future__ import annotations
@@ -29,14 +34,34 @@ from vmavc.io import atomic_path
 from vmavc.models.vae import VAE
 
 
+def _linear_predict(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray) -> np.ndarray:
+    """The test rows' predictions of a least-squares fit ``y ~ [x, 1] W`` on the training rows."""
+    a = np.concatenate([x_train, np.ones((len(x_train), 1))], axis=1).astype(np.float64)
+    w, *_ = np.linalg.lstsq(a, y_train.astype(np.float64), rcond=None)
+    return np.concatenate([x_test, np.ones((len(x_test), 1))], axis=1) @ w
+
+
 def linear_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_test: np.ndarray) -> np.ndarray:
     """R^2 per column of ``y`` (N, F) on the test rows of a least-squares fit ``y ~ [x, 1] W`` on
     the training rows: ``1 - sum (y - y_hat)^2 / sum (y - mean_train(y))^2`` (the test set's
     errors against the training mean, so a fit no better than the mean scores <= 0)."""
-    a = np.concatenate([x_train, np.ones((len(x_train), 1))], axis=1).astype(np.float64)
-    w, *_ = np.linalg.lstsq(a, y_train.astype(np.float64), rcond=None)
-    pred = np.concatenate([x_test, np.ones((len(x_test), 1))], axis=1) @ w
-    return _r2(y_test, pred, y_train)
+    return _r2(y_test, _linear_predict(x_train, y_train, x_test), y_train)
+
+
+def in_range_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray, y_test: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """(R^2, share outside) per column of ``y``: :func:`linear_probe`'s fit, scored only on the
+    test rows whose value of that column lies in [min, max] of the training rows' (NaN where
+    none does), and the share of test rows outside that range."""
+    pred = _linear_predict(x_train, y_train, x_test)
+    lo, hi = y_train.min(0), y_train.max(0)
+    r2, outside = np.full(y_test.shape[1], np.nan), np.zeros(y_test.shape[1])
+    for k in range(y_test.shape[1]):
+        inside = (y_test[:, k] >= lo[k]) & (y_test[:, k] <= hi[k])
+        outside[k] = 1.0 - inside.mean()
+        if inside.any():
+            r2[k] = _r2(y_test[inside, k : k + 1], pred[inside, k : k + 1], y_train[:, k : k + 1])[0]
+    return r2, outside
 
 
 def _r2(y_test: np.ndarray, pred: np.ndarray, y_train: np.ndarray) -> np.ndarray:
@@ -98,6 +123,7 @@ def state_probe(episodes_path: Path, latents_path: Path, vae_path: Path, target:
     names = list(feats)
     y = np.stack([feats[k] for k in names], axis=1)
     r2 = linear_probe(data.mu[train], y[train], data.mu[test], y[test])
+    r2_in, outside = in_range_probe(data.mu[train], y[train], data.mu[test], y[test])
     with torch.enable_grad():
         r2_mlp = mlp_probe(data.mu[train], y[train], data.mu[test], y[test], seed=seed)
     vae = VAE.load(vae_path)
@@ -107,6 +133,9 @@ def state_probe(episodes_path: Path, latents_path: Path, vae_path: Path, target:
     out = {
         "env": data.env, "z_dim": int(data.z_dim), "train_frames": int(train.sum()), "test_frames": int(test.sum()),
         "r2": {k: float(v) for k, v in zip(names, r2)}, "r2_mlp": {k: float(v) for k, v in zip(names, r2_mlp)},
+        # the linear probe on the held-out frames inside the training frames' range, and the share outside
+        "r2_in_train_range": {k: None if np.isnan(v) else float(v) for k, v in zip(names, r2_in)},
+        "test_outside_train_range": {k: float(v) for k, v in zip(names, outside)},
         "position_like": list(spec.position_like), "target_r2": target,
         "recon_mse_per_pixel": float(np.square(recon - x).mean(dtype=np.float64)),
         "mean_frame_mse_per_pixel": float(np.square(mean_frame[None] - x).mean(dtype=np.float64)),
