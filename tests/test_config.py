@@ -28,6 +28,7 @@ def test_resolution_order():
     assert resolve("cartpole").ppo.gae_lambda == 0.95 and resolve("cartpole").ppo.total_steps == 1_000_000
     acro = resolve("acrobot")
     assert acro.data.steps == 29_500 and acro.data.policy == "sticky:8" and acro.vae.colour_weight == 0.5
+    assert acro.vae.z_dim == 128 and resolve("cartpole").vae.z_dim == 32  # the env's own latent size, not everyone's
     smoke = resolve("penetration", "smoke")
     assert smoke.mdn.epochs == 2 and smoke.mdn.heads_see_next and smoke.data.episodes == 24  # preset over the env
     over = resolve("penetration", "smoke", {"mdn": {"epochs": 7}, "seed": 3})

@@ -195,10 +195,13 @@ ACROBOT = EnvSpec(
     constant_reward=-1.0, state_features=_acrobot_features, position_like=("cos_1", "sin_1", "cos_12", "sin_12"),
     # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): sticky random
     # actions swing the links up (26 of 67 episodes reach the line, against about 3 in 100 for
-    # independent draws), the colour-rarity weighting makes V draw the thin links; the budget
-    # stops before 30,000 steps with the last episode (at most 500 steps) included.
+    # independent draws), the colour-rarity weighting makes V draw the thin links, a 128-dim
+    # latent places both links on straight lines (the linear state probe: R^2 0.955-0.983 on
+    # seed 0's cos/sin of the angles, against 0.800-0.948 with 32 dims; -94.6 on its validation
+    # episodes, M about 4x the time); the budget stops before 30,000 steps with the last episode
+    # (at most 500 steps) included.
     config={"data": {"episodes": None, "steps": 29_500, "test_fraction": 1 / 6, "policy": "sticky:8"},
-            "vae": {"colour_weight": 0.5}, "ppo": {"gamma": 0.99}, "mdn": {"predict_reward": False}},
+            "vae": {"colour_weight": 0.5, "z_dim": 128}, "ppo": {"gamma": 0.99}, "mdn": {"predict_reward": False}},
     description="Acrobot-v1: swing the tip above the line (-1 per step, 500 steps)",
 )
 
