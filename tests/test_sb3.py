@@ -9,6 +9,7 @@ import torch
 from test_dream import MAX_STEPS, Z, action_done_mdn, constant_done_mdn, save_mdn
 
 from vmavc import VmavcError
+from vmavc.agents.model_free import silence
 from vmavc.envs import dream_sb3
 from vmavc.envs.sb3 import DreamSB3VecEnv, SB3Controller
 
@@ -61,8 +62,8 @@ def test_sb3_ppo_learns_the_safe_action_in_a_dream(tmp_path):
 
     torch.manual_seed(0)
     d = save_mdn(tmp_path / "ck", action_done_mdn())  # action 1 ends the episode, action 0 is safe
-    model = PPO("MlpPolicy", dream_sb3(d, num_envs=32, seed=0), n_steps=32, batch_size=256, learning_rate=3e-3, seed=0,
-                device="cpu", verbose=0)
+    model = silence(PPO("MlpPolicy", dream_sb3(d, num_envs=32, seed=0), n_steps=32, batch_size=256, learning_rate=3e-3,
+                        seed=0, device="cpu", verbose=0))
     model.learn(12_288)
     ctrl = SB3Controller(model)
     from vmavc.envs.dream import DreamVecEnv
@@ -85,7 +86,7 @@ def test_an_sb3_policy_flies_the_real_env_as_the_agents_controller(smoke_run):
     from vmavc.envs import make_pixel_env
 
     ck = smoke_run / "checkpoints" / "cartpole"
-    model = PPO("MlpPolicy", dream_sb3(ck, num_envs=8, seed=0), n_steps=16, batch_size=64, seed=0, device="cpu")
+    model = silence(PPO("MlpPolicy", dream_sb3(ck, num_envs=8, seed=0), n_steps=16, batch_size=64, seed=0, device="cpu"))
     model.learn(128)
     agent = Agent(ck, controller=SB3Controller(model))
     env = make_pixel_env("cartpole", agent.obs_preset)
@@ -136,8 +137,6 @@ def test_learning_curve_bins_training_episodes_by_hand():
 
 def test_silenced_models_leave_no_log_folder_behind(tmp_path, monkeypatch):
     from stable_baselines3 import PPO
-
-    from vmavc.agents.model_free import silence
 
     env = dream_sb3(save_mdn(tmp_path / "ck", constant_done_mdn(0.5)), num_envs=2, seed=0)
     kwargs = dict(n_steps=16, batch_size=32, n_epochs=1, seed=0, verbose=0)
