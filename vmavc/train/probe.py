@@ -53,7 +53,11 @@ def in_range_probe(x_train: np.ndarray, y_train: np.ndarray, x_test: np.ndarray,
     """(R^2, share outside) per column of ``y``: :func:`linear_probe`'s fit, scored only on the
     test rows whose value of that column lies in [min, max] of the training rows' (NaN where
     none does), and the share of test rows outside that range."""
-    pred = _linear_predict(x_train, y_train, x_test)
+    return _in_range(y_train, y_test, _linear_predict(x_train, y_train, x_test))
+
+
+def _in_range(y_train: np.ndarray, y_test: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`in_range_probe` from the test rows' predictions."""
     lo, hi = y_train.min(0), y_train.max(0)
     r2, outside = np.full(y_test.shape[1], np.nan), np.zeros(y_test.shape[1])
     for k in range(y_test.shape[1]):
@@ -122,8 +126,9 @@ def state_probe(episodes_path: Path, latents_path: Path, vae_path: Path, target:
     feats = spec.features(state)
     names = list(feats)
     y = np.stack([feats[k] for k in names], axis=1)
-    r2 = linear_probe(data.mu[train], y[train], data.mu[test], y[test])
-    r2_in, outside = in_range_probe(data.mu[train], y[train], data.mu[test], y[test])
+    pred = _linear_predict(data.mu[train], y[train], data.mu[test])  # one fit for both read-outs
+    r2 = _r2(y[test], pred, y[train])
+    r2_in, outside = _in_range(y[train], y[test], pred)
     with torch.enable_grad():
         r2_mlp = mlp_probe(data.mu[train], y[train], data.mu[test], y[test], seed=seed)
     vae = VAE.load(vae_path)
