@@ -49,6 +49,7 @@ def test_resolution_order():
     ({"ppo": {"minibatches": 10**6}}, r"--ppo.minibatches"),
     ({"dream": {"temperature": 0.0}}, r"--dream.temperature must be in \(0"),
     ({"dream": {"failure_hazard": 2.0}}, "terminal-reward head"),
+    ({"dream": {"failures": "expected"}}, "terminal-reward head"),
     ({"eval": {"episodes": 0}}, r"--eval.episodes must be in \[1"),
     ({"data": {"episodes": 5, "steps": 10}}, "exactly one of them"),
     ({"data": {"test_fraction": 1.0}}, r"--data.test-fraction must be in \[0, 1\)"),

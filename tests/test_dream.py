@@ -84,12 +84,12 @@ def make(ckpt_dir, num_envs=8, **kw) -> DreamVecEnv:
 
 
 def train(d: Path, *, seed: int = 0, total_steps: int, window: int = 4, controllers: int = 1, members=(), fresh=False,
-          init_from=None, **ppo):
+          init_from=None, failures="sampled", **ppo):
     """PPO in the dream of ``d`` on one CPU thread, quietly."""
     from vmavc.agents.ppo import train_controller
     from vmavc.config import DreamConfig, PPOConfig
 
-    return train_controller(d, PPOConfig(**ppo), DreamConfig(members=tuple(members)), window=window,
+    return train_controller(d, PPOConfig(**ppo), DreamConfig(members=tuple(members), failures=failures), window=window,
                             total_steps=total_steps, controllers=controllers, seed=seed, progress=False,
                             tensorboard=False, fresh=fresh, init_from=init_from, threads=1, device="cpu")
 
@@ -195,6 +195,66 @@ def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
             DreamVecEnv(d, num_envs=4, failure_hazard=bad)
     with pytest.raises(VmavcError, match="terminal-reward head"):
         DreamVecEnv(save_mdn(tmp_path / "plain", random_mdn()), num_envs=4, failure_hazard=2)
+
+
+@pytest.mark.parametrize("terminal", [-1.0, 1.0])
+def test_expected_failures_weigh_instead_of_ending(tmp_path, terminal):
+    """failures='expected': with p(done) = 0.2 (hazard 2: 1 - 0.8^2 = 0.36), a step whose ending
+    would be a failure (terminal reward -1) never ends; it pays 0.64 * 0.05 + 0.36 * -1 and
+    reports continue_prob 0.64. A success-like ending (+1) is drawn as before (continue_prob 1)."""
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
+    with torch.no_grad():
+        i = done_index(m)
+        m.head.weight[i:] = 0.0
+        m.head.bias[i] = math.log(0.2 / 0.8)
+        m.head.bias[i + 1] = 0.05
+        m.head.bias[i + 2] = terminal
+    d = save_mdn(tmp_path, m)
+    env = DreamVecEnv(d, num_envs=2048, failure_hazard=2, failures="expected")
+    env.reset(seed=0)
+    _, rew, term, _, info = env.step(np.zeros(2048, np.int64))
+    if terminal < 0:
+        assert not term.any()
+        np.testing.assert_allclose(rew, 0.64 * 0.05 - 0.36, rtol=1e-5)
+        np.testing.assert_allclose(info["continue_prob"], 0.64, rtol=1e-5)
+    else:
+        assert abs(term.mean() - 0.2) < 0.03
+        np.testing.assert_allclose(rew[term], 1.0, rtol=1e-6)
+        np.testing.assert_allclose(rew[~term], 0.05, rtol=1e-5)
+        np.testing.assert_allclose(info["continue_prob"], 1.0)
+    with pytest.raises(VmavcError, match="failures must be 'sampled' or 'expected'"):
+        DreamVecEnv(d, num_envs=4, failures="mean")
+    from vmavc.envs.sb3 import DreamSB3VecEnv
+
+    with pytest.raises(VmavcError, match="continue_prob"):  # SB3 would not read the continuation
+        DreamSB3VecEnv(env)
+    with pytest.raises(VmavcError, match="done_mode='sample'"):
+        DreamVecEnv(d, num_envs=4, failures="expected", done_mode="threshold")
+    with pytest.raises(VmavcError, match="terminal-reward head"):
+        DreamVecEnv(save_mdn(tmp_path / "plain", random_mdn()), num_envs=4, failures="expected")
+
+
+def test_expected_failures_leave_success_endings_as_drawn(tmp_path):
+    """Where every ending would be a success, failures='expected' is the sampled dream to the bit
+    (the same draws of z, done and reward), with continue_prob 1; the default has no continue_prob."""
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
+    with torch.no_grad():
+        i = done_index(m)
+        m.head.weight[i + 2] = 0.0
+        m.head.bias[i + 2] = 1.0  # every ending a success
+    d = save_mdn(tmp_path, m)
+    runs = []
+    for mode in ("sampled", "expected"):
+        env = DreamVecEnv(d, num_envs=64, seed=3, failures=mode)
+        env.reset(seed=3)
+        out = [env.step(np.ones(64, np.int64)) for _ in range(5)]
+        assert all(("continue_prob" in o[4]) == (mode == "expected") for o in out)
+        runs.append(np.concatenate([np.concatenate([o[0].ravel(), o[1], o[2]]) for o in out]))
+    assert any(o[2].any() for o in out)  # some episodes did end
+    np.testing.assert_array_equal(*runs)
+    np.testing.assert_array_equal(out[0][4]["continue_prob"], 1.0)
 
 
 def test_ensemble_dream_draws_outcomes_from_each_envs_member(tmp_path):
@@ -396,6 +456,39 @@ def _greedy_dream_return(ckpt_dir: Path, policy, n: int = 256) -> float:
         ret += r * alive
         alive &= ~(term | trunc)
     return float(ret.mean())
+
+
+def test_ppo_learns_safe_action_with_expected_failures(tmp_path):
+    """action_done_mdn with reward heads: every step pays 0.1, an ending -1 (a failure). With
+    failures='expected' no dream episode ends before the step limit, yet PPO learns to avoid
+    the action whose failure chance it is charged (and the run's identity records the mode)."""
+    from vmavc.checkpoint import load_checkpoint
+    from vmavc.models.controller import Controller
+
+    base = action_done_mdn()
+    m = MDNRNN(Z, A, H, K, predict_reward=True, terminal_reward=True)
+    with torch.no_grad():
+        for p in m.parameters():
+            p.zero_()
+        m.lstm.load_state_dict(base.lstm.state_dict())
+        i = done_index(m)
+        m.head.weight[i, 0], m.head.bias[i] = 10.0, -3.0
+        m.head.bias[i + 1], m.head.bias[i + 2] = 0.1, -1.0
+    d = save_mdn(tmp_path, m)
+    env = DreamVecEnv(d, num_envs=64, as_tensors=True, seed=1, failures="expected")
+    env.reset(seed=1)
+    for _ in range(MAX_STEPS - 1):
+        _, _, term, trunc, info = env.step(torch.ones(64, dtype=torch.long))  # the unsafe action
+        assert not (term | trunc).any() and torch.all(info["continue_prob"] < 0.05)
+    m_ = train(d, fresh=True, failures="expected", num_envs=64, num_steps=16, total_steps=32768, lr=5e-3)
+    assert m_["skipped"] is False
+    ident = load_checkpoint(d / "controller.pt")["train_state"]["identity"]
+    assert ident["dream"]["failures"] == "expected"
+    ctrl = Controller.load(d / "controller.pt")
+    obs, _ = env.reset(seed=5)
+    with torch.no_grad():
+        p_safe = torch.softmax(ctrl(obs[:, :Z], obs[:, Z:]), -1)[:, 0]
+    assert p_safe.mean() > 0.9
 
 
 @pytest.mark.parametrize("critic", ["avf", "mlp"])

@@ -75,6 +75,21 @@ def test_gae_by_hand():
     torch.testing.assert_close(ret, adv + v)
 
 
+def test_gae_continuation_weighs_the_future():
+    """continues c_t multiply the discount after step t: c = 1 is plain GAE, c = 0.5 at env 1's
+    step 1 halves what follows it."""
+    r, v, nv, d = _gae_inputs()
+    c = torch.ones_like(r)
+    torch.testing.assert_close(gae(r, v, nv, d, 0.5, 0.5, c)[0], gae(r, v, nv, d, 0.5, 0.5)[0])
+    c[1, 1] = 0.5
+    adv, ret = gae(r, v, nv, d, gamma=0.5, lam=0.5, continues=c)
+    # env 1: delta = [-.5, 1 + .5 * .5 * 1 - 1, 2] = [-.5, .25, 2]
+    #        adv2 = 2; adv1 = .25 + .25 * .5 * 2 = .5; adv0 = -.5 + .25 * .5 = -.375
+    torch.testing.assert_close(adv[:, 1], torch.tensor([-0.375, 0.5, 2.0]))
+    torch.testing.assert_close(adv[:, 0], torch.tensor([1.25, 1.0, 2.5]))  # env 0 untouched
+    torch.testing.assert_close(ret, adv + v)
+
+
 def test_gae_lambda_zero_is_one_step_td():
     r, v, nv, d = _gae_inputs()
     adv, ret = gae(r, v, nv, d, gamma=0.5, lam=0.0)

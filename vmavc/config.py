@@ -187,6 +187,10 @@ class DreamConfig:
     members: tuple[Path, ...] = ()
     """other MDN-RNN checkpoints (same latents) for an ensemble dream: each dream env draws its
     outcomes from one member, the controller always sees the main model's h"""
+    failures: Literal["sampled", "expected"] = "sampled"
+    """'sampled': a failure ending (negative terminal reward) is drawn like any other;
+    'expected': it is never drawn, its chance weighs the step's reward and, as a continuation
+    probability, the discount of what follows (PPO and ES in the dream read it)"""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -494,6 +498,10 @@ def validate(cfg: RunConfig) -> None:
         raise VmavcError("--mdn.terminal-reward needs --mdn.predict-reward")
     if cfg.dream.failure_hazard != 1 and not cfg.mdn.terminal_reward:
         raise VmavcError("--dream.failure-hazard needs a world model with a terminal-reward head (--mdn.terminal-reward)")
+    if cfg.dream.failures == "expected" and not cfg.mdn.terminal_reward:
+        raise VmavcError("--dream.failures expected needs a world model with a terminal-reward head (--mdn.terminal-reward)")
+    if cfg.dream.failures == "expected" and cfg.dream.done_mode != "sample":
+        raise VmavcError("--dream.failures expected takes the expectation of sampled dones: it needs --dream.done-mode sample")
     if cfg.ppo.minibatches > cfg.ppo.num_envs * cfg.ppo.num_steps:
         raise VmavcError(f"--ppo.minibatches {cfg.ppo.minibatches} is more than the {cfg.ppo.num_envs * cfg.ppo.num_steps} "
                          "dream steps of one update")

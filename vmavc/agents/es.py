@@ -77,12 +77,15 @@ def dream_returns(env: DreamVecEnv, pop: Population, theta: torch.Tensor, seed: 
     obs, _ = env.reset(seed=seed)
     ret = torch.zeros(N, device=env.device)
     alive = torch.ones(N, dtype=torch.bool, device=env.device)
+    weight = torch.ones(N, device=env.device)  # the chance of still flying (expected failures)
     steps = 0
     for _ in range(env.max_episode_steps):
         x = obs.view(P, K, -1)
         a = pop.logits(theta, x[..., :Z], x[..., Z:]).argmax(-1).reshape(N)
-        obs, r, term, trunc, _ = env.step(a)
-        ret += torch.where(alive, r, torch.zeros_like(r))
+        obs, r, term, trunc, info = env.step(a)
+        ret += torch.where(alive, weight * r, torch.zeros_like(r))
+        if "continue_prob" in info:
+            weight = weight * info["continue_prob"]
         steps += int(alive.sum())
         alive &= ~(term | trunc)
         if not alive.any():
@@ -93,7 +96,8 @@ def dream_returns(env: DreamVecEnv, pop: Population, theta: torch.Tensor, seed: 
 def _dream(mdn: MDNRNN, n: int, dream: DreamConfig, device, seed: int) -> DreamVecEnv:
     return DreamVecEnv(model=mdn, num_envs=n, temperature=dream.temperature, device=str(device),
                        done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
-                       members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members])
+                       members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members],
+                       failures=dream.failures)
 
 
 def es_identity(method: str, es: ESConfig, dream: DreamConfig, width: int) -> dict:
@@ -101,8 +105,10 @@ def es_identity(method: str, es: ESConfig, dream: DreamConfig, width: int) -> di
     keep = {"cma": ("popsize", "rollouts", "generations", "sigma0", "eval_every", "eval_rollouts"),
             "pgpe": None}[method]
     e = {k: v for k, v in asdict(es).items() if keep is None or k in keep}
-    return {"method": method, "es": e, "dream": {**asdict(dream), "members": [str(m) for m in dream.members]},
-            "width": width}
+    d = {**asdict(dream), "members": [str(m) for m in dream.members]}
+    if d["failures"] == "sampled":
+        del d["failures"]  # the identity of runs from before the option, unchanged
+    return {"method": method, "es": e, "dream": d, "width": width}
 
 
 def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, width: int = 0, seed: int = 0,

@@ -39,16 +39,20 @@ from vmavc.models.mdnrnn import MDNRNN
 from vmavc.train.common import TBLogger, check_finite, setup_torch
 
 
-def gae(rewards, values, next_values, dones, gamma: float, lam: float):
+def gae(rewards, values, next_values, dones, gamma: float, lam: float, continues=None):
     """Generalised advantage estimation. rewards, values, dones (T, N); next_values (T, N):
     V(s_{t+1}) of the same episode (0 after termination; truncation bootstraps are folded into
-    the rewards by the caller). dones[t] cuts the recursion after step t. Returns
+    the rewards by the caller). dones[t] cuts the recursion after step t. ``continues`` (T, N),
+    optional: the chance that the episode goes on after step t where its ending is not drawn
+    (the dream's expected failures), multiplied into the discount of what follows. Returns
     (advantages, returns), each (T, N)."""
     T = rewards.shape[0]
     adv = torch.zeros_like(rewards)
     last = torch.zeros_like(rewards[0])
     for t in reversed(range(T)):
         nonterminal = 1.0 - dones[t]
+        if continues is not None:
+            nonterminal = nonterminal * continues[t]
         delta = rewards[t] + gamma * next_values[t] * nonterminal - values[t]
         last = delta + gamma * lam * nonterminal * last
         adv[t] = last
@@ -146,6 +150,8 @@ def run_identity(ppo: PPOConfig, dream: DreamConfig, window: int, total_steps: i
     p = {k: v for k, v in asdict(ppo).items() if k not in ("final_controllers", "total_steps", "round_steps",
                                                              "checkpoint_seconds")}
     d = {**asdict(dream), "members": [str(m) for m in dream.members]}
+    if d["failures"] == "sampled":
+        del d["failures"]  # the identity of runs from before the option, unchanged
     return {"ppo": p, "dream": d, "window": window, "total_steps": int(total_steps)}
 
 
@@ -244,7 +250,9 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
     gamma = cfg.gamma
     env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=dream.temperature, device=str(device),
                       done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
-                      members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members])
+                      members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members],
+                      failures=dream.failures)
+    expected = dream.failures == "expected"
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)
@@ -262,7 +270,8 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
     buf_z = torch.zeros(T, N, Z, device=device)
     buf_h = torch.zeros(T, N, H, device=device)
     buf_a = torch.zeros(T, N, dtype=torch.long, device=device)
-    buf_logp, buf_r, buf_v, buf_d = (torch.zeros(T, N, device=device) for _ in range(4))
+    buf_logp, buf_r, buf_v, buf_d, buf_c = (torch.zeros(T, N, device=device) for _ in range(5))
+    buf_c.fill_(1.0)
     hb = HistoryBuffer(window, T, N, H, device)
 
     obs, _ = env.reset(seed=seed)
@@ -339,18 +348,21 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
                     fo = info["final_obs"]
                     f_win = torch.cat([win[:, 1:], critic.state_features(fo[:, Z:]).unsqueeze(1)], dim=1)
                     v_final, _ = critic.from_features(fo[:, :Z], f_win, hb.mask((count + 1).clamp(max=window)))
-                    r = torch.where(trunc, r + gamma * v_final, r)
+                    cont = info["continue_prob"] if expected else 1.0
+                    r = torch.where(trunc, r + gamma * cont * v_final, r)
                     finished_returns += ep_ret[done].tolist()
                     ep_ret[done] = 0
                 count = torch.where(done, torch.ones_like(count), (count + 1).clamp(max=window))
                 buf_r[t], buf_d[t] = r, done.float()
+                if expected:
+                    buf_c[t] = info["continue_prob"]
                 z, h = next_z, next_h
             hb.put(T, h, count)
             feats[window - 1 + T] = critic.state_features(h)
             v_last, _ = critic.from_features(z, feats[T : T + window].transpose(0, 1), hb.mask(count))
             # V(s_{t+1}) is the next step's value; after a done it is masked inside gae()
             next_v = torch.cat([buf_v[1:], v_last.unsqueeze(0)])
-            adv, ret = gae(buf_r, buf_v, next_v, buf_d, gamma, cfg.gae_lambda)
+            adv, ret = gae(buf_r, buf_v, next_v, buf_d, gamma, cfg.gae_lambda, buf_c if expected else None)
         global_step += N * T
         # ---- update
         b_t = torch.arange(T, device=device).repeat_interleave(N)

@@ -18,6 +18,15 @@ temperature=tau)`` (after ``import vmavc``) builds :class:`DreamVecEnv`.
   prediction is below 0: shot down, off the map, out of fuel), the chance of ending becomes
   ``1 - (1 - p)^k``, as if the step's danger were faced k times; successes are left as fitted.
   For a done head that under-rates rare, dangerous endings (``make hazard``).
+- ``failures="expected"`` (default ``"sampled"``) takes the expectation over failure endings
+  instead of drawing them, as Dreamer weights imagined returns by the predicted continuation:
+  a step whose ending would be paid a negative reward never ends the episode; it pays the
+  expected reward ``(1 - p) r + p r_end`` and reports its chance of going on,
+  ``info["continue_prob"] = 1 - p``, which the learner must multiply into the discount of
+  everything that follows (our PPO does). Successes are drawn as before. Every brush with a
+  danger is then charged at once and in full, not only in the rare dream episodes that happen
+  to end there. An agent that ignores ``continue_prob`` would learn as if failures were free
+  beyond their immediate reward, so only agents that read it should use this mode.
 - ``members`` (other MDN-RNNs trained on the same latents): an ensemble dream. Sub-environment
   ``i`` draws its next z, done and reward from member ``i % (1 + len(members))`` (0: ``model``),
   while the observation's h is always ``model``'s, the one the real agent runs: a controller
@@ -64,6 +73,7 @@ class DreamVecEnv(VectorEnv):
         seed: int | None = None,
         failure_hazard: float = 1.0,
         members: tuple[MDNRNN, ...] | list[MDNRNN] = (),
+        failures: str = "sampled",
     ):
         if model is None:
             if checkpoint_dir is None:
@@ -75,6 +85,13 @@ class DreamVecEnv(VectorEnv):
         if done_mode not in ("sample", "threshold"):
             raise VmavcError(f"done_mode must be 'sample' or 'threshold', got {done_mode!r}")
         _number("failure_hazard", failure_hazard, 1, 1e4)
+        if failures not in ("sampled", "expected"):
+            raise VmavcError(f"failures must be 'sampled' or 'expected', got {failures!r}")
+        if failures == "expected" and not model.terminal_reward:
+            raise VmavcError("failures='expected' needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
+        if failures == "expected" and done_mode != "sample":
+            raise VmavcError("failures='expected' takes the expectation of sampled dones; it needs done_mode='sample'")
+        self.failures = failures
         if failure_hazard != 1 and not model.terminal_reward:
             raise VmavcError("failure_hazard needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or not 1 <= num_envs <= 2**20:
@@ -208,10 +225,17 @@ class DreamVecEnv(VectorEnv):
         else:
             terminated = p_done > 0.5
         reward = out.reward_given(terminated) if out.reward is not None else torch.full_like(p_done, self.constant_reward)
+        info: dict = {"done_prob": self._out(p_done)}
+        if self.failures == "expected":
+            # a failure-like ending is not drawn: its chance weighs the step's reward and the future
+            failing = out.terminal_reward < 0
+            p_fail = torch.where(failing, p_done, torch.zeros_like(p_done))
+            terminated = terminated & ~failing
+            reward = torch.where(failing, (1 - p_fail) * out.reward + p_fail * out.terminal_reward, reward)
+            info["continue_prob"] = self._out(1 - p_fail)
         self.t += 1
         truncated = (self.t >= self.max_episode_steps) & ~terminated
         done = terminated | truncated
-        info: dict = {"done_prob": self._out(p_done)}
         obs = self._obs()
         ended = done.nonzero().squeeze(1)
         if len(ended):

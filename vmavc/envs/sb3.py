@@ -36,6 +36,8 @@ class DreamSB3VecEnv(VecEnv):
     def __init__(self, dream):
         if not (isinstance(dream, gym.vector.VectorEnv) and hasattr(dream, "as_tensors") and hasattr(dream, "z_dim")):
             raise VmavcError(f"DreamSB3VecEnv wraps the dream (vmavc/Dream-v0), got {type(dream).__name__}")
+        if getattr(dream.unwrapped, "failures", "sampled") != "sampled":
+            raise VmavcError("SB3's agents do not read the dream's continue_prob: wrap a dream with failures='sampled'")
         dream.as_tensors = True
         self.dream = dream
         self.render_mode = None
