@@ -18,6 +18,7 @@ def test_resolution_order():
     pen = resolve("penetration")
     assert pen.mdn.epochs == 200 and pen.data.policy == "mix:0.5" and pen.dream.failure_hazard == 4.0
     assert pen.data.obs == "ego4zt" and pen.rounds.rounds == 5 and pen.ppo.final_controllers == 5
+    assert pen.vae.z_dim == 64 and pen.vae.colour_weight == 0.5
     assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole").data.episodes == 2000
     assert resolve("cartpole").mdn.epochs == 25
     mc = resolve("mountaincar")

@@ -87,8 +87,9 @@ PENETRATION = EnvSpec(
     config={
         # half scripted, half random episodes, so that the data shows successes as well as failures
         "data": {"episodes": 1000, "steps": None, "test_fraction": 0.2, "policy": "mix:0.5"},
-        # the colour-rarity weighting draws the small sites, target and tape
-        "vae": {"epochs": 20, "colour_weight": 0.5},
+        # the colour-rarity weighting draws the small sites, target and tape; a 64-dimensional
+        # latent puts the target's bearing and the circles' edges on straighter lines (state probe)
+        "vae": {"epochs": 20, "colour_weight": 0.5, "z_dim": 64},
         "mdn": {"epochs": 200, "round_epochs": 60, "batch_size": 128, "beta_done": 2.5, "done_pos_weight": 1.0,
                 "predict_reward": True, "terminal_reward": True, "head_hidden": 128, "heads_see_next": True},
         # 5 rounds of 100 controller episodes show M each controller's own mistakes
