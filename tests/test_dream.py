@@ -153,17 +153,25 @@ def test_predicted_reward_used(tmp_path):
     np.testing.assert_allclose(rew, 0.7, rtol=1e-6)  # the model's reward, not the constant 1
 
 
-def test_terminal_reward_paid_on_ending_steps(tmp_path):
-    """With a terminal head, a step drawn as terminal pays the terminal prediction (-1 here)
-    and a step that goes on pays the step reward (0.02)."""
+def constant_heads_mdn(done_logit: float, terminal: float, step_reward: float | None = None) -> MDNRNN:
+    """An MDN-RNN with reward and terminal-reward heads whose done logit, terminal reward (and,
+    if given, step reward) are the same constants everywhere (their head rows zeroed)."""
     torch.manual_seed(0)
     m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
     with torch.no_grad():
         i = done_index(m)
         m.head.weight[i:] = 0.0
-        m.head.bias[i] = 0.0  # p(done) = 0.5 everywhere
-        m.head.bias[i + 1] = 0.02  # step reward
-        m.head.bias[i + 2] = -1.0  # terminal reward
+        m.head.bias[i] = done_logit
+        if step_reward is not None:
+            m.head.bias[i + 1] = step_reward
+        m.head.bias[i + 2] = terminal
+    return m
+
+
+def test_terminal_reward_paid_on_ending_steps(tmp_path):
+    """With a terminal head, a step drawn as terminal pays the terminal prediction (-1 here)
+    and a step that goes on pays the step reward (0.02)."""
+    m = constant_heads_mdn(0.0, terminal=-1.0, step_reward=0.02)  # p(done) = 0.5 everywhere
     env = DreamVecEnv(save_mdn(tmp_path, m), num_envs=256)
     env.reset(seed=0)
     _, rew, term, trunc, _ = env.step(np.zeros(256, np.int64))
@@ -176,13 +184,7 @@ def test_terminal_reward_paid_on_ending_steps(tmp_path):
 def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
     """failure_hazard k turns p(done) = 0.1 into 1 - 0.9^k where an ending would be paid a
     negative reward, and leaves it at 0.1 where it would be paid a positive one (a success)."""
-    torch.manual_seed(0)
-    m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
-    with torch.no_grad():
-        i = done_index(m)
-        m.head.weight[i:] = 0.0
-        m.head.bias[i] = math.log(0.1 / 0.9)
-        m.head.bias[i + 2] = terminal
+    m = constant_heads_mdn(math.log(0.1 / 0.9), terminal)
     d = save_mdn(tmp_path, m)
     env = DreamVecEnv(d, num_envs=4096, failure_hazard=4)
     env.reset(seed=0)
@@ -202,14 +204,7 @@ def test_expected_failures_weigh_instead_of_ending(tmp_path, terminal):
     """failures='expected': with p(done) = 0.2 (hazard 2: 1 - 0.8^2 = 0.36), a step whose ending
     would be a failure (terminal reward -1) never ends; it pays 0.64 * 0.05 + 0.36 * -1 and
     reports continue_prob 0.64. A success-like ending (+1) is drawn as before (continue_prob 1)."""
-    torch.manual_seed(0)
-    m = MDNRNN(z_dim=Z, n_actions=A, hidden=H, n_gaussians=K, predict_reward=True, terminal_reward=True)
-    with torch.no_grad():
-        i = done_index(m)
-        m.head.weight[i:] = 0.0
-        m.head.bias[i] = math.log(0.2 / 0.8)
-        m.head.bias[i + 1] = 0.05
-        m.head.bias[i + 2] = terminal
+    m = constant_heads_mdn(math.log(0.2 / 0.8), terminal, step_reward=0.05)
     d = save_mdn(tmp_path, m)
     env = DreamVecEnv(d, num_envs=2048, failure_hazard=2, failures="expected")
     env.reset(seed=0)

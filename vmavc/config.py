@@ -192,6 +192,14 @@ class DreamConfig:
     'expected': it is never drawn, its chance weighs the step's reward and, as a continuation
     probability, the discount of what follows (PPO and ES in the dream read it)"""
 
+    def identity(self) -> dict:
+        """What a controller trained in this dream depends on (part of a run's identity); the
+        default ``failures`` is left out, so runs from before the option keep their identity."""
+        d = {**dataclasses.asdict(self), "members": [str(m) for m in self.members]}
+        if d["failures"] == "sampled":
+            del d["failures"]
+        return d
+
 
 @dataclass(frozen=True, kw_only=True)
 class ESConfig:

@@ -105,10 +105,7 @@ def es_identity(method: str, es: ESConfig, dream: DreamConfig, width: int) -> di
     keep = {"cma": ("popsize", "rollouts", "generations", "sigma0", "eval_every", "eval_rollouts"),
             "pgpe": None}[method]
     e = {k: v for k, v in asdict(es).items() if keep is None or k in keep}
-    d = {**asdict(dream), "members": [str(m) for m in dream.members]}
-    if d["failures"] == "sampled":
-        del d["failures"]  # the identity of runs from before the option, unchanged
-    return {"method": method, "es": e, "dream": d, "width": width}
+    return {"method": method, "es": e, "dream": dream.identity(), "width": width}
 
 
 def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, width: int = 0, seed: int = 0,

@@ -149,10 +149,7 @@ def run_identity(ppo: PPOConfig, dream: DreamConfig, window: int, total_steps: i
     """What a controller's training depends on (a complete one with the same identity is skipped)."""
     p = {k: v for k, v in asdict(ppo).items() if k not in ("final_controllers", "total_steps", "round_steps",
                                                              "checkpoint_seconds")}
-    d = {**asdict(dream), "members": [str(m) for m in dream.members]}
-    if d["failures"] == "sampled":
-        del d["failures"]  # the identity of runs from before the option, unchanged
-    return {"ppo": p, "dream": d, "window": window, "total_steps": int(total_steps)}
+    return {"ppo": p, "dream": dream.identity(), "window": window, "total_steps": int(total_steps)}
 
 
 def train_controller(ckpt_dir: Path, ppo: PPOConfig, dream: DreamConfig, *, window: int, total_steps: int,
@@ -252,7 +249,6 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
                       done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
                       members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members],
                       failures=dream.failures)
-    expected = dream.failures == "expected"
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)
@@ -270,8 +266,9 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
     buf_z = torch.zeros(T, N, Z, device=device)
     buf_h = torch.zeros(T, N, H, device=device)
     buf_a = torch.zeros(T, N, dtype=torch.long, device=device)
-    buf_logp, buf_r, buf_v, buf_d, buf_c = (torch.zeros(T, N, device=device) for _ in range(5))
-    buf_c.fill_(1.0)
+    buf_logp, buf_r, buf_v, buf_d = (torch.zeros(T, N, device=device) for _ in range(4))
+    # the chance of going on after each step, where the dream weighs failures instead of drawing them
+    buf_c = torch.ones(T, N, device=device) if dream.failures == "expected" else None
     hb = HistoryBuffer(window, T, N, H, device)
 
     obs, _ = env.reset(seed=seed)
@@ -348,13 +345,12 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
                     fo = info["final_obs"]
                     f_win = torch.cat([win[:, 1:], critic.state_features(fo[:, Z:]).unsqueeze(1)], dim=1)
                     v_final, _ = critic.from_features(fo[:, :Z], f_win, hb.mask((count + 1).clamp(max=window)))
-                    cont = info["continue_prob"] if expected else 1.0
-                    r = torch.where(trunc, r + gamma * cont * v_final, r)
+                    r = torch.where(trunc, r + gamma * info.get("continue_prob", 1.0) * v_final, r)
                     finished_returns += ep_ret[done].tolist()
                     ep_ret[done] = 0
                 count = torch.where(done, torch.ones_like(count), (count + 1).clamp(max=window))
                 buf_r[t], buf_d[t] = r, done.float()
-                if expected:
+                if buf_c is not None:
                     buf_c[t] = info["continue_prob"]
                 z, h = next_z, next_h
             hb.put(T, h, count)
@@ -362,7 +358,7 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
             v_last, _ = critic.from_features(z, feats[T : T + window].transpose(0, 1), hb.mask(count))
             # V(s_{t+1}) is the next step's value; after a done it is masked inside gae()
             next_v = torch.cat([buf_v[1:], v_last.unsqueeze(0)])
-            adv, ret = gae(buf_r, buf_v, next_v, buf_d, gamma, cfg.gae_lambda, buf_c if expected else None)
+            adv, ret = gae(buf_r, buf_v, next_v, buf_d, gamma, cfg.gae_lambda, buf_c)
         global_step += N * T
         # ---- update
         b_t = torch.arange(T, device=device).repeat_interleave(N)
