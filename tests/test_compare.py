@@ -89,10 +89,11 @@ def test_compare_again_evaluates_nothing_new(compared):
     assert "compare: seed 0" not in out.stdout  # nothing trained or flown again
     # --aggregate-only reads what was measured, whatever --methods says
     out = run_inproc("compare.py", "--seeds", "0", "--runs", runs, *SMOKE, "--methods", "random", "--aggregate-only",
-                     folder="tools")
+                     "--note", "the random row from elsewhere", folder="tools")
     assert out.returncode == 0, out.stderr[-3000:]
     report = json.loads((runs / "cartpole" / "comparison.json").read_text())
     assert set(report["aggregate"]["mean_return"]) == set(after)
+    assert report["note"] == "the random row from elsewhere"
     line = one_error_line(run_inproc("compare.py", "--seeds", "0", "7", "--runs", runs, *SMOKE, "--aggregate-only",
                                      folder="tools"))
     assert "seed 7 has no" in line
@@ -113,6 +114,9 @@ def test_report_tables_every_compared_env(compared):
     md = report.build(runs)
     agg = json.loads((runs / "cartpole" / "comparison.json").read_text())["aggregate"]["mean_return"]
     assert "## Table 1: classic control" in md and "| method | CartPole-v0 |" in md
+    found = report.comparisons(runs)
+    found["cartpole"]["note"] = "rows carried over"  # compare.py --note: printed under the env's heading
+    assert "### CartPole-v0\n\nNote: rows carried over\n\nWhat each method spent" in report.build(runs, found)
     row = next(line for line in md.splitlines() if line.startswith("| CMA-ES in the dream"))
     assert f"1 seeds: {agg['vmc_cma']['per_seed'][0]:.1f}" in row
     means = {m: a["mean"] for m, a in agg.items() if m != "random"}  # the best trained row in bold, unless tied

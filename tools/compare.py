@@ -50,6 +50,10 @@ class Config(RunConfig):
     curve_episodes: int = 20
     """Fig. 7's real return over training: each PPO run's weight snapshots flown on this many of
     the evaluation episodes (0: not measured)"""
+    note: str = ""
+    """where the results come from, where the table alone would not say (e.g. rows carried over
+    from another comparison): kept in comparison.json, printed under the env's table by
+    tools/report.py"""
     aggregate_only: bool = False
     """train and fly nothing: aggregate what each seed's compare.json already holds (every
     method measured on any of the seeds; --methods is ignored)"""
@@ -144,7 +148,7 @@ def main(cfg: Config) -> dict:
     report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
               "seeds": seeds, "failed": failed, "methods": {m: compare.METHODS[m] for m in methods}, "evaluation": split,
               "aggregate": agg, "gradient_variance": variance, "cost": compare.costs(reports, methods, world),
-              "critic_curves": curves, "figures": figures,
+              "critic_curves": curves, "figures": figures, **({"note": cfg.note} if cfg.note else {}),
               "per_seed": [{"seed": r["seed"], **{m: {k: v for k, v in r["methods"][m].items() if k != "returns"}
                                                   for m in methods if m in r["methods"]}} for r in reports]}
     atomic_write_json(folder / "comparison.json", report)

@@ -55,6 +55,11 @@ def _mean(xs) -> str:
     return f"{np.mean(xs):,.0f}" if xs else "-"
 
 
+def note(c: dict) -> list[str]:
+    """The comparison's note on where its results come from (``tools/compare.py --note``), if any."""
+    return [f"Note: {c['note']}", ""] if c.get("note") else []
+
+
 def cost_table(c: dict) -> list[str]:
     """What each method spent, mean over its seeds (``comparison.json``'s ``cost``)."""
     if not c.get("cost"):
@@ -215,7 +220,8 @@ def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None
             f"({found[e]['evaluation'][found[e]['evaluation']['name']]})" for e in classic), ""]
         lines += ["The best trained row's mean per column in bold (none where tied).", ""]
         for e in classic:
-            lines += [f"### {get_spec(e).gym_id}", "", *cost_table(found[e]), *figures(runs, e, found[e], out_dir or runs)]
+            lines += [f"### {get_spec(e).gym_id}", "", *note(found[e]), *cost_table(found[e]),
+                      *figures(runs, e, found[e], out_dir or runs)]
     for e in (e for e in found if get_spec(e).outcomes):
         spec, agg = get_spec(e), found[e]["aggregate"]
         keys = [k for k in ("mean_return", *spec.outcomes) if k in agg]
@@ -230,7 +236,7 @@ def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None
         ev = found[e]["evaluation"]
         lines += ["", f"Rates in %; the best trained row per column in bold ({aimed} and the return: highest; the "
                   f"failures: lowest). Evaluation episodes: {ev['episodes']} per seed, {ev['name']} range ({ev[ev['name']]}).",
-                  "", *cost_table(found[e]), *figures(runs, e, found[e], out_dir or runs)]
+                  "", *note(found[e]), *cost_table(found[e]), *figures(runs, e, found[e], out_dir or runs)]
     return "\n".join(lines)
 
 
