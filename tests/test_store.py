@@ -137,17 +137,19 @@ def _count(path):
 def test_sigkill_then_resume(tmp_path):
     """Kill -9 a collector mid-run: the file holds complete episodes only, and rerunning the
     same command continues to the target, giving the same data as an uninterrupted run."""
-    path = tmp_path / "root" / "data" / "cartpole" / "episodes.h5"
-    cmd = [sys.executable, str(REPO / "stages" / "01_collect.py"), "--env", "cartpole", "--data.episodes", "120",
+    # the writer commits about once a second: the run must outlast its first commit by a margin
+    # on a fast CPU (400 episodes: about 3 s with the stage's 2 workers at 3,000 frames/s)
+    n, path = 400, tmp_path / "root" / "data" / "cartpole" / "episodes.h5"
+    cmd = [sys.executable, str(REPO / "stages" / "01_collect.py"), "--env", "cartpole", "--data.episodes", str(n),
            "--root", str(tmp_path / "root"), "--seed", "5"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 60
     while _count(path) < 10 and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.1)
+        time.sleep(0.02)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     n_killed = _count(path)
-    assert 10 <= n_killed < 120, n_killed
+    assert 10 <= n_killed < n, n_killed
     with EpisodeStore(path) as s:
         for e in range(s.n_episodes):
             ep = s.episode(e)
@@ -156,9 +158,9 @@ def test_sigkill_then_resume(tmp_path):
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     ref = tmp_path / "ref.h5"
-    collect("cartpole", ref, episodes=120, seed=5)
+    collect("cartpole", ref, episodes=n, seed=5, workers=2)
     with EpisodeStore(path) as a, EpisodeStore(ref) as b:
-        assert a.n_episodes == b.n_episodes == 120
+        assert a.n_episodes == b.n_episodes == n
         assert (a.lengths == b.lengths).all() and (a.seeds == b.seeds).all()
         assert np.array_equal(a.frames[:], b.frames[:])
         assert np.array_equal(a.read("actions"), b.read("actions"))
