@@ -4,6 +4,7 @@ finished work."""
 
 import hashlib
 import json
+import shutil
 
 import gymnasium as gym
 import h5py
@@ -11,7 +12,7 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 import torch
-from conftest import SMOKE, one_error_line, run_script
+from conftest import SMOKE, one_error_line, run_inproc, run_script
 
 from vmavc.data import EpisodeStore
 
@@ -149,6 +150,20 @@ def test_iterative_rounds(tmp_path):
     # the first controller, kept: the round's controller went on from it
     first_c = torch.load(ck / "controller_round0.pt", weights_only=False)
     assert first_c["dataset"]["mdnrnn_sha256"] != torch.load(ck / "controller.pt", weights_only=False)["dataset"]["mdnrnn_sha256"]
+    # tools/rounds.py: each kept controller flown with the M it was trained in, on the validation range
+    out = run_inproc("rounds.py", "--root", tmp_path, *SMOKE, "--eval.episodes", "2", folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    rep = json.loads((ck / "rounds_validation.json").read_text())
+    assert [(r["round"], r["controller"], r["mdnrnn"]) for r in rep["rounds"]] == [
+        ("0", "controller_round0.pt", "mdnrnn_round0.pt"), ("last", "controller.pt", "mdnrnn.pt")]
+    assert rep["reset_seeds"] == "episode_seed(1000, i) for i in 0..1" and all(r["episodes"] == 2 for r in rep["rounds"])
+    from conftest import _load_tool
+
+    bare = tmp_path / "bare"
+    shutil.copytree(ck, bare)
+    (bare / "mdnrnn_round0.pt").unlink()
+    with pytest.raises(Exception, match="no longer holds"):
+        _load_tool("rounds").round_controllers(bare)
     # a rerun collects nothing and retrains nothing
     again = run_script("run_pipeline.py", *args, timeout=300)
     assert again.returncode == 0, again.stderr[-3000:]

@@ -1,0 +1,74 @@
+"""Did the last rounds help? Every controller a finished pipeline kept (``controller_round<k>.pt``
+and the last one, ``controller.pt``), each flown with the MDN-RNN it was trained in, on the same
+real episodes: by default the run's validation range, where choosing a round is allowed
+-> <ckpt>/rounds_<split>.json
+    python tools/rounds.py --env penetration --root runs/penetration/seed3 --seed 3 --eval.episodes 300
+"""
+
+from __future__ import annotations
+
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from vmavc.agents.agent import Agent
+from vmavc.agents.evaluate import evaluate_real, returns_summary
+from vmavc.checkpoint import load_checkpoint
+from vmavc.cli import run_stage
+from vmavc.config import RunConfig, eval_base_seed
+from vmavc.envs import get_spec
+from vmavc.errors import VmavcError
+from vmavc.io import atomic_write_json, file_sha256
+from vmavc.train.common import set_threads
+
+
+@dataclass(frozen=True, kw_only=True)
+class Config(RunConfig):
+    split: Literal["validation", "test"] = "validation"
+    """the evaluation range flown (--eval.split is not used)"""
+
+
+def round_controllers(ckpt: Path) -> list[tuple[str, Path, Path]]:
+    """(round, controller, the MDN-RNN whose dream trained it) for every kept controller of the
+    run, in round order, the last controller last; an error where a controller's M is gone."""
+    found = sorted(((int(m.group(1)), p) for p in ckpt.glob("controller_round*.pt")
+                    if (m := re.fullmatch(r"controller_round(\d+)\.pt", p.name))))
+    if not (ckpt / "controller.pt").exists():
+        raise VmavcError(f"no controller.pt in {ckpt}: run the pipeline first")
+    models = {file_sha256(p): p for p in ckpt.glob("mdnrnn*.pt")}
+    out = []
+    for name, path in [*((str(k), p) for k, p in found), ("last", ckpt / "controller.pt")]:
+        want = load_checkpoint(path)["dataset"].get("mdnrnn_sha256")
+        if want not in models:
+            raise VmavcError(f"{path} was trained in the dream of an MDN-RNN that {ckpt} no longer holds")
+        out.append((name, path, models[want]))
+    return out
+
+
+def main(cfg: Config) -> dict:
+    set_threads(cfg.threads)
+    ckpt, spec = cfg.ckpt_dir, get_spec(cfg.env)
+    seed = eval_base_seed(cfg, cfg.split)
+    rows = []
+    for name, controller, mdn in round_controllers(ckpt):
+        with tempfile.TemporaryDirectory() as d:  # the agent reads vae.pt and mdnrnn.pt of one folder
+            for src, dst in ((ckpt / "vae.pt", "vae.pt"), (mdn, "mdnrnn.pt"), (controller, "controller.pt")):
+                (Path(d) / dst).symlink_to(src.resolve())
+            agent = Agent(d, batch=10, env=cfg.env, controller="controller.pt")
+            real = evaluate_real(agent, cfg.eval.episodes, seed=seed, progress=False, workers=cfg.eval.workers)
+        s = returns_summary(spec, real["returns"], real["lengths"], real["infos"])
+        rows.append({"round": name, "controller": controller.name, "mdnrnn": mdn.name,
+                     **{k: v for k, v in s.items() if k != "returns"}})
+        print(f"rounds: {name:>4} ({controller.name} in {mdn.name}): real return {s['mean_return']:.2f}"
+              + "".join(f", {k} {s[k]:.3f}" for k in spec.outcomes if k in s), flush=True)
+    report = {"env": cfg.env, "seed": cfg.seed, "split": cfg.split, "episodes": cfg.eval.episodes,
+              "reset_seeds": f"episode_seed({seed}, i) for i in 0..{cfg.eval.episodes - 1}", "rounds": rows}
+    out = atomic_write_json(ckpt / f"rounds_{cfg.split}.json", report)
+    print(f"rounds: {out}")
+    return report
+
+
+if __name__ == "__main__":
+    run_stage(main, Config)
