@@ -26,6 +26,31 @@ def test_interval_estimates_mean_and_iqm_by_hand():
     assert "| PPO in the dream, AVF critic (VMAV-C) | 22.0 [" in md and "1.0 / 2.0 / 3.0 / 4.0 / 100.0" in md
 
 
+def test_mean_and_iqm_are_rliables_to_the_bit():
+    from rliable import metrics
+
+    from vmavc.compare import mean_and_iqm
+
+    rng = np.random.default_rng(0)
+    for n in (1, 2, 3, 4, 5, 8, 11):
+        for _ in range(50):
+            x = rng.normal(size=(n, 1)) * 100
+            assert np.array_equal(mean_and_iqm(x), [metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])
+    assert list(mean_and_iqm(np.array([[4.0], [1.0], [100.0], [2.0], [3.0]]))) == [22.0, 3.0]
+
+
+def test_intervals_reproduce_the_committed_comparison():
+    """The committed CartPole comparison's intervals, measured when they were written, recomputed
+    from its per-seed values: the same to the bit (each method's bootstrap has its own stream)."""
+    from pathlib import Path
+
+    agg = json.loads((Path(__file__).parents[1] / "docs/results/cartpole/comparison.json").read_text())["aggregate"]
+    stored = {m: agg["mean_return"][m] for m in ("vmavc", "vmc_cma", "sb3_ppo")}
+    got = interval_estimates({m: a["per_seed"] for m, a in stored.items()})
+    for m, a in stored.items():
+        assert {k: got[m][k] for k in ("mean", "iqm", "mean_ci", "iqm_ci")} == {k: a[k] for k in ("mean", "iqm", "mean_ci", "iqm_ci")}
+
+
 @pytest.fixture(scope="module")
 def compared(smoke_run, tmp_path_factory):
     runs = tmp_path_factory.mktemp("cmp") / "runs"

@@ -268,6 +268,17 @@ def pgpe_variance(cfg: RunConfig) -> dict:
     return out
 
 
+def mean_and_iqm(x: np.ndarray) -> np.ndarray:
+    """rliable's ``aggregate_mean`` and ``aggregate_iqm`` of one (runs x 1) score matrix, computed
+    as they compute them (the IQM as scipy's ``trim_mean(x, 0.25, axis=None)``: a partition, then
+    the mean of the middle half), so the same numbers to the bit, without scipy's per-call argument
+    handling, which took most of the time of a 20,000-resample bootstrap."""
+    a = x.ravel()
+    lo = int(0.25 * a.shape[0])
+    hi = a.shape[0] - lo
+    return np.array([np.mean(np.mean(x, axis=0), axis=0), np.mean(np.partition(a, (lo, hi - 1))[lo:hi])])
+
+
 def interval_estimates(scores: dict[str, list[float]], reps: int = 20000, seed: int = 0) -> dict:
     """Per method: the mean and IQM of the per-seed scores, each with a 95% stratified-bootstrap
     confidence interval (``rliable.library.get_interval_estimates``, percentile method; each
@@ -276,10 +287,9 @@ def interval_estimates(scores: dict[str, list[float]], reps: int = 20000, seed: 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)  # arch's notice about its random_state argument
         from rliable import library as rly
-        from rliable import metrics
 
         data = {k: np.asarray(v, np.float64).reshape(-1, 1) for k, v in scores.items() if len(v)}
-        fn = lambda x: np.array([metrics.aggregate_mean(x), metrics.aggregate_iqm(x)])  # noqa: E731
+        fn = mean_and_iqm
         point, ci, state = {}, {}, np.random.get_state()
         try:
             for k, x in data.items():  # each method its own stream: a row's interval does not move with the others
