@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import os
-import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -50,9 +49,8 @@ class Config(RunConfig):
 def last_round(ckpt_dir: Path) -> int | None:
     """The round the last controller went on from (its ``controller_round<r>.pt``); None for a
     run without iterative rounds, whose only controller was trained from scratch."""
-    rounds = [int(m.group(1)) for p in ckpt_dir.glob("controller_round*.pt")
-              if (m := re.fullmatch(r"controller_round(\d+)\.pt", p.name))]
-    return max(rounds) if rounds else None
+    rounds = pipeline.round_controllers(ckpt_dir)
+    return rounds[-1][0] if rounds else None
 
 
 def new_root(out: Path, env: str, src_data: Path) -> Path:

@@ -7,12 +7,11 @@ real episodes: by default the run's validation range, where choosing a round is 
 
 from __future__ import annotations
 
-import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
+from vmavc import pipeline
 from vmavc.agents.agent import Agent
 from vmavc.agents.evaluate import evaluate_real, returns_summary
 from vmavc.checkpoint import load_checkpoint
@@ -33,13 +32,11 @@ class Config(RunConfig):
 def round_controllers(ckpt: Path) -> list[tuple[str, Path, Path]]:
     """(round, controller, the MDN-RNN whose dream trained it) for every kept controller of the
     run, in round order, the last controller last; an error where a controller's M is gone."""
-    found = sorted(((int(m.group(1)), p) for p in ckpt.glob("controller_round*.pt")
-                    if (m := re.fullmatch(r"controller_round(\d+)\.pt", p.name))))
     if not (ckpt / "controller.pt").exists():
         raise VmavcError(f"no controller.pt in {ckpt}: run the pipeline first")
     models = {file_sha256(p): p for p in ckpt.glob("mdnrnn*.pt")}
     out = []
-    for name, path in [*((str(k), p) for k, p in found), ("last", ckpt / "controller.pt")]:
+    for name, path in [*((str(k), p) for k, p in pipeline.round_controllers(ckpt)), ("last", ckpt / "controller.pt")]:
         want = load_checkpoint(path)["dataset"].get("mdnrnn_sha256")
         if want not in models:
             raise VmavcError(f"{path} was trained in the dream of an MDN-RNN that {ckpt} no longer holds")
@@ -53,11 +50,8 @@ def main(cfg: Config) -> dict:
     seed = eval_base_seed(cfg, cfg.split)
     rows = []
     for name, controller, mdn in round_controllers(ckpt):
-        with tempfile.TemporaryDirectory() as d:  # the agent reads vae.pt and mdnrnn.pt of one folder
-            for src, dst in ((ckpt / "vae.pt", "vae.pt"), (mdn, "mdnrnn.pt"), (controller, "controller.pt")):
-                (Path(d) / dst).symlink_to(src.resolve())
-            agent = Agent(d, batch=10, env=cfg.env, controller="controller.pt")
-            real = evaluate_real(agent, cfg.eval.episodes, seed=seed, progress=False, workers=cfg.eval.workers)
+        agent = Agent(ckpt, batch=10, env=cfg.env, controller=controller.name, mdnrnn=mdn.name)
+        real = evaluate_real(agent, cfg.eval.episodes, seed=seed, progress=False, workers=cfg.eval.workers)
         s = returns_summary(spec, real["returns"], real["lengths"], real["infos"])
         rows.append({"round": name, "controller": controller.name, "mdnrnn": mdn.name,
                      **{k: v for k, v in s.items() if k != "returns"}})

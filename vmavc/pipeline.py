@@ -26,6 +26,7 @@ stage wrote, and checks that it belongs to this env and run.
 from __future__ import annotations
 
 import json
+import re
 import time
 from pathlib import Path
 
@@ -245,6 +246,13 @@ def episode_figure(cfg: RunConfig, *, episodes: int = 12, out: Path | None = Non
 
 
 # ---- the whole pipeline ------------------------------------------------------------------------------
+def round_controllers(ckpt: Path) -> list[tuple[int, Path]]:
+    """(round, path) of every ``controller_round<r>.pt`` :func:`main` kept in ``ckpt``, in round
+    order (the controller each round went on from)."""
+    return sorted((int(m.group(1)), p) for p in ckpt.glob("controller_round*.pt")
+                  if (m := re.fullmatch(r"controller_round(\d+)\.pt", p.name)))
+
+
 def main(cfg: RunConfig) -> dict:
     """Every stage in order, then the rounds; returns stage times, the last evaluation and each round's."""
     prepare(cfg, "pipeline")

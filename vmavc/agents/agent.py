@@ -26,38 +26,40 @@ from vmavc.models.mdnrnn import MDNRNN
 from vmavc.models.vae import VAE
 
 
-def load_world_model(ckpt_dir: str | Path, env: str | None = None, device: str | torch.device = "cpu"
-                     ) -> tuple[VAE, MDNRNN]:
-    """V and M of ``ckpt_dir``, checked to be of ``env`` (when given) and to belong together."""
+def load_world_model(ckpt_dir: str | Path, env: str | None = None, device: str | torch.device = "cpu",
+                     mdnrnn: str = "mdnrnn.pt") -> tuple[VAE, MDNRNN]:
+    """V and M (``mdnrnn``, a file of ``ckpt_dir``) of ``ckpt_dir``, checked to be of ``env``
+    (when given) and to belong together."""
     ckpt_dir = Path(ckpt_dir)
     vae = VAE.load(ckpt_dir / "vae.pt", device)
-    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", device)
+    mdn = MDNRNN.load(ckpt_dir / mdnrnn, device)
     env = env or vae.checkpoint["dataset"].get("env")
     check_env(vae.checkpoint, env, ckpt_dir / "vae.pt")
-    check_env(mdn.checkpoint, env, ckpt_dir / "mdnrnn.pt")
+    check_env(mdn.checkpoint, env, ckpt_dir / mdnrnn)
     want = mdn.checkpoint["dataset"].get("vae_sha256")
     if want is not None and want != file_sha256(ckpt_dir / "vae.pt"):
-        raise VmavcError(f"{ckpt_dir / 'mdnrnn.pt'} was trained on the latents of another VAE than {ckpt_dir / 'vae.pt'}: "
+        raise VmavcError(f"{ckpt_dir / mdnrnn} was trained on the latents of another VAE than {ckpt_dir / 'vae.pt'}: "
                          "rerun stages 3-4 (encode, train M) or restore the matching vae.pt")
     return vae, mdn
 
 
 class Agent:
     def __init__(self, ckpt_dir: str | Path, device: str | torch.device = "cpu", batch: int = 1, env: str | None = None,
-                 controller="controller.pt"):
+                 controller="controller.pt", mdnrnn: str = "mdnrnn.pt"):
         """``controller``: a controller checkpoint in ``ckpt_dir`` (checked to be trained in
-        this M's dream), or any object with ``act(z, h, greedy) -> actions``."""
+        the dream of M, the checkpoint ``mdnrnn`` of ``ckpt_dir``), or any object with
+        ``act(z, h, greedy) -> actions``."""
         ckpt_dir = Path(ckpt_dir)
         self.device = torch.device(device)
-        self.vae, self.mdn = load_world_model(ckpt_dir, env, self.device)
+        self.vae, self.mdn = load_world_model(ckpt_dir, env, self.device, mdnrnn)
         self.vae, self.mdn = self.vae.to(self.device), self.mdn.to(self.device)
         self.env = self.vae.checkpoint["dataset"]["env"]
         if isinstance(controller, (str, Path)):
             path = ckpt_dir / controller
             self.controller = load_controller(path, self.device).to(self.device)
             check_env(self.controller.checkpoint, self.env, path)
-            if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(ckpt_dir / "mdnrnn.pt"):
-                raise VmavcError(f"{path} was trained in the dream of another MDN-RNN than {ckpt_dir / 'mdnrnn.pt'}: "
+            if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(ckpt_dir / mdnrnn):
+                raise VmavcError(f"{path} was trained in the dream of another MDN-RNN than {ckpt_dir / mdnrnn}: "
                                  "retrain the controller (stage 6) or restore the matching mdnrnn.pt")
         elif callable(getattr(controller, "act", None)):  # e.g. an SB3 policy (vmavc.envs.sb3.SB3Controller)
             self.controller = controller
