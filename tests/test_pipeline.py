@@ -4,6 +4,7 @@ finished work."""
 
 import hashlib
 import json
+import os
 import shutil
 
 import gymnasium as gym
@@ -178,6 +179,60 @@ def test_iterative_rounds(tmp_path):
     resumed = run_script("run_pipeline.py", *args, timeout=300)
     assert resumed.returncode == 0, resumed.stderr[-3000:]
     assert (ck / "controller_round0.pt").exists() and (ck / "eval_round1.json").exists()
+    with h5py.File(ep) as f:
+        assert f.attrs["updated"] == updated
+
+
+def _sha(path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _rmsprop_steps(path) -> int:
+    """Optimizer steps a V resume point has taken (RMSProp's per-parameter step count)."""
+    state = torch.load(path, weights_only=False)["train_state"]["optimizer"]["state"]
+    return int(next(iter(state.values()))["step"])
+
+
+def test_rounds_fine_tune_v(tmp_path):
+    """--vae.round-epochs: each round fine-tunes V on the grown file, going on from the previous
+    round's weights and RMSProp state; the previous V is kept, M learns the new V's latents, a
+    kill inside the fine-tuning resumes it, and tools/rounds.py flies each controller with its
+    own V and M."""
+    args = ("--root", tmp_path, *SMOKE, "--rounds.rounds", "1", "--rounds.episodes", "6", "--vae.round-epochs", "2")
+    ck, ep = tmp_path / "checkpoints" / "cartpole", tmp_path / "data" / "cartpole" / "episodes.h5"
+    # the smoke V trains 1 epoch of 4 batches; the 2nd V epoch reached is the round's first
+    killed = run_script("run_pipeline.py", *args, timeout=300, env={**os.environ, "VMAVC_KILL_AT": "vae_last:2"})
+    assert killed.returncode == -9, killed.stderr[-3000:]
+    assert (ck / "vae_round0.pt").exists() and (ck / "vae_last_round0.pt").exists()
+    assert not (ck / "eval_round1.json").exists()
+    assert _rmsprop_steps(ck / "vae_last_round0.pt") == 4 and _rmsprop_steps(ck / "vae_last.pt") == 8
+    res = run_script("run_pipeline.py", *args, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "vae epoch 2/2" in res.stderr and "vae epoch 1/2" not in res.stderr  # resumed, not restarted
+    assert _rmsprop_steps(ck / "vae_last.pt") == 12  # 4 + 2 x 4: the optimizer went on, it did not restart
+    with h5py.File(ep) as f:
+        updated = f.attrs["updated"]
+    v, v0 = (torch.load(ck / n, weights_only=False) for n in ("vae.pt", "vae_round0.pt"))
+    assert v["dataset"]["updated"] == updated != v0["dataset"]["updated"]
+    assert _sha(ck / "vae.pt") != _sha(ck / "vae_round0.pt")
+    m, m0 = (torch.load(ck / n, weights_only=False) for n in ("mdnrnn.pt", "mdnrnn_round0.pt"))
+    assert m["dataset"]["vae_sha256"] == _sha(ck / "vae.pt")
+    assert m0["dataset"]["vae_sha256"] == _sha(ck / "vae_round0.pt")
+    with h5py.File(tmp_path / "data" / "cartpole" / "latents.h5") as f:
+        assert f.attrs["vae_sha256"] == _sha(ck / "vae.pt")
+    assert (ck / "probe_round0.json").exists() and (ck / "probe.json").exists()
+    out = run_inproc("rounds.py", "--root", tmp_path, *SMOKE, "--eval.episodes", "2", folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    rep = json.loads((ck / "rounds_validation.json").read_text())
+    assert [(r["round"], r["controller"], r["mdnrnn"], r["vae"]) for r in rep["rounds"]] == [
+        ("0", "controller_round0.pt", "mdnrnn_round0.pt", "vae_round0.pt"),
+        ("last", "controller.pt", "mdnrnn.pt", "vae.pt")]
+    # a rerun trains nothing: V stays the round's
+    v_sha = _sha(ck / "vae.pt")
+    again = run_script("run_pipeline.py", *args, timeout=300)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "vae: already trained for 2 epochs" in again.stdout, again.stdout
+    assert _sha(ck / "vae.pt") == v_sha
     with h5py.File(ep) as f:
         assert f.attrs["updated"] == updated
 

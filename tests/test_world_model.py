@@ -556,3 +556,24 @@ def test_training_precision_recorded_and_weights_float32(tiny_cartpole, tmp_path
     assert mm["precision"] == precision and math.isfinite(mm["nll"])
     assert load_checkpoint(ck / "mdnrnn.pt")["metrics"]["precision"] == precision
     assert all(v.dtype == torch.float32 for v in load_checkpoint(ck / "mdnrnn.pt")["state_dict"].values())
+
+
+def test_vae_init_from_goes_on_and_refuses_another_architecture(tiny_cartpole, tmp_path):
+    """train_vae(init_from=a vae_last.pt): a fresh run starts from its weights and its RMSProp
+    state (a learning rate of 0 leaves the weights as they were and the step count goes on);
+    a checkpoint of another architecture is refused before anything is written."""
+    root = copy_root(tiny_cartpole, tmp_path / "r")
+    ep, _, ck = paths(root)
+    train_vae(ep, ck, vae_cfg(), seed=0, **CPU)
+    start = tmp_path / "start.pt"
+    shutil.copy2(ck / "vae_last.pt", start)
+    before = load_checkpoint(start)
+    train_vae(ep, ck, vae_cfg(lr=1e-30), seed=1, fresh=True, epochs=1, init_from=start, **CPU)
+    after = load_checkpoint(ck / "vae_last.pt")
+    assert all(torch.equal(after["state_dict"][k], v) for k, v in before["state_dict"].items())
+    steps = [int(next(iter(c["train_state"]["optimizer"]["state"].values()))["step"]) for c in (before, after)]
+    assert steps[0] > 0 and steps[1] == 2 * steps[0]  # one more epoch of as many batches, counted on
+    other = tmp_path / "other"
+    with pytest.raises(VmavcError, match="another architecture"):
+        train_vae(ep, other, vae_cfg(channels=(4, 8)), seed=0, fresh=True, init_from=start, **CPU)
+    assert not (other / "vae.pt").exists()

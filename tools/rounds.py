@@ -1,6 +1,7 @@
 """Did the last rounds help? Every controller a finished pipeline kept (``controller_round<k>.pt``
-and the last one, ``controller.pt``), each flown with the MDN-RNN it was trained in, on the same
-real episodes: by default the run's validation range, where choosing a round is allowed
+and the last one, ``controller.pt``), each flown with the MDN-RNN it was trained in and that M's
+V, on the same real episodes: by default the run's validation range, where choosing a round is
+allowed
 -> <ckpt>/rounds_<split>.json
     python tools/rounds.py --env penetration --root runs/penetration/seed3 --seed 3 --eval.episodes 300
 """
@@ -29,18 +30,23 @@ class Config(RunConfig):
     """the evaluation range flown (--eval.split is not used)"""
 
 
-def round_controllers(ckpt: Path) -> list[tuple[str, Path, Path]]:
-    """(round, controller, the MDN-RNN whose dream trained it) for every kept controller of the
-    run, in round order, the last controller last; an error where a controller's M is gone."""
+def round_controllers(ckpt: Path) -> list[tuple[str, Path, Path, Path]]:
+    """(round, controller, the MDN-RNN whose dream trained it, the VAE whose latents that M
+    learnt) for every kept controller of the run, in round order, the last controller last; an
+    error where a controller's M or that M's V is gone."""
     if not (ckpt / "controller.pt").exists():
         raise VmavcError(f"no controller.pt in {ckpt}: run the pipeline first")
     models = {file_sha256(p): p for p in ckpt.glob("mdnrnn*.pt")}
+    vaes = {file_sha256(p): p for p in ckpt.glob("vae*.pt")}
     out = []
     for name, path in [*((str(k), p) for k, p in pipeline.round_controllers(ckpt)), ("last", ckpt / "controller.pt")]:
         want = load_checkpoint(path)["dataset"].get("mdnrnn_sha256")
         if want not in models:
             raise VmavcError(f"{path} was trained in the dream of an MDN-RNN that {ckpt} no longer holds")
-        out.append((name, path, models[want]))
+        want_v = load_checkpoint(models[want])["dataset"].get("vae_sha256")
+        if want_v not in vaes:
+            raise VmavcError(f"{models[want]} learnt the latents of a VAE that {ckpt} no longer holds")
+        out.append((name, path, models[want], vaes[want_v]))
     return out
 
 
@@ -49,13 +55,13 @@ def main(cfg: Config) -> dict:
     ckpt, spec = cfg.ckpt_dir, get_spec(cfg.env)
     seed = eval_base_seed(cfg, cfg.split)
     rows = []
-    for name, controller, mdn in round_controllers(ckpt):
-        agent = Agent(ckpt, batch=10, env=cfg.env, controller=controller.name, mdnrnn=mdn.name)
+    for name, controller, mdn, vae in round_controllers(ckpt):
+        agent = Agent(ckpt, batch=10, env=cfg.env, controller=controller.name, mdnrnn=mdn.name, vae=vae.name)
         real = evaluate_real(agent, cfg.eval.episodes, seed=seed, progress=False, workers=cfg.eval.workers)
         s = returns_summary(spec, real["returns"], real["lengths"], real["infos"])
-        rows.append({"round": name, "controller": controller.name, "mdnrnn": mdn.name,
+        rows.append({"round": name, "controller": controller.name, "mdnrnn": mdn.name, "vae": vae.name,
                      **{k: v for k, v in s.items() if k != "returns"}})
-        print(f"rounds: {name:>4} ({controller.name} in {mdn.name}): real return {s['mean_return']:.2f}"
+        print(f"rounds: {name:>4} ({controller.name} in {mdn.name} of {vae.name}): real return {s['mean_return']:.2f}"
               + "".join(f", {k} {s[k]:.3f}" for k in spec.outcomes if k in s), flush=True)
     report = {"env": cfg.env, "seed": cfg.seed, "split": cfg.split, "episodes": cfg.eval.episodes,
               "reset_seeds": f"episode_seed({seed}, i) for i in 0..{cfg.eval.episodes - 1}", "rounds": rows}

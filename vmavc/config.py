@@ -62,6 +62,10 @@ class VAEConfig:
     objects count (0 = the paper's plain sum)"""
     max_frames_per_epoch: int | None = None
     """cap on training frames per epoch (None = all)"""
+    round_epochs: int = 0
+    """epochs of an iterative round's fine-tuning of V on the grown file, going on from the
+    previous round's weights and optimizer state (0: V is trained once, on the first
+    collection, and sees no round's frames)"""
     val_frames: int = 4096
     """test-split frames used for validation each epoch"""
     buffer_frames: int = 65536
@@ -431,7 +435,8 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
     "vae": {"z_dim": (_INT, 1, 4096, True, True), "epochs": (_INT, 1, 10**6, True, True),
             "batch_size": (_INT, 1, 65536, True, True), "lr": (_FLOAT, 0, 10, False, True),
             "kl_tolerance": (_FLOAT, 0, 1000, True, True), "colour_weight": (_FLOAT, 0, 1, True, True),
-            "max_frames_per_epoch": (_INT, 1, 10**10, True, True), "val_frames": (_INT, 1, 10**7, True, True),
+            "max_frames_per_epoch": (_INT, 1, 10**10, True, True), "round_epochs": (_INT, 0, 10**6, True, True),
+            "val_frames": (_INT, 1, 10**7, True, True),
             "buffer_frames": (_INT, 1, 10**8, True, True)},
     "mdn": {"hidden": (_INT, 1, 16384, True, True), "n_gaussians": (_INT, 1, 256, True, True),
             "seq_len": (_INT, 1, 10**5, True, True), "epochs": (_INT, 1, 10**6, True, True),

@@ -16,8 +16,9 @@ stage  function               reads                              writes
 =====  =====================  =================================  ==========================================
 
 :func:`main` runs them in order, then the iterative rounds the config asks for (collect real
-episodes with the latest controller, re-encode, fine-tune M, retrain the AVF, train C on from
-the previous round's controller, evaluate: ``eval_round<r>.json``). Every stage skips work
+episodes with the latest controller, fine-tune V where ``vae.round_epochs`` asks, re-encode,
+fine-tune M, retrain the AVF, train C on from the previous round's controller, evaluate:
+``eval_round<r>.json``). Every stage skips work
 whose output is complete and valid and resumes work that was interrupted, so a rerun after a
 kill picks up where it stopped. Each stage reads the resolved config and what the previous
 stage wrote, and checks that it belongs to this env and run.
@@ -90,11 +91,11 @@ def collect(cfg: RunConfig, *, episodes: int | None = None, steps: int | None = 
     return s
 
 
-def train_v(cfg: RunConfig, *, fresh: bool = False) -> dict:
+def train_v(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = None, epochs: int | None = None) -> dict:
     """Stage 2: train the VAE on the episodes' frames (resumes from ``vae_last.pt``)."""
     check_data(cfg)
     m = train_vae(cfg.episodes_path, cfg.ckpt_dir, cfg.vae, seed=cfg.seed, fresh=fresh, threads=cfg.threads,
-                  device=cfg.device)
+                  device=cfg.device, epochs=epochs, init_from=init_from)
     if m["skipped"]:
         print(f"vae: already trained for {m['epochs']} epochs in {cfg.ckpt_dir} (use --fresh to retrain)")
     else:
@@ -276,7 +277,9 @@ def main(cfg: RunConfig) -> dict:
         first = first_collection_episodes(cfg, store.lengths if store.env_steps is None else store.env_steps)
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
     result = None
-    run("vae", train_v, cfg)
+    v_rounds = rounds and cfg.vae.round_epochs > 0
+    if not (rounds_begun and v_rounds):  # once a round has fine-tuned V, V is that round's
+        run("vae", train_v, cfg)
     run("encode", encode, cfg)
     run("probe", probe, cfg)
     if not rounds_begun:
@@ -289,9 +292,22 @@ def main(cfg: RunConfig) -> dict:
     for r in range(1, rounds + 1):
         print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps})")
         run("collect", collect, cfg, episodes=first + r * k, policy=f"controller:{ckpt}:{eps}")
+        updated = read_header(cfg.episodes_path)["updated"]
+        if v_rounds:  # V goes on, weights and optimizer, on the grown file; the previous round's V is kept
+            prev_v, prev_last = ckpt / f"vae_round{r - 1}.pt", ckpt / f"vae_last_round{r - 1}.pt"
+            last_v = ckpt / "vae_last.pt"  # absent: killed as the fine-tuning began
+            v_stale = not last_v.exists() or load_checkpoint(last_v, "vae")["dataset"].get("updated") != updated
+            if v_stale and not prev_last.exists():
+                keep("vae.pt", prev_v.name)
+                keep("vae_last.pt", prev_last.name)
+            run("vae", train_v, cfg, fresh=v_stale, init_from=prev_last, epochs=cfg.vae.round_epochs)
         run("encode", encode, cfg)
+        if v_rounds:  # probe.json describes the V beside it
+            if not (ckpt / f"probe_round{r - 1}.json").exists():
+                keep("probe.json", f"probe_round{r - 1}.json")
+            run("probe", probe, cfg)
         trained_on = load_checkpoint(ckpt / "mdnrnn_last.pt", "mdnrnn")["dataset"].get("updated")
-        stale = trained_on != read_header(cfg.episodes_path)["updated"]
+        stale = trained_on != updated
         prev = ckpt / f"mdnrnn_round{r - 1}.pt"
         if stale:  # keep the previous round's model, and fine-tune it on the grown file
             keep("mdnrnn.pt", prev.name)

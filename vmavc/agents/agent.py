@@ -27,31 +27,31 @@ from vmavc.models.vae import VAE
 
 
 def load_world_model(ckpt_dir: str | Path, env: str | None = None, device: str | torch.device = "cpu",
-                     mdnrnn: str = "mdnrnn.pt") -> tuple[VAE, MDNRNN]:
-    """V and M (``mdnrnn``, a file of ``ckpt_dir``) of ``ckpt_dir``, checked to be of ``env``
-    (when given) and to belong together."""
+                     mdnrnn: str = "mdnrnn.pt", vae: str = "vae.pt") -> tuple[VAE, MDNRNN]:
+    """V and M (``vae`` and ``mdnrnn``, files of ``ckpt_dir``) of ``ckpt_dir``, checked to be
+    of ``env`` (when given) and to belong together."""
     ckpt_dir = Path(ckpt_dir)
-    vae = VAE.load(ckpt_dir / "vae.pt", device)
+    v = VAE.load(ckpt_dir / vae, device)
     mdn = MDNRNN.load(ckpt_dir / mdnrnn, device)
-    env = env or vae.checkpoint["dataset"].get("env")
-    check_env(vae.checkpoint, env, ckpt_dir / "vae.pt")
+    env = env or v.checkpoint["dataset"].get("env")
+    check_env(v.checkpoint, env, ckpt_dir / vae)
     check_env(mdn.checkpoint, env, ckpt_dir / mdnrnn)
     want = mdn.checkpoint["dataset"].get("vae_sha256")
-    if want is not None and want != file_sha256(ckpt_dir / "vae.pt"):
-        raise VmavcError(f"{ckpt_dir / mdnrnn} was trained on the latents of another VAE than {ckpt_dir / 'vae.pt'}: "
-                         "rerun stages 3-4 (encode, train M) or restore the matching vae.pt")
-    return vae, mdn
+    if want is not None and want != file_sha256(ckpt_dir / vae):
+        raise VmavcError(f"{ckpt_dir / mdnrnn} was trained on the latents of another VAE than {ckpt_dir / vae}: "
+                         f"rerun stages 3-4 (encode, train M) or restore the matching {vae}")
+    return v, mdn
 
 
 class Agent:
     def __init__(self, ckpt_dir: str | Path, device: str | torch.device = "cpu", batch: int = 1, env: str | None = None,
-                 controller="controller.pt", mdnrnn: str = "mdnrnn.pt"):
+                 controller="controller.pt", mdnrnn: str = "mdnrnn.pt", vae: str = "vae.pt"):
         """``controller``: a controller checkpoint in ``ckpt_dir`` (checked to be trained in
-        the dream of M, the checkpoint ``mdnrnn`` of ``ckpt_dir``), or any object with
-        ``act(z, h, greedy) -> actions``."""
+        the dream of M, the checkpoint ``mdnrnn`` of ``ckpt_dir``, whose latents are those of
+        V, the checkpoint ``vae``), or any object with ``act(z, h, greedy) -> actions``."""
         ckpt_dir = Path(ckpt_dir)
         self.device = torch.device(device)
-        self.vae, self.mdn = load_world_model(ckpt_dir, env, self.device, mdnrnn)
+        self.vae, self.mdn = load_world_model(ckpt_dir, env, self.device, mdnrnn, vae)
         self.vae, self.mdn = self.vae.to(self.device), self.mdn.to(self.device)
         self.env = self.vae.checkpoint["dataset"]["env"]
         if isinstance(controller, (str, Path)):

@@ -11,6 +11,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from vmavc.checkpoint import load_checkpoint
 from vmavc.config import VAEConfig
 from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
@@ -62,11 +63,17 @@ def save_recon_grid(model: VAE, frames: np.ndarray, path: Path, device, n: int =
 def train_vae(
     episodes_path: Path, ckpt_dir: Path, cfg: VAEConfig, *, seed: int = 0, fresh: bool = False,
     progress: bool = True, tensorboard: bool = True, threads: int = 0, device: str = "auto",
+    epochs: int | None = None, init_from: Path | None = None,
 ) -> dict:
-    """Train (or resume training) the VAE; returns the final metrics. Writes ``vae.pt`` (best),
-    ``vae_last.pt`` (resume point, after every epoch), ``vae_recon.png`` and TensorBoard logs
-    under ``ckpt_dir``. ``cfg.precision``: ``fp32``, ``bf16`` (mixed) or ``auto``
-    (:func:`~vmavc.train.common.resolve_precision`); validation always runs in float32."""
+    """Train (or resume training) the VAE for ``epochs`` (default ``cfg.epochs``); returns the
+    final metrics. Writes ``vae.pt`` (best), ``vae_last.pt`` (resume point, after every epoch),
+    ``vae_recon.png`` and TensorBoard logs under ``ckpt_dir``. ``init_from``: a fresh run starts
+    from that checkpoint's weights, and from its optimizer state where it holds one (a
+    ``vae_last.pt``: an iterative round fine-tunes the previous round's V on the grown file for
+    ``cfg.round_epochs``; RMSProp's running averages are kept because a fresh one's first
+    steps are about ten times the learning rate). ``cfg.precision``: ``fp32``, ``bf16`` (mixed)
+    or ``auto`` (:func:`~vmavc.train.common.resolve_precision`); validation always runs in float32."""
+    epochs = cfg.epochs if epochs is None else epochs
     device = setup_torch(threads, device, seed)
     precision = resolve_precision(cfg.precision, device)
     dataset = dataset_identity(episodes_path)
@@ -82,9 +89,20 @@ def train_vae(
         raise VmavcError(f"{ck.last} was trained with --vae.colour-weight {ck.resumed['extra'].get('colour_weight', 0.0)}, "
                          f"not {cfg.colour_weight}; pass that or use --fresh to start over")
     ck.restore(model, opt, model.config)
-    if ck.start_epoch >= cfg.epochs:
+    if ck.start_epoch >= epochs:
         store.close()
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
+    if init_from is not None and ck.start_epoch == 0:
+        init = load_checkpoint(init_from, "vae")
+        if init["config"] != model.config:
+            store.close()
+            raise VmavcError(f"--init-from {init_from} has another architecture {init['config']}, not {model.config}")
+        model.load_state_dict(init["state_dict"])
+        if init.get("train_state"):
+            lrs = [g["lr"] for g in opt.param_groups]
+            opt.load_state_dict(init["train_state"]["optimizer"])
+            for g, lr in zip(opt.param_groups, lrs):
+                g["lr"] = lr
     weights = None
     if cfg.colour_weight > 0:  # colour frequencies of a fixed sample of training frames
         idx = np.flatnonzero(store.frame_mask("train"))
@@ -98,9 +116,9 @@ def train_vae(
     step = ck.start_epoch * (-(-per_epoch // cfg.batch_size))
     metrics: dict = {}
     t_start, images = time.perf_counter(), 0
-    for epoch in range(ck.start_epoch, cfg.epochs):
+    for epoch in range(ck.start_epoch, epochs):
         rng = np.random.default_rng([seed, epoch])
-        bar = tqdm(total=per_epoch, desc=f"vae epoch {epoch + 1}/{cfg.epochs}", unit="img", disable=not progress,
+        bar = tqdm(total=per_epoch, desc=f"vae epoch {epoch + 1}/{epochs}", unit="img", disable=not progress,
                    dynamic_ncols=True)
         seen = 0
         model.train()
@@ -133,5 +151,5 @@ def train_vae(
                      on_best=lambda: save_recon_grid(model, val, ckpt_dir / "vae_recon.png", device))
     tb.close()
     store.close()
-    return {"skipped": False, "epochs": cfg.epochs, **metrics, "seconds": time.perf_counter() - t_start,
+    return {"skipped": False, "epochs": epochs, **metrics, "seconds": time.perf_counter() - t_start,
             "config": asdict(cfg)}
