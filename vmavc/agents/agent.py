@@ -60,7 +60,7 @@ class Agent:
             check_env(self.controller.checkpoint, self.env, path)
             if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(ckpt_dir / mdnrnn):
                 raise VmavcError(f"{path} was trained in the dream of another MDN-RNN than {ckpt_dir / mdnrnn}: "
-                                 "retrain the controller (stage 6) or restore the matching mdnrnn.pt")
+                                 f"retrain the controller (stage 6) or restore the matching {mdnrnn}")
         elif callable(getattr(controller, "act", None)):  # e.g. an SB3 policy (vmavc.envs.sb3.SB3Controller)
             self.controller = controller
         else:

@@ -125,6 +125,14 @@ class TBLogger:
             self.w.close()
 
 
+def _load_optimizer(optimizer: torch.optim.Optimizer, state: dict) -> None:
+    """A saved optimizer state, with the learning rate asked for now winning over the saved one."""
+    lrs = [g["lr"] for g in optimizer.param_groups]
+    optimizer.load_state_dict(state)
+    for g, lr in zip(optimizer.param_groups, lrs):
+        g["lr"] = lr
+
+
 class EpochCheckpointer:
     """Resumable epoch loop state: ``<name>_last.pt`` after every epoch (weights, optimizer,
     RNG, epoch, best metric) and ``<name>.pt`` for the best validation metric so far."""
@@ -155,11 +163,23 @@ class EpochCheckpointer:
                 f"{self.last} was trained with another architecture {self.resumed['config']}; use --fresh to start over"
             )
         model.load_state_dict(self.resumed["state_dict"])
-        lrs = [g["lr"] for g in optimizer.param_groups]
-        optimizer.load_state_dict(self.resumed["train_state"]["optimizer"])
-        for g, lr in zip(optimizer.param_groups, lrs):
-            g["lr"] = lr  # the learning rate asked for now wins over the saved one
+        _load_optimizer(optimizer, self.resumed["train_state"]["optimizer"])
         set_rng_state(self.resumed["train_state"]["rng"])
+
+    def start_from(self, init_from: Path | None, model: torch.nn.Module,
+                   optimizer: torch.optim.Optimizer | None = None) -> None:
+        """A run that starts at epoch 0 takes ``init_from``'s weights instead of random ones (an
+        iterative round fine-tunes the previous round's model), and its optimizer state where
+        ``optimizer`` is given and the checkpoint holds one (a ``<name>_last.pt``); a resumed
+        run, or none given, changes nothing."""
+        if init_from is None or self.start_epoch != 0:
+            return
+        init = load_checkpoint(init_from, self.kind)
+        if init["config"] != model.config:
+            raise VmavcError(f"--init-from {init_from} has another architecture {init['config']}, not {model.config}")
+        model.load_state_dict(init["state_dict"])
+        if optimizer is not None and init.get("train_state"):
+            _load_optimizer(optimizer, init["train_state"]["optimizer"])
 
     def end_epoch(self, epoch: int, model, optimizer, config: dict, metric: float, metrics: dict,
                   on_best: Callable[[], None] | None = None) -> bool:

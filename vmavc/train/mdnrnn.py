@@ -13,7 +13,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vmavc.checkpoint import load_checkpoint
 from vmavc.config import MDNConfig
 from vmavc.data.latents import LatentEpisodes
 from vmavc.envs.registry import agent_steps, get_spec
@@ -144,11 +143,7 @@ def train_mdnrnn(
     ck.restore(model, opt, model.config)
     if ck.start_epoch >= epochs:
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
-    if init_from is not None and ck.start_epoch == 0:
-        init = load_checkpoint(init_from, "mdnrnn")
-        if init["config"] != model.config:
-            raise VmavcError(f"--init-from {init_from} has another architecture {init['config']}, not {model.config}")
-        model.load_state_dict(init["state_dict"])
+    ck.start_from(init_from, model)
     sigma0 = baseline_sigma(data)
     val_split = "test" if len(data.episode_ids("test")) else "train"
     scales = {"gmm": cfg.beta_gmm, "done": cfg.beta_done, **({"reward": cfg.beta_reward} if predict_reward else {})}

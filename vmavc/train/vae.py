@@ -11,7 +11,6 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from vmavc.checkpoint import load_checkpoint
 from vmavc.config import VAEConfig
 from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
@@ -92,17 +91,11 @@ def train_vae(
     if ck.start_epoch >= epochs:
         store.close()
         return {"skipped": True, "epochs": ck.start_epoch, **(ck.history[-1] if ck.history else {})}
-    if init_from is not None and ck.start_epoch == 0:
-        init = load_checkpoint(init_from, "vae")
-        if init["config"] != model.config:
-            store.close()
-            raise VmavcError(f"--init-from {init_from} has another architecture {init['config']}, not {model.config}")
-        model.load_state_dict(init["state_dict"])
-        if init.get("train_state"):
-            lrs = [g["lr"] for g in opt.param_groups]
-            opt.load_state_dict(init["train_state"]["optimizer"])
-            for g, lr in zip(opt.param_groups, lrs):
-                g["lr"] = lr
+    try:
+        ck.start_from(init_from, model, opt)
+    except VmavcError:
+        store.close()
+        raise
     weights = None
     if cfg.colour_weight > 0:  # colour frequencies of a fixed sample of training frames
         idx = np.flatnonzero(store.frame_mask("train"))
