@@ -181,6 +181,18 @@ def test_iterative_rounds(tmp_path):
     assert (ck / "controller_round0.pt").exists() and (ck / "eval_round1.json").exists()
     with h5py.File(ep) as f:
         assert f.attrs["updated"] == updated
+    # killed in the first epoch of round 1's M fine-tuning: its fresh start had unlinked both M
+    # files. The rerun fine-tunes round 0's model again (kept once, not overwritten) to the same weights
+    m_before, m0_sha = torch.load(ck / "mdnrnn.pt", weights_only=False), _sha(ck / "mdnrnn_round0.pt")
+    for name in ("mdnrnn.pt", "mdnrnn_last.pt", "eval_round1.json"):
+        (ck / name).unlink()
+    resumed = run_script("run_pipeline.py", *args, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert _sha(ck / "mdnrnn_round0.pt") == m0_sha
+    m_after = torch.load(ck / "mdnrnn.pt", weights_only=False)
+    assert m_after["dataset"]["updated"] == updated
+    assert m_after["state_dict"].keys() == m_before["state_dict"].keys()
+    assert all(torch.equal(m_after["state_dict"][k], m_before["state_dict"][k]) for k in m_before["state_dict"])
 
 
 def _sha(path) -> str:

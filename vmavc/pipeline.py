@@ -306,10 +306,10 @@ def main(cfg: RunConfig) -> dict:
             if not (ckpt / f"probe_round{r - 1}.json").exists():
                 keep("probe.json", f"probe_round{r - 1}.json")
             run("probe", probe, cfg)
-        trained_on = load_checkpoint(ckpt / "mdnrnn_last.pt", "mdnrnn")["dataset"].get("updated")
-        stale = trained_on != updated
+        last_m = ckpt / "mdnrnn_last.pt"  # absent: killed in the fine-tuning's first epoch (a fresh start unlinks it)
+        stale = not last_m.exists() or load_checkpoint(last_m, "mdnrnn")["dataset"].get("updated") != updated
         prev = ckpt / f"mdnrnn_round{r - 1}.pt"
-        if stale:  # keep the previous round's model, and fine-tune it on the grown file
+        if stale and not prev.exists():  # keep the previous round's model once; fine-tune it on the grown file
             keep("mdnrnn.pt", prev.name)
         run("mdnrnn", train_m, cfg, fresh=stale, init_from=prev if prev.exists() else None, epochs=cfg.mdn.round_epochs)
         run("avf", train_avf, cfg)
