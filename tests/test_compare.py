@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import h5py
 import numpy as np
 import pytest
 import torch
@@ -129,6 +130,82 @@ def test_compare_bad_method(tmp_path):
     assert "unknown method 'dqn'" in line
     line = one_error_line(run_inproc("compare.py", "--runs", tmp_path, "--methods", "scripted", folder="tools"))
     assert "cartpole has no scripted reference" in line
+
+
+def test_model_free_rows_on_a_fresh_seed_collect_the_real_data_and_train_no_world_model(tmp_path, monkeypatch):
+    """The model-free rows read only the budget of the world model's real data: without rounds a
+    fresh seed collects that data (the pipeline's first stage, the same episodes) and trains no
+    V or M; with rounds (whose episodes a controller collects) the whole pipeline runs first."""
+    import vmavc.pipeline
+    from vmavc import compare
+    from vmavc.config import resolve
+
+    out = run_inproc("compare.py", "--seeds", "0", "--runs", tmp_path, *SMOKE, "--methods", "random", folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    run = tmp_path / "cartpole" / "seed0"
+    with h5py.File(run / "data" / "cartpole" / "episodes.h5") as f:
+        assert len(f["episodes/length"]) == 24  # the smoke data budget
+    ck = run / "checkpoints" / "cartpole"
+    assert not any((ck / n).exists() for n in ("vae.pt", "mdnrnn.pt", "eval.json"))
+    rep = json.loads((ck / "compare.json").read_text())
+    assert list(rep["methods"]) == ["random"] and rep["methods"]["random"]["episodes"] == 3
+    called = []
+    monkeypatch.setattr(vmavc.pipeline, "main", lambda cfg: called.append(cfg.seed))
+    cfg = resolve("cartpole", "smoke", root=tmp_path / "r", seed=3)
+    compare.world_model(resolve("cartpole", "smoke", {"rounds": {"rounds": 1}}, root=tmp_path / "r", seed=3), ("random",))
+    compare.world_model(cfg, ("random", "vmavc"))
+    assert called == [3, 3]
+
+
+def _cell(ret: float, steps: int | None = None) -> dict:
+    return {"mean_return": ret, "episodes": 3, "train": {} if steps is None else {"real_env_steps": steps, "seconds": 1.0}}
+
+
+def test_cells_run_later_merge_into_a_comparison(tmp_path):
+    """--into: a row run later on the seeds it lacked joins an existing comparison.json; the
+    cells it held stand, the intervals are recomputed over all, and a conflicting cell, other
+    evaluation episodes or a comparison whose stored intervals its values no longer give are refused."""
+    from vmavc import compare
+
+    ev = {"name": "test", "episodes": 3, "base_seeds": {"1": 1000001, "2": 1000002}}
+    old = [{"seed": 1, "methods": {"random": _cell(-500.0), "sb3_ppo": _cell(-480.0, 30)}},
+           {"seed": 2, "methods": {"random": _cell(-498.0)}}]
+    methods = ("sb3_ppo", "random")
+    comparison = {"env": "acrobot", "seeds": [1, 2], "methods": {m: compare.METHODS[m] for m in methods},
+                  "evaluation": ev, "aggregate": compare.aggregate(old, methods), "cost": compare.costs(old, methods, {}),
+                  "note": "kept", "per_seed": [{"seed": r["seed"], **r["methods"]} for r in old]}
+    into = tmp_path / "comparison.json"
+    into.write_text(json.dumps(comparison))
+    where = {"split": "test", "base_seed": 1000002, "episodes": 3}
+    later = {"env": "acrobot", "seed": 2, "evaluation": where,
+             "methods": {"sb3_ppo": {**_cell(-460.0, 31), "returns": [-460.0] * 3}, "random": _cell(-498.0)}}
+    ck = tmp_path / "runs" / "acrobot" / "seed2" / "checkpoints" / "acrobot"
+    ck.mkdir(parents=True)
+    (ck / "compare.json").write_text(json.dumps(later))
+    out = run_inproc("compare.py", "--env", "acrobot", "--seeds", "2", "--runs", tmp_path / "runs", "--into", into,
+                     folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "merged: seed 2 sb3_ppo" in out.stdout
+    got = json.loads(into.read_text())
+    assert got["aggregate"]["mean_return"]["sb3_ppo"]["per_seed"] == [-480.0, -460.0]
+    assert got["aggregate"]["mean_return"]["sb3_ppo"]["mean"] == -470.0
+    assert got["aggregate"]["mean_return"]["random"]["per_seed"] == [-500.0, -498.0]
+    assert got["cost"]["sb3_ppo"] == {"seeds": [1, 2], "real_env_steps": [30, 31], "dream_steps": [None, None],
+                                      "seconds": [1.0, 1.0]}
+    assert got["per_seed"][1] == {"seed": 2, "sb3_ppo": _cell(-460.0, 31), "random": _cell(-498.0)}  # no returns
+    assert got["note"] == "kept" and got["evaluation"] == ev
+    with pytest.raises(Exception, match="already holds another result"):
+        compare.merge_cells(got, [{**later, "methods": {"random": _cell(-497.0)}}])
+    with pytest.raises(Exception, match="not the comparison's episodes"):
+        compare.merge_cells(got, [{**later, "evaluation": {**where, "base_seed": 1002}}])
+    with pytest.raises(Exception, match="not one of the comparison's seeds"):
+        compare.merge_cells(got, [{**later, "seed": 7}])
+    tampered = {**got, "cost": {**got["cost"], "sb3_ppo": {**got["cost"]["sb3_ppo"], "real_env_steps": [30, 99]}}}
+    with pytest.raises(Exception, match="not those of its own per-seed values"):
+        compare.merge_cells(tampered, [])
+    line = one_error_line(run_inproc("compare.py", "--env", "cartpole", "--seeds", "2", "--runs", tmp_path / "runs",
+                                     "--into", into, folder="tools"))
+    assert "is the comparison of 'acrobot', not --env 'cartpole'" in line
 
 
 def test_report_tables_every_compared_env(compared):

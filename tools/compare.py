@@ -8,6 +8,8 @@ Fig. 7's ``critics.png`` (AVF against MLP critic) and the first seed's ``attenti
     python tools/compare.py --env cartpole --seeds 1 2 3 4 5
     python tools/compare.py --env acrobot --seeds 1 2 3 --methods vmavc vmc_cma random
     python tools/compare.py --env cartpole --ray --threads 1   # the seeds as Ray tasks, one core each
+    python tools/compare.py --env acrobot --seeds 2 3 --methods sb3_dqn   # a row on seeds it lacks, then:
+    python tools/compare.py --env acrobot --seeds 2 3 --into docs/results/acrobot/comparison.json
 """
 
 from __future__ import annotations
@@ -54,6 +56,10 @@ class Config(RunConfig):
     """where the results come from, where the table alone would not say (e.g. rows carried over
     from another comparison): kept in comparison.json, printed under the env's table by
     tools/report.py"""
+    into: Path | None = None
+    """train and fly nothing: add the cells of the --seeds' compare.json files under --runs to this
+    comparison.json (e.g. a committed one) where it lacks them, its aggregates recomputed; a cell it
+    holds with another value, or other evaluation episodes, is refused"""
     aggregate_only: bool = False
     """train and fly nothing: aggregate what each seed's compare.json already holds (every
     method measured on any of the seeds; --methods is ignored)"""
@@ -99,6 +105,34 @@ def run_seeds(cfg: Config, methods: tuple[str, ...]) -> tuple[list[dict], dict[i
     return reports, failed
 
 
+def seed_reports(cfg: Config, folder: Path) -> list[dict]:
+    """Every --seeds' ``compare.json`` under ``folder``; a seed without one is an error."""
+    reports = []
+    for seed in cfg.seeds:
+        f = folder / f"seed{seed}" / "checkpoints" / cfg.env / "compare.json"
+        if not f.exists():
+            raise VmavcError(f"seed {seed} has no {f}; run the comparison for it first")
+        reports.append(json.loads(f.read_text()))
+    return reports
+
+
+def merge_into(cfg: Config, folder: Path) -> dict:
+    """--into: the seeds' cells added to an existing comparison.json, written back in place."""
+    if cfg.aggregate_only:
+        raise VmavcError("--into and --aggregate-only are two ways to aggregate: give one")
+    if not cfg.into.is_file():
+        raise VmavcError(f"--into {cfg.into}: no such comparison.json")
+    comparison = json.loads(cfg.into.read_text())
+    if comparison.get("env") != cfg.env:
+        raise VmavcError(f"--into {cfg.into} is the comparison of {comparison.get('env')!r}, not --env {cfg.env!r}")
+    merged = compare.merge_cells(comparison, seed_reports(cfg, folder))
+    if cfg.note:
+        merged["note"] = cfg.note
+    atomic_write_json(cfg.into, merged)
+    print(f"report: {cfg.into}")
+    return merged
+
+
 def main(cfg: Config) -> dict:
     if not cfg.seeds:
         raise VmavcError("--seeds needs at least one seed")
@@ -113,13 +147,10 @@ def main(cfg: Config) -> dict:
     if cfg.ray_retries < 0:
         raise VmavcError(f"--ray-retries must be >= 0, got {cfg.ray_retries}")
     failed: dict[int, str] = {}
+    if cfg.into is not None:
+        return merge_into(cfg, folder)
     if cfg.aggregate_only:
-        reports = []
-        for seed in cfg.seeds:
-            f = folder / f"seed{seed}" / "checkpoints" / cfg.env / "compare.json"
-            if not f.exists():
-                raise VmavcError(f"--aggregate-only: seed {seed} has no {f}; run the comparison for it first")
-            reports.append(json.loads(f.read_text()))
+        reports = seed_reports(cfg, folder)
         methods = tuple(m for m in compare.METHODS if any(m in r["methods"] for r in reports))
     else:
         reports, failed = run_seeds(cfg, methods)

@@ -43,7 +43,7 @@ from vmavc.agents.es import gradient_variance, train_es
 from vmavc.agents.evaluate import evaluate_policy, evaluate_real, returns_summary
 from vmavc.agents.ppo import run_record, snapshot_controllers, train_controller
 from vmavc.checkpoint import load_checkpoint
-from vmavc.config import RunConfig, eval_base_seed
+from vmavc.config import RunConfig, eval_base_seed, first_collection_budget
 from vmavc.data.store import EpisodeStore, read_header
 from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
@@ -231,19 +231,31 @@ def seed_configs(cfg: RunConfig, folder: Path, seeds) -> list[RunConfig]:
     return [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in seeds]
 
 
-def world_model(cfg: RunConfig) -> None:
-    """Run the whole pipeline where ``cfg.root`` has no finished run (its ``eval.json``)."""
-    if not (cfg.ckpt_dir / "eval.json").exists():
-        from vmavc import pipeline
+MODEL_FREE = ("sb3_ppo", "sb3_dqn", "random", "scripted")  # rows that read the real data's budget, no model
 
-        print(f"seed {cfg.seed} has no finished pipeline under {cfg.root}: running it")
-        pipeline.main(cfg)
+
+def world_model(cfg: RunConfig, methods=None) -> None:
+    """Run the whole pipeline where ``cfg.root`` has no finished run (its ``eval.json``). Where
+    every one of ``methods`` is model-free and the run has no rounds (whose episodes the
+    controller collects), the real data alone fix their budget: only the collection runs."""
+    if (cfg.ckpt_dir / "eval.json").exists():
+        return
+    from vmavc import pipeline
+
+    if methods is not None and all(m in MODEL_FREE for m in methods) and cfg.rounds.rounds == 0:
+        print(f"seed {cfg.seed}: model-free rows only, collecting the world model's real data under {cfg.root}")
+        pipeline.prepare(cfg, "compare: collect")
+        pipeline.collect(cfg, **first_collection_budget(cfg))
+        return
+    print(f"seed {cfg.seed} has no finished pipeline under {cfg.root}: running it")
+    pipeline.main(cfg)
 
 
 def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
     """One seed's world model (the whole pipeline first, where ``cfg.root`` has no finished
-    run) and every method on it: :func:`run_seed`'s report. A Ray task of the comparison."""
-    world_model(cfg)
+    run; its real data alone for model-free rows, :func:`world_model`) and every method on it:
+    :func:`run_seed`'s report. A Ray task of the comparison."""
+    world_model(cfg, methods)
     return run_seed(cfg, methods, progress=progress, variance=variance, curve_episodes=curve_episodes)
 
 
@@ -331,6 +343,59 @@ def costs(reports: list[dict], methods, world_steps: dict[int, int | None]) -> d
             real = [world_steps.get(seed) for seed, _ in rows]
         out[m] = {"seeds": [seed for seed, _ in rows], "real_env_steps": real,
                   "dream_steps": [t.get("dream_steps") for _, t in rows], "seconds": [t.get("seconds") for _, t in rows]}
+    return out
+
+
+def world_steps_of(comparison: dict) -> dict[int, int | None]:
+    """A comparison's world-model data per seed (the real env steps of its model-based rows)."""
+    out: dict[int, int | None] = {}
+    for m, c in comparison.get("cost", {}).items():
+        if m not in MODEL_FREE:
+            out.update(zip(c["seeds"], c["real_env_steps"]))
+    return out
+
+
+def merge_cells(comparison: dict, reports: list[dict]) -> dict:
+    """``comparison`` (a ``comparison.json``) with the cells of ``reports`` (per-seed
+    ``compare.json`` reports of the same env and evaluation episodes, e.g. a row run later on its
+    own) that it lacks, its aggregates and costs recomputed. Refused: a cell it already holds with
+    another value, a report of another env or on other episodes, and a comparison whose stored
+    aggregates its own per-seed values no longer give (nothing is silently rewritten)."""
+    keys = tuple(comparison["aggregate"])
+    old = [{"seed": p["seed"], "methods": {m: v for m, v in p.items() if m != "seed"}} for p in comparison["per_seed"]]
+    methods = tuple(comparison["methods"])
+    world = world_steps_of(comparison)
+    by_seed = {r["seed"]: {**r, "methods": dict(r["methods"])} for r in old}
+    ev = comparison["evaluation"]
+    added = []
+    for rep in reports:
+        seed = rep["seed"]
+        where = rep["evaluation"]
+        want = {"split": ev["name"], "base_seed": ev["base_seeds"].get(str(seed)), "episodes": ev["episodes"]}
+        if rep["env"] != comparison["env"]:
+            raise VmavcError(f"seed {seed}'s report is of {rep['env']!r}, not {comparison['env']!r}")
+        if want["base_seed"] is None:
+            raise VmavcError(f"seed {seed} is not one of the comparison's seeds {comparison['seeds']}")
+        if {k: where.get(k) for k in want} != want:
+            raise VmavcError(f"seed {seed} was flown on {where}, not the comparison's episodes {want}")
+        row = by_seed.setdefault(seed, {"seed": seed, "methods": {}})
+        for m, cell in rep["methods"].items():
+            cell = {k: v for k, v in cell.items() if k != "returns"}
+            if m in row["methods"]:
+                if row["methods"][m] != cell:
+                    raise VmavcError(f"seed {seed} {m}: the comparison already holds another result for this cell")
+                continue
+            row["methods"][m] = cell
+            added.append((seed, m))
+    # checked last, as it is the dear part (the bootstrap of every row)
+    if costs(old, methods, world) != comparison["cost"] or aggregate(old, methods, keys) != comparison["aggregate"]:
+        raise VmavcError("the comparison's aggregates are not those of its own per-seed values: not merging into it")
+    merged = sorted(by_seed.values(), key=lambda r: r["seed"])
+    methods = tuple(m for m in METHODS if any(m in r["methods"] for r in merged))
+    out = {**comparison, "methods": {m: METHODS[m] for m in methods}, "aggregate": aggregate(merged, methods, keys),
+           "cost": costs(merged, methods, world),
+           "per_seed": [{"seed": r["seed"], **{m: r["methods"][m] for m in methods if m in r["methods"]}} for r in merged]}
+    print("merged: " + (", ".join(f"seed {s} {m}" for s, m in added) or "nothing new"))
     return out
 
 
