@@ -140,15 +140,21 @@ def test_model_free_rows_on_a_fresh_seed_collect_the_real_data_and_train_no_worl
     from vmavc import compare
     from vmavc.config import resolve
 
-    out = run_inproc("compare.py", "--seeds", "0", "--runs", tmp_path, *SMOKE, "--methods", "random", folder="tools")
+    out = run_inproc("compare.py", "--seeds", "0", "--runs", tmp_path, *SMOKE, "--data.episodes", "4",
+                     "--methods", "random", "sb3_ppo_10x", folder="tools")
     assert out.returncode == 0, out.stderr[-3000:]
     run = tmp_path / "cartpole" / "seed0"
     with h5py.File(run / "data" / "cartpole" / "episodes.h5") as f:
-        assert len(f["episodes/length"]) == 24  # the smoke data budget
+        assert len(f["episodes/length"]) == 4
+        budget = int(f["episodes/length"][:].sum())
     ck = run / "checkpoints" / "cartpole"
     assert not any((ck / n).exists() for n in ("vae.pt", "mdnrnn.pt", "eval.json"))
     rep = json.loads((ck / "compare.json").read_text())
-    assert list(rep["methods"]) == ["random"] and rep["methods"]["random"]["episodes"] == 3
+    assert list(rep["methods"]) == ["random", "sb3_ppo_10x"] and rep["methods"]["random"]["episodes"] == 3
+    ppo = rep["methods"]["sb3_ppo_10x"]["train"]  # 10x the data's env steps (8 envs step together: up to 7 over)
+    assert ppo["identity"]["steps"] == 10 * budget and 10 * budget <= ppo["real_env_steps"] < 10 * budget + 8
+    cost = json.loads((tmp_path / "cartpole" / "comparison.json").read_text())["cost"]["sb3_ppo_10x"]
+    assert cost["real_env_steps"] == [ppo["real_env_steps"]]
     called = []
     monkeypatch.setattr(vmavc.pipeline, "main", lambda cfg: called.append(cfg.seed))
     cfg = resolve("cartpole", "smoke", root=tmp_path / "r", seed=3)

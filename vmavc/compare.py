@@ -5,21 +5,22 @@ Per seed, the run's world model (``<root>/checkpoints/<env>``: V, M and the pipe
 controller) is shared by every model-based method, so the rows differ only in how the
 controller is trained:
 
-=============  ==============================================================  ======================
-method         controller                                                      file
-=============  ==============================================================  ======================
-``vmavc``      PPO in the dream with the AVF critic (the pipeline's stage 6)  ``controller.pt``
-``vmavc_mlp``  PPO in the dream with a plain MLP critic (the paper's ablation) ``controller_mlp.pt``
-``vmc_cma``    World Models' VM-C: CMA-ES on the same controller's parameters  ``controller_cma.pt``
-``pgpe_vob``   PGPE with the optimal vector baseline                           ``controller_pgpe.pt``
-``pgpe_ob``    PGPE with the optimal scalar baseline                           ``controller_pgpe_ob.pt``
-``sb3_ppo``    model-free SB3 PPO from the same pixels, as many env steps      ``sb3_ppo.zip``
-``sb3_dqn``    model-free SB3 DQN, likewise                                    ``sb3_dqn.zip``
-``sb3_dream``  SB3 PPO (``MlpPolicy`` on [z, h]) in the same dream, as many     ``sb3_dream_ppo.zip``
-               dream steps as ours (:func:`vmavc.envs.dream_sb3`)
-``random``     uniform random actions at the agent's decision rate (floor)     -
-``scripted``   the env's scripted reference, where it has one (ceiling)        -
-=============  ==============================================================  ======================
+===============  ==============================================================  ======================
+method           controller                                                      file
+===============  ==============================================================  ======================
+``vmavc``        PPO in the dream with the AVF critic (the pipeline's stage 6)  ``controller.pt``
+``vmavc_mlp``    PPO in the dream with a plain MLP critic (the paper's ablation) ``controller_mlp.pt``
+``vmc_cma``      World Models' VM-C: CMA-ES on the same controller's parameters  ``controller_cma.pt``
+``pgpe_vob``     PGPE with the optimal vector baseline                           ``controller_pgpe.pt``
+``pgpe_ob``      PGPE with the optimal scalar baseline                           ``controller_pgpe_ob.pt``
+``sb3_ppo``      model-free SB3 PPO from the same pixels, as many env steps      ``sb3_ppo.zip``
+``sb3_dqn``      model-free SB3 DQN, likewise                                    ``sb3_dqn.zip``
+``sb3_ppo_10x``  model-free SB3 PPO from the same pixels, 10x as many env steps ``sb3_ppo_10x.zip``
+``sb3_dream``    SB3 PPO (``MlpPolicy`` on [z, h]) in the same dream, as many     ``sb3_dream_ppo.zip``
+                 dream steps as ours (:func:`vmavc.envs.dream_sb3`)
+``random``       uniform random actions at the agent's decision rate (floor)     -
+``scripted``     the env's scripted reference, where it has one (ceiling)        -
+===============  ==============================================================  ======================
 
 Every method is evaluated on the run's ``eval.split`` range (the held-out ``test`` range by
 default), the same reset seeds for every method -> ``<ckpt>/compare.json``. Across seeds,
@@ -57,6 +58,7 @@ METHODS = {
     "pgpe_ob": "PGPE, optimal scalar baseline",
     "sb3_ppo": "SB3 PPO from pixels, same real steps",
     "sb3_dqn": "SB3 DQN from pixels, same real steps",
+    "sb3_ppo_10x": "SB3 PPO from pixels, 10x the real steps",
     "sb3_dream": "SB3 PPO in the dream, MLP on [z, h]",
     "random": "random actions (floor)",
     "scripted": "the env's scripted reference (ceiling)",
@@ -64,7 +66,9 @@ METHODS = {
 DEFAULT_METHODS = ("vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo", "sb3_dqn", "random")
 FILES = {"vmavc": "controller.pt", "vmavc_mlp": "controller_mlp.pt", "vmc_cma": "controller_cma.pt",
          "pgpe_vob": "controller_pgpe.pt", "pgpe_ob": "controller_pgpe_ob.pt", "sb3_ppo": "sb3_ppo.zip",
-         "sb3_dqn": "sb3_dqn.zip", "sb3_dream": "sb3_dream_ppo.zip"}
+         "sb3_dqn": "sb3_dqn.zip", "sb3_ppo_10x": "sb3_ppo_10x.zip", "sb3_dream": "sb3_dream_ppo.zip"}
+# the model-free rows from pixels: SB3's algorithm and its budget, in multiples of the world model's real data
+PIXEL_AGENTS = {"sb3_ppo": ("ppo", 1), "sb3_dqn": ("dqn", 1), "sb3_ppo_10x": ("ppo", 10)}
 
 
 def check_methods(methods, env: str) -> tuple[str, ...]:
@@ -100,14 +104,15 @@ def train_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
                         out_name=FILES[method], **common)
     if method == "sb3_dream":
         return train_sb3_in_dream(cfg, ckpt / FILES[method], progress=progress)
-    if method.startswith("sb3_"):  # model-free: as many real env steps as the world model was trained on
+    if method in PIXEL_AGENTS:  # model-free: as many real env steps as the world model was trained on (or k times)
         from vmavc.agents import model_free
         from vmavc.train.common import setup_torch
 
         dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
         with EpisodeStore(cfg.episodes_path) as store:
             steps, obs = store.n_env_steps or store.n_steps, str(store.attrs["obs_preset"])
-        return model_free.train(method[4:], cfg.env, obs, steps, ckpt / FILES[method], seed=cfg.seed, device=str(dev),
+        algo, times = PIXEL_AGENTS[method]
+        return model_free.train(algo, cfg.env, obs, times * steps, ckpt / FILES[method], seed=cfg.seed, device=str(dev),
                                 progress=progress)
     raise VmavcError(f"{method} has no controller to train")
 
@@ -150,10 +155,10 @@ def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> di
         r = evaluate_policy(cfg.env, obs, method, e.episodes, seed)
         r.pop("outcomes", None)
         return r
-    if method in ("sb3_ppo", "sb3_dqn"):
+    if method in PIXEL_AGENTS:
         from vmavc.agents import model_free
 
-        return model_free.evaluate(method[4:], cfg.ckpt_dir / FILES[method], cfg.env, obs, e.episodes, seed)
+        return model_free.evaluate(PIXEL_AGENTS[method][0], cfg.ckpt_dir / FILES[method], cfg.env, obs, e.episodes, seed)
     controller = FILES[method]
     if method == "sb3_dream":  # the SB3 policy on [z, h], through the same agent loop
         from stable_baselines3 import PPO
@@ -231,7 +236,7 @@ def seed_configs(cfg: RunConfig, folder: Path, seeds) -> list[RunConfig]:
     return [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in seeds]
 
 
-MODEL_FREE = ("sb3_ppo", "sb3_dqn", "random", "scripted")  # rows that read the real data's budget, no model
+MODEL_FREE = (*PIXEL_AGENTS, "random", "scripted")  # rows that read the real data's budget, no model
 
 
 def world_model(cfg: RunConfig, methods=None) -> None:
@@ -335,7 +340,7 @@ def costs(reports: list[dict], methods, world_steps: dict[int, int | None]) -> d
     out = {}
     for m in methods:
         rows = [(r["seed"], r["methods"][m].get("train", {})) for r in reports if m in r["methods"]]
-        if m in ("sb3_ppo", "sb3_dqn"):
+        if m in PIXEL_AGENTS:
             real = [t.get("real_env_steps") for _, t in rows]
         elif m in ("random", "scripted"):
             real = [0 for _ in rows]
