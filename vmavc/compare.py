@@ -383,7 +383,7 @@ def merge_cells(comparison: dict, reports: list[dict]) -> dict:
             raise VmavcError(f"seed {seed} is not one of the comparison's seeds {comparison['seeds']}")
         if {k: where.get(k) for k in want} != want:
             raise VmavcError(f"seed {seed} was flown on {where}, not the comparison's episodes {want}")
-        row = by_seed.setdefault(seed, {"seed": seed, "methods": {}})
+        row = by_seed[seed]
         for m, cell in rep["methods"].items():
             cell = {k: v for k, v in cell.items() if k != "returns"}
             if m in row["methods"]:
@@ -395,7 +395,7 @@ def merge_cells(comparison: dict, reports: list[dict]) -> dict:
     # checked last, as it is the dear part (the bootstrap of every row)
     if costs(old, methods, world) != comparison["cost"] or aggregate(old, methods, keys) != comparison["aggregate"]:
         raise VmavcError("the comparison's aggregates are not those of its own per-seed values: not merging into it")
-    merged = sorted(by_seed.values(), key=lambda r: r["seed"])
+    merged = list(by_seed.values())  # the comparison's order of seeds: its rows' intervals move only where cells join
     methods = tuple(m for m in METHODS if any(m in r["methods"] for r in merged))
     out = {**comparison, "methods": {m: METHODS[m] for m in methods}, "aggregate": aggregate(merged, methods, keys),
            "cost": costs(merged, methods, world),
