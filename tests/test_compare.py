@@ -226,7 +226,7 @@ def test_report_tables_every_compared_env(compared):
     found["cartpole"]["note"] = "rows carried over"  # compare.py --note: printed under the env's heading
     assert "### CartPole-v0\n\nNote: rows carried over\n\nWhat each method spent" in report.build(runs, found)
     row = next(line for line in md.splitlines() if line.startswith("| CMA-ES in the dream"))
-    assert f"1 seeds: {agg['vmc_cma']['per_seed'][0]:.1f}" in row
+    assert f"1 seed: {agg['vmc_cma']['per_seed'][0]:.1f}" in row
     means = {m: a["mean"] for m, a in agg.items() if m != "random"}  # the best trained row in bold, unless tied
     top = [m for m, v in means.items() if v == max(means.values())]
     bold = [line for line in md.splitlines() if line.startswith("| ") and "| **" in line]

@@ -38,7 +38,7 @@ def cell(a: dict | None, scale: float = 1.0, digits: int = 1) -> str:
         return "-"
     f = lambda x: f"{x * scale:.{digits}f}"  # noqa: E731
     return (f"{f(a['mean'])} [{f(a['mean_ci'][0])}, {f(a['mean_ci'][1])}]<br>IQM {f(a['iqm'])}; "
-            f"{a['seeds']} seeds: " + " / ".join(f(x) for x in a["per_seed"]))
+            f"{a['seeds']} seed{'s' if a['seeds'] != 1 else ''}: " + " / ".join(f(x) for x in a["per_seed"]))
 
 
 def comparisons(runs: Path) -> dict[str, dict]:
