@@ -33,12 +33,16 @@ class Config:
     """the report's markdown file (default RUNS/report.md); its figures go to img/ beside it"""
 
 
+def _seeds(n: int) -> str:
+    return f"{n} seed" + ("s" if n != 1 else "")
+
+
 def cell(a: dict | None, scale: float = 1.0, digits: int = 1) -> str:
     if a is None:
         return "-"
     f = lambda x: f"{x * scale:.{digits}f}"  # noqa: E731
     return (f"{f(a['mean'])} [{f(a['mean_ci'][0])}, {f(a['mean_ci'][1])}]<br>IQM {f(a['iqm'])}; "
-            f"{a['seeds']} seed{'s' if a['seeds'] != 1 else ''}: " + " / ".join(f(x) for x in a["per_seed"]))
+            f"{_seeds(a['seeds'])}: " + " / ".join(f(x) for x in a["per_seed"]))
 
 
 def comparisons(runs: Path) -> dict[str, dict]:
@@ -134,7 +138,7 @@ def efficiency_figure(c: dict, path: Path, title: str) -> Path | None:
         xs.append(x)
         ax.errorbar([x], [a["mean"]], yerr=[[a["mean"] - a["mean_ci"][0]], [a["mean_ci"][1] - a["mean"]]],
                     fmt="osD^vP*X"[i % 8], ms=8 - 0.5 * i, color=colour, capsize=4, alpha=0.85,
-                    label=f"{METHODS[m]} ({a['seeds']} seeds)")
+                    label=f"{METHODS[m]} ({_seeds(a['seeds'])})")
         curves = [r[m]["train"]["learning_curve"] for r in c.get("per_seed", [])
                   if m in r and r[m].get("train", {}).get("learning_curve")]
         if curves:
@@ -142,7 +146,7 @@ def efficiency_figure(c: dict, path: Path, title: str) -> Path | None:
             y = np.array([[np.nan if v is None else v for v in k["mean_return"]] for k in curves], np.float64)
             keep = ~np.isnan(y).all(0)
             ax.plot(np.asarray(steps)[keep], np.nanmean(y[:, keep], 0), "--", color=colour, alpha=0.7,
-                    label=f"  its training episodes ({len(curves)} seeds)")
+                    label=f"  its training episodes ({_seeds(len(curves))})")
     for m, style in (("random", ":"), ("scripted", "-.")):
         if m in agg:
             ax.axhline(agg[m]["mean"], color="grey", ls=style, label=METHODS[m])
