@@ -139,17 +139,17 @@ def main(cfg: Config) -> dict:
         raise VmavcError("--seeds needs at least one seed")
     for s in cfg.seeds:
         check_seed(s, "--seeds")
+    folder = cfg.runs / cfg.env
+    if cfg.into is not None:  # reads the seeds' reports, writes only --into
+        return merge_into(cfg, folder)
     methods = compare.check_methods(cfg.methods, cfg.env)
     spec = get_spec(cfg.env)
-    folder = cfg.runs / cfg.env
     require_writable(folder, "--runs")
     if cfg.curve_episodes < 0:
         raise VmavcError(f"--curve-episodes must be >= 0, got {cfg.curve_episodes}")
     if cfg.ray_retries < 0:
         raise VmavcError(f"--ray-retries must be >= 0, got {cfg.ray_retries}")
     failed: dict[int, str] = {}
-    if cfg.into is not None:
-        return merge_into(cfg, folder)
     if cfg.aggregate_only:
         reports = seed_reports(cfg, folder)
         methods = tuple(m for m in compare.METHODS if any(m in r["methods"] for r in reports))

@@ -44,7 +44,7 @@ from vmavc.agents.es import gradient_variance, train_es
 from vmavc.agents.evaluate import evaluate_policy, evaluate_real, returns_summary
 from vmavc.agents.ppo import run_record, snapshot_controllers, train_controller
 from vmavc.checkpoint import load_checkpoint
-from vmavc.config import RunConfig, eval_base_seed, first_collection_budget
+from vmavc.config import RunConfig, eval_base_seed
 from vmavc.data.store import EpisodeStore, read_header
 from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
@@ -250,7 +250,7 @@ def world_model(cfg: RunConfig, methods=None) -> None:
     if methods is not None and all(m in MODEL_FREE for m in methods) and cfg.rounds.rounds == 0:
         print(f"seed {cfg.seed}: model-free rows only, collecting the world model's real data under {cfg.root}")
         pipeline.prepare(cfg, "compare: collect")
-        pipeline.collect(cfg, **first_collection_budget(cfg))
+        pipeline.collect(cfg)  # the whole data budget: without rounds it is the first collection's
         return
     print(f"seed {cfg.seed} has no finished pipeline under {cfg.root}: running it")
     pipeline.main(cfg)

@@ -272,6 +272,12 @@ def main(cfg: RunConfig) -> dict:
         """Keep a copy of ``src`` (a round's model or evaluation) as ``dst``, atomically."""
         return atomic_copy(ckpt / src, ckpt / dst)
 
+    def trained_before(last: str, kind: str, updated) -> bool:
+        """Whether the resume point ``last`` is not of the episode file as ``updated``: absent (a
+        round's fine-tuning killed in its first epoch, whose fresh start unlinks it) or older."""
+        path = ckpt / last
+        return not path.exists() or load_checkpoint(path, kind)["dataset"].get("updated") != updated
+
     run("collect", collect, cfg, **first_collection_budget(cfg))
     with EpisodeStore(cfg.episodes_path) as store:
         first = first_collection_episodes(cfg, store.lengths if store.env_steps is None else store.env_steps)
@@ -295,8 +301,7 @@ def main(cfg: RunConfig) -> dict:
         updated = read_header(cfg.episodes_path)["updated"]
         if v_rounds:  # V goes on, weights and optimizer, on the grown file; the previous round's V is kept
             prev_v, prev_last = ckpt / f"vae_round{r - 1}.pt", ckpt / f"vae_last_round{r - 1}.pt"
-            last_v = ckpt / "vae_last.pt"  # absent: killed as the fine-tuning began
-            v_stale = not last_v.exists() or load_checkpoint(last_v, "vae")["dataset"].get("updated") != updated
+            v_stale = trained_before("vae_last.pt", "vae", updated)
             if v_stale and not prev_last.exists():
                 keep("vae.pt", prev_v.name)
                 keep("vae_last.pt", prev_last.name)
@@ -306,8 +311,7 @@ def main(cfg: RunConfig) -> dict:
             if not (ckpt / f"probe_round{r - 1}.json").exists():
                 keep("probe.json", f"probe_round{r - 1}.json")
             run("probe", probe, cfg)
-        last_m = ckpt / "mdnrnn_last.pt"  # absent: killed in the fine-tuning's first epoch (a fresh start unlinks it)
-        stale = not last_m.exists() or load_checkpoint(last_m, "mdnrnn")["dataset"].get("updated") != updated
+        stale = trained_before("mdnrnn_last.pt", "mdnrnn", updated)
         prev = ckpt / f"mdnrnn_round{r - 1}.pt"
         if stale and not prev.exists():  # keep the previous round's model once; fine-tune it on the grown file
             keep("mdnrnn.pt", prev.name)
