@@ -214,6 +214,51 @@ def test_cells_run_later_merge_into_a_comparison(tmp_path):
     assert "is the comparison of 'acrobot', not --env 'cartpole'" in line
 
 
+def test_model_free_rows_carry_over_to_a_comparison_on_new_world_models(tmp_path):
+    """--into with --carry: a comparison run again on new world models takes the model-free
+    rows of the old one (same env and episodes), not its model-based ones; an edited source,
+    another env's or a missing seed is refused."""
+    from vmavc import compare
+
+    ev = {"name": "test", "episodes": 3, "base_seeds": {"1": 1000001, "2": 1000002}}
+
+    def comparison(per_seed, methods, world):
+        return {"env": "acrobot", "seeds": [1, 2], "methods": {m: compare.METHODS[m] for m in methods},
+                "evaluation": ev, "aggregate": compare.aggregate(per_seed, methods),
+                "cost": compare.costs(per_seed, methods, world),
+                "per_seed": [{"seed": r["seed"], **r["methods"]} for r in per_seed]}
+
+    old = comparison([{"seed": 1, "methods": {"vmavc": _cell(-120.0), "sb3_dqn": _cell(-500.0, 30), "random": _cell(-500.0)}},
+                      {"seed": 2, "methods": {"vmavc": _cell(-110.0), "sb3_dqn": _cell(-490.0, 31), "random": _cell(-498.0)}}],
+                     ("vmavc", "sb3_dqn", "random"), {1: 30, 2: 31})
+    new = comparison([{"seed": 1, "methods": {"vmavc": _cell(-90.0)}}, {"seed": 2, "methods": {"vmavc": _cell(-88.0)}}],
+                     ("vmavc",), {1: 30, 2: 31})
+    src, into = tmp_path / "old.json", tmp_path / "comparison.json"
+    src.write_text(json.dumps(old))
+    into.write_text(json.dumps(new))
+    args = ("--env", "acrobot", "--seeds", "1", "2", "--runs", tmp_path / "runs", "--into", into, "--carry", src)
+    out = run_inproc("compare.py", *args, "--methods", "sb3_dqn", "random", folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    got = json.loads(into.read_text())
+    assert list(got["methods"]) == ["vmavc", "sb3_dqn", "random"]
+    assert got["aggregate"]["mean_return"]["vmavc"]["per_seed"] == [-90.0, -88.0]  # the new world models' row stands
+    assert got["aggregate"]["mean_return"]["sb3_dqn"]["per_seed"] == [-500.0, -490.0]
+    assert got["aggregate"]["mean_return"]["random"]["mean"] == -499.0
+    assert got["cost"]["sb3_dqn"]["real_env_steps"] == [30, 31] and got["cost"]["vmavc"]["real_env_steps"] == [30, 31]
+    line = one_error_line(run_inproc("compare.py", *args, "--methods", "vmavc", folder="tools"))
+    assert "only the model-free rows" in line and "'vmavc'" in line
+    with pytest.raises(Exception, match="not one of the source comparison's seeds"):
+        compare.carried_reports(old, ("random",), (1, 7))
+    edited = {**old, "per_seed": [{**old["per_seed"][0], "random": _cell(-400.0)}, old["per_seed"][1]]}
+    with pytest.raises(Exception, match="not those of its own per-seed values"):
+        compare.carried_reports(edited, ("random",), (1, 2))
+    src.write_text(json.dumps({**old, "env": "cartpole"}))
+    line = one_error_line(run_inproc("compare.py", *args, "--methods", "random", folder="tools"))
+    assert "--carry" in line and "is the comparison of 'cartpole'" in line
+    line = one_error_line(run_inproc("compare.py", "--env", "acrobot", "--carry", src, folder="tools"))
+    assert "it needs --into" in line
+
+
 def test_report_tables_every_compared_env(compared):
     from conftest import _load_tool
 

@@ -10,6 +10,8 @@ Fig. 7's ``critics.png`` (AVF against MLP critic) and the first seed's ``attenti
     python tools/compare.py --env cartpole --ray --threads 1   # the seeds as Ray tasks, one core each
     python tools/compare.py --env acrobot --seeds 2 3 --methods sb3_dqn   # a row on seeds it lacks, then:
     python tools/compare.py --env acrobot --seeds 2 3 --into docs/results/acrobot/comparison.json
+    python tools/compare.py --env acrobot --into runs/acrobot/comparison.json \
+        --carry docs/results/acrobot/comparison.json --methods sb3_ppo sb3_dqn random   # rows of other world models
 """
 
 from __future__ import annotations
@@ -61,6 +63,10 @@ class Config(RunConfig):
     """train and fly nothing: add the cells of the --seeds' compare.json files under --runs to this
     comparison.json (e.g. a committed one) where it lacks them, its aggregates recomputed; a cell it
     holds with another value, or other evaluation episodes, is refused"""
+    carry: Path | None = None
+    """with --into: take the cells from this other comparison.json of the env (e.g. one on the
+    world models of an earlier default) instead of the seeds' compare.json files: the --methods
+    on --seeds, model-free rows only, as their controllers do not depend on the world models"""
     aggregate_only: bool = False
     """train and fly nothing: aggregate what each seed's compare.json already holds (every
     method measured on any of the seeds; --methods is ignored)"""
@@ -126,7 +132,16 @@ def merge_into(cfg: Config, folder: Path) -> dict:
     comparison = json.loads(cfg.into.read_text())
     if comparison.get("env") != cfg.env:
         raise VmavcError(f"--into {cfg.into} is the comparison of {comparison.get('env')!r}, not --env {cfg.env!r}")
-    merged = compare.merge_cells(comparison, seed_reports(cfg, folder))
+    if cfg.carry is None:
+        reports = seed_reports(cfg, folder)
+    else:
+        if not cfg.carry.is_file():
+            raise VmavcError(f"--carry {cfg.carry}: no such comparison.json")
+        source = json.loads(cfg.carry.read_text())
+        if source.get("env") != cfg.env:
+            raise VmavcError(f"--carry {cfg.carry} is the comparison of {source.get('env')!r}, not --env {cfg.env!r}")
+        reports = compare.carried_reports(source, cfg.methods, cfg.seeds)
+    merged = compare.merge_cells(comparison, reports)
     if cfg.note:
         merged["note"] = cfg.note
     atomic_write_json(cfg.into, merged)
@@ -140,6 +155,8 @@ def main(cfg: Config) -> dict:
     for s in cfg.seeds:
         check_seed(s, "--seeds")
     folder = cfg.runs / cfg.env
+    if cfg.carry is not None and cfg.into is None:
+        raise VmavcError("--carry gives the cells of a merge: it needs --into")
     if cfg.into is not None:  # reads the seeds' reports, writes only --into
         return merge_into(cfg, folder)
     methods = compare.check_methods(cfg.methods, cfg.env)

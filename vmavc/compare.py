@@ -360,6 +360,40 @@ def world_steps_of(comparison: dict) -> dict[int, int | None]:
     return out
 
 
+def carried_reports(comparison: dict, methods, seeds) -> list[dict]:
+    """The cells of ``methods`` on ``seeds`` in another ``comparison.json``, as the per-seed
+    reports :func:`merge_cells` takes: a comparison on new world models keeps the rows that do not
+    depend on them. Only model-free rows carry over (a model-based row's controller was trained
+    in that comparison's dream); the source must give its own stored aggregates."""
+    methods = tuple(methods)
+    bad = [m for m in methods if m not in MODEL_FREE]
+    if bad:
+        raise VmavcError(f"only the model-free rows {sorted(MODEL_FREE)} carry over from another comparison "
+                         f"(their controllers do not depend on its world models), not {bad}")
+    check_aggregates(comparison)
+    ev = comparison["evaluation"]
+    by_seed = {p["seed"]: p for p in comparison["per_seed"]}
+    out = []
+    for seed in seeds:
+        if seed not in by_seed:
+            raise VmavcError(f"seed {seed} is not one of the source comparison's seeds {comparison['seeds']}")
+        cells = {m: by_seed[seed][m] for m in methods if m in by_seed[seed]}
+        out.append({"env": comparison["env"], "seed": seed, "methods": cells,
+                    "evaluation": {"split": ev["name"], "base_seed": ev["base_seeds"].get(str(seed)),
+                                   "episodes": ev["episodes"]}})
+    return out
+
+
+def check_aggregates(comparison: dict) -> None:
+    """Refuses a ``comparison.json`` whose stored intervals and costs its own per-seed values no
+    longer give (an edited file). The bootstrap of every row: the dear part of a merge."""
+    old = [{"seed": p["seed"], "methods": {m: v for m, v in p.items() if m != "seed"}} for p in comparison["per_seed"]]
+    methods = tuple(comparison["methods"])
+    if (costs(old, methods, world_steps_of(comparison)) != comparison["cost"]
+            or aggregate(old, methods, tuple(comparison["aggregate"])) != comparison["aggregate"]):
+        raise VmavcError("the comparison's aggregates are not those of its own per-seed values: not merging it")
+
+
 def merge_cells(comparison: dict, reports: list[dict]) -> dict:
     """``comparison`` (a ``comparison.json``) with the cells of ``reports`` (per-seed
     ``compare.json`` reports of the same env and evaluation episodes, e.g. a row run later on its
@@ -392,9 +426,7 @@ def merge_cells(comparison: dict, reports: list[dict]) -> dict:
                 continue
             row["methods"][m] = cell
             added.append((seed, m))
-    # checked last, as it is the dear part (the bootstrap of every row)
-    if costs(old, methods, world) != comparison["cost"] or aggregate(old, methods, keys) != comparison["aggregate"]:
-        raise VmavcError("the comparison's aggregates are not those of its own per-seed values: not merging into it")
+    check_aggregates(comparison)  # last, as it is the dear part
     merged = list(by_seed.values())  # the comparison's order of seeds: its rows' intervals move only where cells join
     methods = tuple(m for m in METHODS if any(m in r["methods"] for r in merged))
     out = {**comparison, "methods": {m: METHODS[m] for m in methods}, "aggregate": aggregate(merged, methods, keys),
