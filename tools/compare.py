@@ -123,24 +123,25 @@ def seed_reports(cfg: Config, folder: Path) -> list[dict]:
     return reports
 
 
+def read_comparison(path: Path, flag: str, env: str) -> dict:
+    """The ``comparison.json`` that ``flag`` names, refused unless it is ``env``'s."""
+    if not path.is_file():
+        raise VmavcError(f"{flag} {path}: no such comparison.json")
+    comparison = json.loads(path.read_text())
+    if comparison.get("env") != env:
+        raise VmavcError(f"{flag} {path} is the comparison of {comparison.get('env')!r}, not --env {env!r}")
+    return comparison
+
+
 def merge_into(cfg: Config, folder: Path) -> dict:
     """--into: the seeds' cells added to an existing comparison.json, written back in place."""
     if cfg.aggregate_only:
         raise VmavcError("--into and --aggregate-only are two ways to aggregate: give one")
-    if not cfg.into.is_file():
-        raise VmavcError(f"--into {cfg.into}: no such comparison.json")
-    comparison = json.loads(cfg.into.read_text())
-    if comparison.get("env") != cfg.env:
-        raise VmavcError(f"--into {cfg.into} is the comparison of {comparison.get('env')!r}, not --env {cfg.env!r}")
+    comparison = read_comparison(cfg.into, "--into", cfg.env)
     if cfg.carry is None:
         reports = seed_reports(cfg, folder)
     else:
-        if not cfg.carry.is_file():
-            raise VmavcError(f"--carry {cfg.carry}: no such comparison.json")
-        source = json.loads(cfg.carry.read_text())
-        if source.get("env") != cfg.env:
-            raise VmavcError(f"--carry {cfg.carry} is the comparison of {source.get('env')!r}, not --env {cfg.env!r}")
-        reports = compare.carried_reports(source, cfg.methods, cfg.seeds)
+        reports = compare.carried_reports(read_comparison(cfg.carry, "--carry", cfg.env), cfg.methods, cfg.seeds)
     merged = compare.merge_cells(comparison, reports)
     if cfg.note:
         merged["note"] = cfg.note

@@ -371,24 +371,31 @@ def carried_reports(comparison: dict, methods, seeds) -> list[dict]:
         raise VmavcError(f"only the model-free rows {sorted(MODEL_FREE)} carry over from another comparison "
                          f"(their controllers do not depend on its world models), not {bad}")
     check_aggregates(comparison)
-    ev = comparison["evaluation"]
     by_seed = {p["seed"]: p for p in comparison["per_seed"]}
     out = []
     for seed in seeds:
         if seed not in by_seed:
             raise VmavcError(f"seed {seed} is not one of the source comparison's seeds {comparison['seeds']}")
         cells = {m: by_seed[seed][m] for m in methods if m in by_seed[seed]}
-        out.append({"env": comparison["env"], "seed": seed, "methods": cells,
-                    "evaluation": {"split": ev["name"], "base_seed": ev["base_seeds"].get(str(seed)),
-                                   "episodes": ev["episodes"]}})
+        out.append({"env": comparison["env"], "seed": seed, "methods": cells, "evaluation": episodes_of(comparison, seed)})
     return out
+
+
+def episodes_of(comparison: dict, seed: int) -> dict:
+    """The evaluation episodes of ``seed`` in a ``comparison.json``, as a seed's report records them."""
+    ev = comparison["evaluation"]
+    return {"split": ev["name"], "base_seed": ev["base_seeds"].get(str(seed)), "episodes": ev["episodes"]}
+
+
+def _reports_of(comparison: dict) -> list[dict]:
+    """A ``comparison.json``'s per-seed cells in the shape of the per-seed reports."""
+    return [{"seed": p["seed"], "methods": {m: v for m, v in p.items() if m != "seed"}} for p in comparison["per_seed"]]
 
 
 def check_aggregates(comparison: dict) -> None:
     """Refuses a ``comparison.json`` whose stored intervals and costs its own per-seed values no
     longer give (an edited file). The bootstrap of every row: the dear part of a merge."""
-    old = [{"seed": p["seed"], "methods": {m: v for m, v in p.items() if m != "seed"}} for p in comparison["per_seed"]]
-    methods = tuple(comparison["methods"])
+    old, methods = _reports_of(comparison), tuple(comparison["methods"])
     if (costs(old, methods, world_steps_of(comparison)) != comparison["cost"]
             or aggregate(old, methods, tuple(comparison["aggregate"])) != comparison["aggregate"]):
         raise VmavcError("the comparison's aggregates are not those of its own per-seed values: not merging it")
@@ -401,16 +408,13 @@ def merge_cells(comparison: dict, reports: list[dict]) -> dict:
     another value, a report of another env or on other episodes, and a comparison whose stored
     aggregates its own per-seed values no longer give (nothing is silently rewritten)."""
     keys = tuple(comparison["aggregate"])
-    old = [{"seed": p["seed"], "methods": {m: v for m, v in p.items() if m != "seed"}} for p in comparison["per_seed"]]
-    methods = tuple(comparison["methods"])
     world = world_steps_of(comparison)
-    by_seed = {r["seed"]: {**r, "methods": dict(r["methods"])} for r in old}
-    ev = comparison["evaluation"]
+    by_seed = {r["seed"]: r for r in _reports_of(comparison)}
     added = []
     for rep in reports:
         seed = rep["seed"]
         where = rep["evaluation"]
-        want = {"split": ev["name"], "base_seed": ev["base_seeds"].get(str(seed)), "episodes": ev["episodes"]}
+        want = episodes_of(comparison, seed)
         if rep["env"] != comparison["env"]:
             raise VmavcError(f"seed {seed}'s report is of {rep['env']!r}, not {comparison['env']!r}")
         if want["base_seed"] is None:
