@@ -3,6 +3,8 @@ learning inside a hand-built dream, and an SB3 policy flying the real env as the
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -124,6 +126,38 @@ def test_model_free_budget_counts_env_steps_not_decisions(tmp_path, env, repeat)
         assert all(m is None or 8 <= m <= 240 for m in curve["mean_return"])
     again = model_free.train("dqn", env, obs, 240, tmp_path / "dqn.zip", seed=0)  # complete: not trained again
     assert again.pop("skipped") is True and meta.pop("skipped") is False and again == meta
+
+
+def test_a_killed_model_free_run_resumes_from_its_partial_save(tmp_path, monkeypatch):
+    import pickle
+
+    from vmavc.agents import model_free
+
+    out, real_save, seen = tmp_path / "dqn.zip", model_free.Partial.save, {}
+
+    def save_then_die(self, model, identity, budget, seconds, resumes):
+        if budget.env_steps < 120:  # save_every=0 asks at every rollout (DQN: 4 steps): save once, at half the budget
+            return
+        real_save(self, model, identity, budget, seconds, resumes)
+        seen["state"] = json.loads(self.meta.read_text())
+        raise KeyboardInterrupt("killed")
+
+    monkeypatch.setattr(model_free.Partial, "save", save_then_die)
+    with pytest.raises(KeyboardInterrupt):
+        model_free.train("dqn", "cartpole", "strip", 240, out, seed=0, save_every=0)
+    state = seen["state"]
+    assert state["env_steps"] == 120 and not out.exists()
+    with open(tmp_path / state["replay"], "rb") as fh:  # the replay holds every transition played
+        assert pickle.load(fh).pos == 120
+    monkeypatch.setattr(model_free.Partial, "save", real_save)
+    meta = model_free.train("dqn", "cartpole", "strip", 240, out, seed=0)
+    assert meta["resumes"] == 1 and meta["skipped"] is False
+    # the counts go on from the save: 120 env steps before it, 120 after, one decision each
+    assert meta["real_env_steps"] == meta["decisions"] == 240
+    assert sum(meta["learning_curve"]["episodes"]) > len(state["episodes"]) >= 2  # the episodes before the kill kept
+    assert meta["seconds"] > state["seconds"]
+    left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == ["dqn.json", "dqn.zip"]  # the partial save is gone once complete
 
 
 def test_learning_curve_bins_training_episodes_by_hand():

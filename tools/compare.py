@@ -42,8 +42,8 @@ class Config(RunConfig):
     runs: Path = Path("runs")
     """parent folder of the per-seed roots (tools/experiment.py's)"""
     methods: tuple[str, ...] = compare.DEFAULT_METHODS
-    """rows of the table (vmavc, vmavc_mlp, vmc_cma, pgpe_vob, pgpe_ob, sb3_ppo, sb3_dqn, sb3_ppo_10x, sb3_dream,
-    random, scripted)"""
+    """rows of the table (vmavc, vmavc_mlp, vmc_cma, pgpe_vob, pgpe_ob, sb3_ppo, sb3_dqn, sb3_ppo_10x, sb3_dqn_10x,
+    sb3_dream, random, scripted)"""
     ray: bool = False
     """run the seeds as Ray tasks (one CPU each; --threads 1 fits one task per core)"""
     ray_address: str = ""

@@ -16,6 +16,7 @@ method           controller                                                     
 ``sb3_ppo``      model-free SB3 PPO from the same pixels, as many env steps      ``sb3_ppo.zip``
 ``sb3_dqn``      model-free SB3 DQN, likewise                                    ``sb3_dqn.zip``
 ``sb3_ppo_10x``  model-free SB3 PPO from the same pixels, 10x as many env steps ``sb3_ppo_10x.zip``
+``sb3_dqn_10x``  model-free SB3 DQN, likewise                                    ``sb3_dqn_10x.zip``
 ``sb3_dream``    SB3 PPO (``MlpPolicy`` on [z, h]) in the same dream, as many     ``sb3_dream_ppo.zip``
                  dream steps as ours (:func:`vmavc.envs.dream_sb3`)
 ``random``       uniform random actions at the agent's decision rate (floor)     -
@@ -59,6 +60,7 @@ METHODS = {
     "sb3_ppo": "SB3 PPO from pixels, same real steps",
     "sb3_dqn": "SB3 DQN from pixels, same real steps",
     "sb3_ppo_10x": "SB3 PPO from pixels, 10x the real steps",
+    "sb3_dqn_10x": "SB3 DQN from pixels, 10x the real steps",
     "sb3_dream": "SB3 PPO in the dream, MLP on [z, h]",
     "random": "random actions (floor)",
     "scripted": "the env's scripted reference (ceiling)",
@@ -66,9 +68,10 @@ METHODS = {
 DEFAULT_METHODS = ("vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo", "sb3_dqn", "random")
 FILES = {"vmavc": "controller.pt", "vmavc_mlp": "controller_mlp.pt", "vmc_cma": "controller_cma.pt",
          "pgpe_vob": "controller_pgpe.pt", "pgpe_ob": "controller_pgpe_ob.pt", "sb3_ppo": "sb3_ppo.zip",
-         "sb3_dqn": "sb3_dqn.zip", "sb3_ppo_10x": "sb3_ppo_10x.zip", "sb3_dream": "sb3_dream_ppo.zip"}
+         "sb3_dqn": "sb3_dqn.zip", "sb3_ppo_10x": "sb3_ppo_10x.zip", "sb3_dqn_10x": "sb3_dqn_10x.zip",
+         "sb3_dream": "sb3_dream_ppo.zip"}
 # the model-free rows from pixels: SB3's algorithm and its budget, in multiples of the world model's real data
-PIXEL_AGENTS = {"sb3_ppo": ("ppo", 1), "sb3_dqn": ("dqn", 1), "sb3_ppo_10x": ("ppo", 10)}
+PIXEL_AGENTS = {"sb3_ppo": ("ppo", 1), "sb3_dqn": ("dqn", 1), "sb3_ppo_10x": ("ppo", 10), "sb3_dqn_10x": ("dqn", 10)}
 
 
 def check_methods(methods, env: str) -> tuple[str, ...]:

@@ -7,8 +7,15 @@ strip, with its action repeat), so the model-free rows differ from VMAV-C only i
 learn. The budget counts env steps, as the world model's data does (with an action repeat of k
 a decision plays up to k of them): training stops when the env steps played reach it. Settings: RL Zoo's
 Atari defaults for both, scaled to a budget of tens of thousands of steps (DQN: replay as
-large as the budget, learning from step 1,000, the target net every 1,000 steps, exploration
-over the first 10%).
+large as the budget up to RL Zoo's Atari 100,000 transitions, learning from step 1,000, the
+target net every 1,000 steps, exploration over the first 10%).
+
+A run is resumable: every ``save_every`` seconds of training the model (and DQN's replay) is
+written beside ``out`` as ``<out>.partial-<k>.zip`` (and ``.replay-<k>.pkl``), then
+``<out>.partial.json`` that names them, with the env steps played and the training episodes so
+far. A killed run started again with the same settings goes on from there: its counts and
+schedules continue, its envs start fresh episodes (from reset seeds of their own, so that no
+episode is played twice) and the episodes that were in flight are lost, their env steps counted.
 """
 
 from __future__ import annotations
@@ -23,12 +30,14 @@ import numpy as np
 from vmavc.envs.episodes import run_episodes
 from vmavc.envs.registry import get_spec, make_pixel_env
 from vmavc.errors import VmavcError
-from vmavc.io import atomic_write_bytes
-from vmavc.seeding import episode_seed
+from vmavc.io import atomic_path, atomic_write_bytes, atomic_write_json
+from vmavc.seeding import MAX_SEED, episode_seed
 
 ALGOS = ("ppo", "dqn")
 N_STACK = 4
 CURVE_BINS = 20
+DQN_REPLAY = 100_000  # RL Zoo's Atari DQN replay: a budget's replay of 4-frame stacks beyond it would not fit 24 GB
+SAVE_EVERY = 600.0  # seconds of training between the resumable partial saves
 
 
 def _algo(name: str):
@@ -54,17 +63,18 @@ def settings(algo: str, steps: int) -> dict:
     if algo == "ppo":  # RL Zoo's Atari PPO (8 envs x 128 steps, 4 epochs, clip 0.1)
         return {"n_envs": 8, "kwargs": dict(n_steps=128, n_epochs=4, batch_size=256, learning_rate=2.5e-4, clip_range=0.1,
                                             vf_coef=0.5, ent_coef=0.01)}
-    return {"n_envs": 1, "kwargs": dict(buffer_size=max(1000, steps), learning_rate=1e-4, batch_size=32,
+    return {"n_envs": 1, "kwargs": dict(buffer_size=min(max(1000, steps), DQN_REPLAY), learning_rate=1e-4, batch_size=32,
                                         learning_starts=min(1000, steps // 2), target_update_interval=1000, train_freq=4,
                                         gradient_steps=1, exploration_fraction=0.1, exploration_final_eps=0.01,
                                         optimize_memory_usage=False)}
 
 
 def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0, device: str = "cpu",
-          progress: bool = False) -> dict:
+          progress: bool = False, save_every: float = SAVE_EVERY) -> dict:
     """Train SB3 ``algo`` on ``steps`` real env steps of ``env``'s pixels -> ``out`` (the SB3
     zip) and ``out.json`` (its settings, ``real_env_steps`` played, the agent's ``decisions``
-    and the training time); skipped when complete for the same settings."""
+    and the training time); skipped when complete for the same settings, resumed from its
+    partial save when one was left by a run with the same settings (the module's docstring)."""
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecFrameStack
 
@@ -73,16 +83,75 @@ def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0
                 "n_envs": s["n_envs"], "kwargs": s["kwargs"]}
     if (done := trained(out, identity)) is not None:
         return {"skipped": True, **done}
-    vec = VecFrameStack(make_vec_env(lambda: make_pixel_env(env, obs), n_envs=s["n_envs"], seed=seed), N_STACK)
-    model = silence(cls("CnnPolicy", vec, seed=seed, device=device, verbose=0, **s["kwargs"]))
-    budget = _EnvStepBudget(int(steps), s["n_envs"], f"sb3 {algo} (real env)" if progress else None)
-    t0 = time.perf_counter()
-    model.learn(total_timesteps=int(steps), callback=budget)  # a decision is at least one env step
-    seconds = time.perf_counter() - t0
+    part = Partial(out)
+    state = part.load(identity)
+    resumes = 0 if state is None else state["resumes"] + 1
+    env_seed = seed if state is None else episode_seed(seed, resumes) % MAX_SEED
+    vec = VecFrameStack(make_vec_env(lambda: make_pixel_env(env, obs), n_envs=s["n_envs"], seed=env_seed), N_STACK)
+    if state is None:
+        model = silence(cls("CnnPolicy", vec, seed=seed, device=device, verbose=0, **s["kwargs"]))
+    else:
+        model = silence(cls.load(part.folder / state["model"], env=vec, device=device))
+        model.set_random_seed(env_seed)
+        if state.get("replay"):
+            model.load_replay_buffer(part.folder / state["replay"])
+        print(f"sb3 {algo}: resuming {out.name} after {state['env_steps']} of {steps} env steps (resume {resumes})")
+    budget = _EnvStepBudget(int(steps), s["n_envs"], f"sb3 {algo} (real env)" if progress else None,
+                            start=state, save=lambda b, sec: part.save(model, identity, b, sec, resumes), every=save_every)
+    model.learn(total_timesteps=int(steps) - model.num_timesteps, callback=budget,  # a decision is at least one env step
+                reset_num_timesteps=state is None)  # resumed: SB3's schedules go on over the same total
     vec.close()
-    return {"skipped": False, **save_model(model, out, {"identity": identity, "real_env_steps": budget.env_steps,
-                                                        "decisions": int(model.num_timesteps), "seconds": seconds,
-                                                        "learning_curve": learning_curve(budget.episodes, int(steps))})}
+    meta = {"identity": identity, "real_env_steps": budget.env_steps, "decisions": int(model.num_timesteps),
+            "seconds": budget.seconds(), "learning_curve": learning_curve(budget.episodes, int(steps))}
+    meta = save_model(model, out, {**meta, "resumes": resumes} if resumes else meta)
+    part.remove()
+    return {"skipped": False, **meta}
+
+
+class Partial:
+    """The resumable save of an SB3 run that writes ``out``: ``<out>.partial.json`` names the
+    model zip and (DQN) replay of save ``k``, written before it; older saves are removed after."""
+
+    def __init__(self, out: Path):
+        self.out, self.folder = out, out.parent
+        self.meta = out.with_name(out.stem + ".partial.json")
+
+    def load(self, identity: dict) -> dict | None:
+        """The last save's record when it is for ``identity`` and its files are there (else None:
+        a run with other settings starts afresh)."""
+        if not self.meta.exists():
+            return None
+        state = json.loads(self.meta.read_text())
+        names = [state["model"]] + ([state["replay"]] if state.get("replay") else [])
+        if state.get("identity") != identity or not all((self.folder / n).exists() for n in names):
+            return None
+        return state
+
+    def save(self, model, identity: dict, budget, seconds: float, resumes: int) -> None:
+        k = 0 if not self.meta.exists() else json.loads(self.meta.read_text()).get("save", -1) + 1
+        stem = self.out.stem
+        state = {"identity": identity, "save": k, "model": f"{stem}.partial-{k}.zip", "replay": None,
+                 "env_steps": budget.env_steps, "episodes": budget.episodes, "seconds": seconds, "resumes": resumes}
+        buf = io.BytesIO()
+        model.save(buf)
+        atomic_write_bytes(self.folder / state["model"], buf.getvalue())
+        if getattr(model, "replay_buffer", None) is not None:
+            state["replay"] = f"{stem}.replay-{k}.pkl"
+            with atomic_path(self.folder / state["replay"]) as tmp:
+                model.save_replay_buffer(tmp)
+        atomic_write_json(self.meta, state)
+        self._remove_saves(keep=k)
+
+    def _remove_saves(self, keep: int | None) -> None:
+        stem = self.out.stem
+        for p in [*self.folder.glob(f"{stem}.partial-*.zip"), *self.folder.glob(f"{stem}.replay-*.pkl")]:
+            if keep is None or p.stem.rsplit("-", 1)[-1] != str(keep):
+                p.unlink(missing_ok=True)
+
+    def remove(self) -> None:
+        """After the run completed: its partial saves are no longer needed."""
+        self._remove_saves(keep=None)
+        self.meta.unlink(missing_ok=True)
 
 
 def learning_curve(episodes: list[tuple[int, float]], budget: int, bins: int = CURVE_BINS) -> dict:
@@ -118,22 +187,33 @@ def save_model(model, out: Path, meta: dict) -> dict:
     return meta
 
 
-def _EnvStepBudget(budget: int, n_envs: int, desc: str | None):
+def _EnvStepBudget(budget: int, n_envs: int, desc: str | None, start: dict | None = None, save=None,
+                   every: float = SAVE_EVERY):
     """An SB3 callback that counts the env steps played (each env's ``info["env_steps"]``,
     below any action repeat) and stops training when they reach ``budget``; a tqdm bar over
     them when ``desc`` is given (SB3's own bar needs ``rich``). ``episodes``: each finished
-    training episode's (env steps played when it ended, its return from SB3's ``Monitor``)."""
+    training episode's (env steps played when it ended, its return from SB3's ``Monitor``).
+    ``start``: a partial save's counts to go on from; ``save(callback, seconds)`` is called at the
+    first rollout's start after every ``every`` seconds of training."""
     from stable_baselines3.common.callbacks import BaseCallback
     from tqdm import tqdm
 
     class EnvStepBudget(BaseCallback):
         def __init__(self):
             super().__init__()
-            self.env_steps, self.last = 0, np.zeros(n_envs, np.int64)
-            self.bar, self.episodes = None, []
+            self.env_steps = 0 if start is None else int(start["env_steps"])
+            self.episodes = [] if start is None else [(int(e), float(r)) for e, r in start["episodes"]]
+            self.before = 0.0 if start is None else float(start["seconds"])
+            self.last, self.bar = np.zeros(n_envs, np.int64), None
+            self.t0 = self.saved = time.perf_counter()
+
+        def seconds(self) -> float:
+            """Training time over every resume."""
+            return self.before + time.perf_counter() - self.t0
 
         def _on_training_start(self) -> None:
-            self.bar = tqdm(total=budget, desc=desc, dynamic_ncols=True) if desc else None
+            self.t0 = self.saved = time.perf_counter()
+            self.bar = tqdm(total=budget, initial=min(self.env_steps, budget), desc=desc, dynamic_ncols=True) if desc else None
 
         def _on_step(self) -> bool:
             for i, (info, done) in enumerate(zip(self.locals["infos"], self.locals["dones"])):
@@ -146,6 +226,12 @@ def _EnvStepBudget(budget: int, n_envs: int, desc: str | None):
                 self.bar.n = min(self.env_steps, budget)
                 self.bar.refresh()
             return self.env_steps < budget
+
+        def _on_rollout_start(self) -> None:
+            # between rollouts every step played is in the model (PPO trained on it, DQN's replay holds it)
+            if self.env_steps < budget and save is not None and time.perf_counter() - self.saved >= every:
+                save(self, self.seconds())
+                self.saved = time.perf_counter()
 
         def _on_training_end(self) -> None:
             if self.bar is not None:
