@@ -136,7 +136,7 @@ def _es(**kw) -> ESConfig:
     return dataclasses.replace(ESConfig(popsize=16, rollouts=2, generations=12, eval_every=4, eval_rollouts=32), **kw)
 
 
-@pytest.mark.parametrize("method,kw", [("cma", {}), ("pgpe", {"lr_mu": 0.2}),
+@pytest.mark.parametrize("method,kw", [("cma", {}), ("cma", {"cma_diagonal": True}), ("pgpe", {"lr_mu": 0.2}),
                                        ("pgpe", {"lr_mu": 0.2, "pgpe_sampling": "plain", "pgpe_baseline": "scalar"})])
 def test_es_learns_the_safe_action_in_the_dream(tmp_path, method, kw):
     from vmavc.checkpoint import load_checkpoint
@@ -157,6 +157,27 @@ def test_es_learns_the_safe_action_in_the_dream(tmp_path, method, kw):
     assert again["skipped"] is True  # complete for this M, settings and seed
     other = train_es(d, method, es, DreamConfig(), seed=1, progress=False, tensorboard=False, threads=1, device="cpu")
     assert other["skipped"] is False
+
+
+def test_cma_diagonal_reaches_pycma_and_is_a_run_of_its_own(tmp_path, monkeypatch):
+    import cma
+
+    from vmavc.agents.es import es_identity
+
+    d, seen, real = _unsafe_zero_dream(tmp_path), [], cma.CMAEvolutionStrategy
+
+    def recording(x0, sigma0, opts):
+        seen.append(opts["CMA_diagonal"])
+        return real(x0, sigma0, opts)
+
+    monkeypatch.setattr(cma, "CMAEvolutionStrategy", recording)
+    kw = dict(seed=0, progress=False, tensorboard=False, threads=1, device="cpu")
+    assert train_es(d, "cma", _es(generations=2), DreamConfig(), **kw)["skipped"] is False
+    assert train_es(d, "cma", _es(generations=2, cma_diagonal=True), DreamConfig(), **kw)["skipped"] is False
+    assert seen == [False, True]  # the full covariance's run is not taken for the diagonal one's
+    # PGPE has no covariance: the option leaves its runs alone
+    assert es_identity("pgpe", _es(cma_diagonal=True), DreamConfig(), 0) == es_identity("pgpe", _es(), DreamConfig(), 0)
+    assert "cma_diagonal" not in es_identity("cma", _es(), DreamConfig(), 0)["es"]  # runs from before the option
 
 
 def test_gradient_variance_reports_every_baseline(tmp_path):

@@ -224,6 +224,11 @@ class ESConfig:
     the best-scored centre is the controller kept"""
     eval_rollouts: int = 256
     """dream episodes of each centre check"""
+    cma_diagonal: bool = False
+    """CMA-ES: adapt a diagonal covariance (sep-CMA-ES, Ros & Hansen 2008; pycma's
+    ``CMA_diagonal``) instead of the full one, whose cost grows with the square of the dimension
+    (a 20,739-parameter controller: 3.4 GB and about 30 s of pycma per generation on one core,
+    against 0.1 s diagonal)"""
     pgpe_sampling: Literal["symmetric", "plain"] = "symmetric"
     """PGPE: pairs mu +- eps (symmetric) or single samples mu + eps (plain)"""
     pgpe_baseline: Literal["vector", "scalar", "none"] = "vector"

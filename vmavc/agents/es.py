@@ -102,9 +102,12 @@ def _dream(mdn: MDNRNN, n: int, dream: DreamConfig, device, seed: int) -> DreamV
 
 def es_identity(method: str, es: ESConfig, dream: DreamConfig, width: int) -> dict:
     """What an ES controller's training depends on (a complete one with the same identity is skipped)."""
+    fields = asdict(es)
     keep = {"cma": ("popsize", "rollouts", "generations", "sigma0", "eval_every", "eval_rollouts"),
-            "pgpe": None}[method]
-    e = {k: v for k, v in asdict(es).items() if keep is None or k in keep}
+            "pgpe": tuple(k for k in fields if k != "cma_diagonal")}[method]
+    e = {k: fields[k] for k in keep}
+    if method == "cma" and es.cma_diagonal:  # absent when off: CMA-ES runs from before the option stay complete
+        e["cma_diagonal"] = True
     return {"method": method, "es": e, "dream": dream.identity(), "width": width}
 
 
@@ -145,7 +148,8 @@ def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, w
         import cma
 
         # cma's seed 0 means "from the clock": shift by one so that every seed is reproducible
-        opt = cma.CMAEvolutionStrategy(np.zeros(D), es.sigma0, {"popsize": P, "seed": seed + 1, "verbose": -9})
+        opt = cma.CMAEvolutionStrategy(np.zeros(D), es.sigma0, {"popsize": P, "seed": seed + 1, "verbose": -9,
+                                                                 "CMA_diagonal": es.cma_diagonal})
         centre = lambda: torch.as_tensor(np.asarray(opt.mean), dtype=torch.float32)  # noqa: E731
     else:
         mu = torch.zeros(D, requires_grad=True)

@@ -98,6 +98,9 @@ PENETRATION = EnvSpec(
         "ppo": {"controller_width": 64, "total_steps": 2_000_000, "round_steps": 1_000_000, "final_controllers": 5},
         # the done head under-rates the rare shot-downs inside engagement circles
         "dream": {"failure_hazard": 4.0},
+        # CMA-ES on the 64-unit controller's 20,739 parameters: a full covariance would cost 3.4 GB
+        # and most of a generation's time, so the diagonal one (sep-CMA-ES)
+        "es": {"cma_diagonal": True},
         # a success rate from 200 episodes: a 95% interval about +-4 points wide at 90%
         "eval": {"episodes": 200},
     },
