@@ -81,9 +81,10 @@ def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0
     cls, s = _algo(algo), settings(algo, steps)
     identity = {"algo": algo, "env": env, "obs": obs, "steps": int(steps), "seed": seed, "n_stack": N_STACK,
                 "n_envs": s["n_envs"], "kwargs": s["kwargs"]}
-    if (done := trained(out, identity)) is not None:
-        return {"skipped": True, **done}
     part = Partial(out)
+    if (done := trained(out, identity)) is not None:
+        part.remove()  # a save left by a kill after the model was written
+        return {"skipped": True, **done}
     state = part.load(identity)
     resumes = 0 if state is None else state["resumes"] + 1
     env_seed = seed if state is None else episode_seed(seed, resumes) % MAX_SEED
