@@ -180,6 +180,21 @@ def test_cma_diagonal_reaches_pycma_and_is_a_run_of_its_own(tmp_path, monkeypatc
     assert "cma_diagonal" not in es_identity("cma", _es(), DreamConfig(), 0)["es"]  # runs from before the option
 
 
+def test_es_stops_at_the_generation_that_reaches_its_dream_step_budget(tmp_path):
+    from vmavc.agents.es import es_identity
+
+    d = _unsafe_zero_dream(tmp_path)
+    kw = dict(seed=0, progress=False, tensorboard=False, threads=1, device="cpu")
+    full = train_es(d, "pgpe", _es(lr_mu=0.2), DreamConfig(), out_name="full.pt", **kw)
+    budget = full["curve"][5]["dream_steps"]  # what the same search had spent after 6 generations
+    cut = train_es(d, "pgpe", _es(lr_mu=0.2, dream_steps=budget), DreamConfig(), out_name="cut.pt", **kw)
+    assert cut["generations"] == len(cut["curve"]) == 6 < full["generations"] == 12
+    assert [r["mean_fitness"] for r in cut["curve"]] == [r["mean_fitness"] for r in full["curve"][:6]]
+    assert "centre_return" in cut["curve"][-1]  # the last generation's centre is scored, as at the end
+    assert "dream_steps" not in es_identity("pgpe", _es(), DreamConfig(), 0)["es"]  # runs from before the option
+    assert es_identity("cma", _es(dream_steps=5), DreamConfig(), 0) != es_identity("cma", _es(), DreamConfig(), 0)
+
+
 def test_gradient_variance_reports_every_baseline(tmp_path):
     d = _unsafe_zero_dream(tmp_path)
     mdn = DreamVecEnv(d, num_envs=1).model

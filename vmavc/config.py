@@ -216,7 +216,11 @@ class ESConfig:
     """dream episodes per candidate; its fitness is their mean greedy return (World Models used
     16; 4 keeps a CartPole generation near one second on one core)"""
     generations: int = 100
-    """generations of the search"""
+    """generations of the search (at most, where ``dream_steps`` ends it first)"""
+    dream_steps: int = 0
+    """stop the search at the end of the generation that brings its dream steps (centre checks
+    included) to this many (0: ``generations`` alone): a budget in the dream's own unit, as
+    PPO's ``total_steps``, where failing candidates' episodes are short"""
     sigma0: float = 0.1
     """initial search standard deviation around the zero controller"""
     eval_every: int = 10
@@ -463,7 +467,8 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
             "max_grad_norm": (_FLOAT, 0, 1e9, False, True), "checkpoint_seconds": (_FLOAT, 0, 1e7, True, True)},
     "dream": {"temperature": (_FLOAT, 0, 100, False, True), "failure_hazard": (_FLOAT, 1, 1e4, True, True)},
     "es": {"popsize": (_INT, 2, 2**16, True, True), "rollouts": (_INT, 1, 2**16, True, True),
-           "generations": (_INT, 1, 10**7, True, True), "sigma0": (_FLOAT, 0, 100, False, True),
+           "generations": (_INT, 1, 10**7, True, True), "dream_steps": (_INT, 0, 10**13, True, True),
+           "sigma0": (_FLOAT, 0, 100, False, True),
            "eval_every": (_INT, 1, 10**7, True, True), "eval_rollouts": (_INT, 1, 2**20, True, True),
            "lr_mu": (_FLOAT, 0, 10, False, True), "lr_sigma": (_FLOAT, 0, 10, True, True),
            "sigma_min": (_FLOAT, 0, 100, False, True)},

@@ -103,19 +103,23 @@ def _dream(mdn: MDNRNN, n: int, dream: DreamConfig, device, seed: int) -> DreamV
 def es_identity(method: str, es: ESConfig, dream: DreamConfig, width: int) -> dict:
     """What an ES controller's training depends on (a complete one with the same identity is skipped)."""
     fields = asdict(es)
+    later = ("cma_diagonal", "dream_steps")  # options named only when set: runs from before them stay complete
     keep = {"cma": ("popsize", "rollouts", "generations", "sigma0", "eval_every", "eval_rollouts"),
-            "pgpe": tuple(k for k in fields if k != "cma_diagonal")}[method]
+            "pgpe": tuple(k for k in fields if k not in later)}[method]
     e = {k: fields[k] for k in keep}
-    if method == "cma" and es.cma_diagonal:  # absent when off: CMA-ES runs from before the option stay complete
+    if method == "cma" and es.cma_diagonal:
         e["cma_diagonal"] = True
+    if es.dream_steps:
+        e["dream_steps"] = es.dream_steps
     return {"method": method, "es": e, "dream": dream.identity(), "width": width}
 
 
 def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, width: int = 0, seed: int = 0,
              env: str | None = None, progress: bool = True, tensorboard: bool = True, fresh: bool = False,
              threads: int = 0, device: str = "auto", out_name: str | None = None) -> dict:
-    """Train a controller for ``es.generations`` generations with ``method`` (``cma`` or
-    ``pgpe``) in the dream of ``ckpt_dir/mdnrnn.pt`` -> ``out_name`` (default
+    """Train a controller for ``es.generations`` generations (fewer where ``es.dream_steps`` is
+    reached first) with ``method`` (``cma`` or ``pgpe``) in the dream of ``ckpt_dir/mdnrnn.pt``
+    -> ``out_name`` (default
     ``controller_<method>.pt``; skipped when complete for this M, settings and seed). Returns
     its metrics and per-generation ``curve``."""
     if method not in METHODS:
@@ -182,7 +186,8 @@ def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, w
             with torch.no_grad():
                 sigma.clamp_(min=es.sigma_min)
         row = {"generation": g + 1, "dream_steps": steps, "mean_fitness": float(fit.mean()), "best_fitness": float(fit.max())}
-        if (g + 1) % es.eval_every == 0 or g + 1 == es.generations:
+        last = g + 1 == es.generations or (es.dream_steps and steps >= es.dream_steps)
+        if (g + 1) % es.eval_every == 0 or last:
             c = centre()
             Rc, n_steps = dream_returns(eval_env, pop, c[None], seed=int(rng.integers(2**31)))
             steps += n_steps
@@ -194,11 +199,13 @@ def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, w
         curve.append(row)
         tb.scalars(steps, **{f"{method}/{k}": v for k, v in row.items() if k not in ("generation", "dream_steps")})
         bar.set_postfix(fit=f"{row['mean_fitness']:.1f}", best=f"{best_score:.1f}")
+        if last:
+            break
     tb.close()
     seconds = time.perf_counter() - t0
     ctrl = pop.controller(best_theta)
     metrics = {"dream_return": best_score, "dream_steps": steps, "seconds": seconds, "steps_per_s": steps / seconds,
-               "method": method, "generations": es.generations, "parameters": D}
+               "method": method, "generations": len(curve), "parameters": D}
     train_state = {"complete": True, "identity": identity, "seed": seed, "curve": curve}
     if method == "pgpe":
         train_state["search"] = {"mu": mu.detach().clone(), "sigma": sigma.detach().clone()}

@@ -99,8 +99,10 @@ PENETRATION = EnvSpec(
         # the done head under-rates the rare shot-downs inside engagement circles
         "dream": {"failure_hazard": 4.0},
         # CMA-ES on the 64-unit controller's 20,739 parameters: a full covariance would cost 3.4 GB
-        # and most of a generation's time, so the diagonal one (sep-CMA-ES)
-        "es": {"cma_diagonal": True},
+        # and most of a generation's time, so the diagonal one (sep-CMA-ES). The searches get the
+        # dream steps of one PPO controller trained from scratch (ppo.total_steps): 100 generations
+        # of candidates that crash within a few decisions spend only about 0.5 million
+        "es": {"cma_diagonal": True, "generations": 10_000, "dream_steps": 2_000_000},
         # a success rate from 200 episodes: a 95% interval about +-4 points wide at 90%
         "eval": {"episodes": 200},
     },
