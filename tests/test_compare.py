@@ -125,6 +125,21 @@ def test_compare_again_evaluates_nothing_new(compared):
     assert "seed 7 has no" in line
 
 
+def test_a_retrained_pgpe_controller_has_its_gradient_variance_measured_again(compared, tmp_path):
+    runs, _, _ = compared
+    shutil.copytree(runs / "cartpole" / "seed0", tmp_path / "cartpole" / "seed0")  # the fixture's run stays as it is
+    ck = tmp_path / "cartpole" / "seed0" / "checkpoints" / "cartpole"
+    before = json.loads((ck / "compare.json").read_text())
+    out = run_inproc("compare.py", "--seeds", "0", "--runs", tmp_path, *SMOKE, "--methods", "pgpe_vob", "--es.sigma0", "0.3",
+                     folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    after = json.loads((ck / "compare.json").read_text())
+    assert after["methods"]["pgpe_vob"]["controller_sha256"] != before["methods"]["pgpe_vob"]["controller_sha256"]
+    for where in ("start", "end"):  # both at the new search's distributions (sigma0 0.3), not the old run's
+        assert after["gradient_variance"][where]["variance_total"] != before["gradient_variance"][where]["variance_total"]
+    assert after["methods"]["vmc_cma"] == before["methods"]["vmc_cma"]  # the other cells untouched
+
+
 def test_compare_bad_method(tmp_path):
     line = one_error_line(run_inproc("compare.py", "--runs", tmp_path, "--methods", "vmavc", "dqn", folder="tools"))
     assert "unknown method 'dqn'" in line

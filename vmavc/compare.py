@@ -202,10 +202,10 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
     where = {"split": cfg.eval.split, "base_seed": base, "episodes": cfg.eval.episodes,
              "reset_seeds": f"episode_seed({base}, i) for i in 0..{cfg.eval.episodes - 1}"}
     results = dict(old.get("methods", {})) if old.get("evaluation") == where else {}
+    kept = {"gradient_variance": old["gradient_variance"]} if "gradient_variance" in old else {}
 
     def save() -> None:
-        atomic_write_json(out, {"env": cfg.env, "seed": cfg.seed, "evaluation": where, "methods": results,
-                                **({"gradient_variance": old["gradient_variance"]} if "gradient_variance" in old else {})})
+        atomic_write_json(out, {"env": cfg.env, "seed": cfg.seed, "evaluation": where, "methods": results, **kept})
 
     for m in methods:
         t0 = time.perf_counter()
@@ -215,6 +215,8 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
             train = {k: v for k, v in train.items() if k != "curve"}
             ev = evaluate_method(cfg, m, progress=progress)
             results[m] = {**ev, "controller_sha256": sha, "train": train, "seconds": time.perf_counter() - t0}
+            if m == "pgpe_vob":  # the variance was measured at the old controller's last search distribution
+                kept.clear()
             print(f"compare: seed {cfg.seed} {m}: real return {ev['mean_return']:.2f} over {ev['episodes']} "
                   f"{cfg.eval.split} episodes" + (f" (dream {train['dream_return']:.1f} after {train.get('dream_steps')} "
                                                  "dream steps)" if train.get("dream_return") is not None else ""))
