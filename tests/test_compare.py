@@ -227,6 +227,18 @@ def test_cells_run_later_merge_into_a_comparison(tmp_path):
     line = one_error_line(run_inproc("compare.py", "--env", "cartpole", "--seeds", "2", "--runs", tmp_path / "runs",
                                      "--into", into, folder="tools"))
     assert "is the comparison of 'acrobot', not --env 'cartpole'" in line
+    # --cells: rows run again on the same world model, with the ones the comparison lacks; the shared
+    # cells differ in what a rerun changes (its time), not in what they measured
+    rerun = {**later, "methods": {"random": {**_cell(-498.0), "seconds": 7.0}, "pgpe_vob": _cell(-300.0)},
+             "gradient_variance": {"start": {"variance_total": {"scalar": 2.0, "vector": 1.0}}}}
+    with pytest.raises(Exception, match="already holds another result"):  # every cell, as before
+        compare.merge_cells(got, [rerun])
+    both = compare.merge_cells(got, [rerun], only=("pgpe_vob",))
+    assert both["per_seed"][1]["pgpe_vob"] == _cell(-300.0) and both["per_seed"][1]["random"] == _cell(-498.0)
+    assert both["gradient_variance"] == {"2": rerun["gradient_variance"]}  # the merged PGPE cell's
+    other = {**rerun, "methods": {**rerun["methods"], "random": _cell(-470.0)}}  # another world model's
+    with pytest.raises(Exception, match="not the comparison's world model"):
+        compare.merge_cells(got, [other], only=("pgpe_vob",))
 
 
 def test_model_free_rows_carry_over_to_a_comparison_on_new_world_models(tmp_path):

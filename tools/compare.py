@@ -63,6 +63,10 @@ class Config(RunConfig):
     """train and fly nothing: add the cells of the --seeds' compare.json files under --runs to this
     comparison.json (e.g. a committed one) where it lacks them, its aggregates recomputed; a cell it
     holds with another value, or other evaluation episodes, is refused"""
+    cells: tuple[str, ...] = ()
+    """with --into: merge only these rows' cells of the seeds' compare.json files (empty: every
+    cell); their other cells that the comparison holds must have measured the same there (the
+    same world model, e.g. its pipeline run again for rows it lacked)"""
     carry: Path | None = None
     """with --into: take the cells from this other comparison.json of the env (e.g. one on the
     world models of an earlier default) instead of the seeds' compare.json files: the --methods
@@ -142,7 +146,7 @@ def merge_into(cfg: Config, folder: Path) -> dict:
         reports = seed_reports(cfg, folder)
     else:
         reports = compare.carried_reports(read_comparison(cfg.carry, "--carry", cfg.env), cfg.methods, cfg.seeds)
-    merged = compare.merge_cells(comparison, reports)
+    merged = compare.merge_cells(comparison, reports, compare.check_methods(cfg.cells, cfg.env) if cfg.cells else ())
     if cfg.note:
         merged["note"] = cfg.note
     atomic_write_json(cfg.into, merged)

@@ -406,15 +406,19 @@ def check_aggregates(comparison: dict) -> None:
         raise VmavcError("the comparison's aggregates are not those of its own per-seed values: not merging it")
 
 
-def merge_cells(comparison: dict, reports: list[dict]) -> dict:
+def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = ()) -> dict:
     """``comparison`` (a ``comparison.json``) with the cells of ``reports`` (per-seed
     ``compare.json`` reports of the same env and evaluation episodes, e.g. a row run later on its
-    own) that it lacks, its aggregates and costs recomputed. Refused: a cell it already holds with
-    another value, a report of another env or on other episodes, and a comparison whose stored
-    aggregates its own per-seed values no longer give (nothing is silently rewritten)."""
+    own) that it lacks, its aggregates and costs recomputed, and a merged PGPE cell's gradient
+    variance. ``only``: merge these rows' cells alone; a report's other cells that the comparison
+    also holds must have measured the same (its aggregated keys: the same world model, run
+    again). Refused: a cell it already holds with another value, a report of another env or on
+    other episodes, and a comparison whose stored aggregates its own per-seed values no longer
+    give (nothing is silently rewritten)."""
     keys = tuple(comparison["aggregate"])
     world = world_steps_of(comparison)
     by_seed = {r["seed"]: r for r in _reports_of(comparison)}
+    variance = dict(comparison.get("gradient_variance", {}))
     added = []
     for rep in reports:
         seed = rep["seed"]
@@ -429,17 +433,25 @@ def merge_cells(comparison: dict, reports: list[dict]) -> dict:
         row = by_seed[seed]
         for m, cell in rep["methods"].items():
             cell = {k: v for k, v in cell.items() if k != "returns"}
+            if only and m not in only:
+                held = row["methods"].get(m)
+                if held is not None and any(held.get(k) != cell.get(k) for k in keys):
+                    raise VmavcError(f"seed {seed} {m} measured {cell.get('mean_return')} in its report and "
+                                     f"{held.get('mean_return')} in the comparison: not the comparison's world model")
+                continue
             if m in row["methods"]:
                 if row["methods"][m] != cell:
                     raise VmavcError(f"seed {seed} {m}: the comparison already holds another result for this cell")
                 continue
             row["methods"][m] = cell
             added.append((seed, m))
+            if m == "pgpe_vob" and rep.get("gradient_variance") and str(seed) not in variance:
+                variance[str(seed)] = rep["gradient_variance"]
     check_aggregates(comparison)  # last, as it is the dear part
     merged = list(by_seed.values())  # the comparison's order of seeds: its rows' intervals move only where cells join
     methods = tuple(m for m in METHODS if any(m in r["methods"] for r in merged))
     out = {**comparison, "methods": {m: METHODS[m] for m in methods}, "aggregate": aggregate(merged, methods, keys),
-           "cost": costs(merged, methods, world),
+           "cost": costs(merged, methods, world), **({"gradient_variance": variance} if variance else {}),
            "per_seed": [{"seed": r["seed"], **{m: r["methods"][m] for m in methods if m in r["methods"]}} for r in merged]}
     print("merged: " + (", ".join(f"seed {s} {m}" for s, m in added) or "nothing new"))
     return out
