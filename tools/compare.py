@@ -12,6 +12,8 @@ Fig. 7's ``critics.png`` (AVF against MLP critic) and the first seed's ``attenti
     python tools/compare.py --env acrobot --seeds 2 3 --into docs/results/acrobot/comparison.json
     python tools/compare.py --env acrobot --into runs/acrobot/comparison.json \
         --carry docs/results/acrobot/comparison.json --methods sb3_ppo sb3_dqn random   # rows of other world models
+    python tools/compare.py --env penetration --seeds 3 --into docs/results/penetration/comparison.json \
+        --cells vmc_cma pgpe_vob sb3_dream   # rows run later on the same world model, rebuilt by its pipeline
 """
 
 from __future__ import annotations
