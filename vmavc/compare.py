@@ -70,6 +70,7 @@ FILES = {"vmavc": "controller.pt", "vmavc_mlp": "controller_mlp.pt", "vmc_cma": 
          "pgpe_vob": "controller_pgpe.pt", "pgpe_ob": "controller_pgpe_ob.pt", "sb3_ppo": "sb3_ppo.zip",
          "sb3_dqn": "sb3_dqn.zip", "sb3_ppo_10x": "sb3_ppo_10x.zip", "sb3_dqn_10x": "sb3_dqn_10x.zip",
          "sb3_dream": "sb3_dream_ppo.zip"}
+VARIANCE_ROW = "pgpe_vob"  # the row whose search distributions PGPE's gradient variance is measured at
 # the model-free rows from pixels: SB3's algorithm and its budget, in multiples of the world model's real data
 PIXEL_AGENTS = {"sb3_ppo": ("ppo", 1), "sb3_dqn": ("dqn", 1), "sb3_ppo_10x": ("ppo", 10), "sb3_dqn_10x": ("dqn", 10)}
 
@@ -215,7 +216,7 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
             train = {k: v for k, v in train.items() if k != "curve"}
             ev = evaluate_method(cfg, m, progress=progress)
             results[m] = {**ev, "controller_sha256": sha, "train": train, "seconds": time.perf_counter() - t0}
-            if m == "pgpe_vob":  # the variance was measured at the old controller's last search distribution
+            if m == VARIANCE_ROW:  # the variance was measured at the old controller's last search distribution
                 kept.clear()
             print(f"compare: seed {cfg.seed} {m}: real return {ev['mean_return']:.2f} over {ev['episodes']} "
                   f"{cfg.eval.split} episodes" + (f" (dream {train['dream_return']:.1f} after {train.get('dream_steps')} "
@@ -274,7 +275,8 @@ def pgpe_variance(cfg: RunConfig) -> dict:
     at PGPE's first search distribution (mu = 0, sigma = sigma0) and at its last one."""
     import torch
 
-    ck = load_checkpoint(cfg.ckpt_dir / FILES["pgpe_vob"]) if (cfg.ckpt_dir / FILES["pgpe_vob"]).exists() else None
+    path = cfg.ckpt_dir / FILES[VARIANCE_ROW]
+    ck = load_checkpoint(path) if path.exists() else None
     out = {}
     if ck is None:
         return out
@@ -445,7 +447,7 @@ def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = (
                 continue
             row["methods"][m] = cell
             added.append((seed, m))
-            if m == "pgpe_vob" and rep.get("gradient_variance") and str(seed) not in variance:
+            if m == VARIANCE_ROW and rep.get("gradient_variance") and str(seed) not in variance:
                 variance[str(seed)] = rep["gradient_variance"]
     check_aggregates(comparison)  # last, as it is the dear part
     merged = list(by_seed.values())  # the comparison's order of seeds: its rows' intervals move only where cells join

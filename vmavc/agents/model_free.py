@@ -116,6 +116,7 @@ class Partial:
     def __init__(self, out: Path):
         self.out, self.folder = out, out.parent
         self.meta = out.with_name(out.stem + ".partial.json")
+        self.next = 0  # the number of the next save (after the loaded one's)
 
     def load(self, identity: dict) -> dict | None:
         """The last save's record when it is for ``identity`` and its files are there (else None:
@@ -126,11 +127,11 @@ class Partial:
         names = [state["model"]] + ([state["replay"]] if state.get("replay") else [])
         if state.get("identity") != identity or not all((self.folder / n).exists() for n in names):
             return None
+        self.next = state["save"] + 1
         return state
 
     def save(self, model, identity: dict, budget, seconds: float, resumes: int) -> None:
-        k = 0 if not self.meta.exists() else json.loads(self.meta.read_text()).get("save", -1) + 1
-        stem = self.out.stem
+        k, stem = self.next, self.out.stem
         state = {"identity": identity, "save": k, "model": f"{stem}.partial-{k}.zip", "replay": None,
                  "env_steps": budget.env_steps, "episodes": budget.episodes, "seconds": seconds, "resumes": resumes}
         buf = io.BytesIO()
@@ -141,7 +142,8 @@ class Partial:
             with atomic_path(self.folder / state["replay"]) as tmp:
                 model.save_replay_buffer(tmp)
         atomic_write_json(self.meta, state)
-        self._remove_saves(keep=k)
+        self.next = k + 1
+        self._remove_saves(keep=k)  # the older saves, and any a run with other settings left
 
     def _remove_saves(self, keep: int | None) -> None:
         stem = self.out.stem
