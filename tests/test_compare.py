@@ -433,3 +433,55 @@ def test_a_methods_interval_does_not_depend_on_the_other_rows():
     interval_estimates({"vmavc": [1.0, 5.0, 2.0, 9.0, 4.0]}, reps=500)
     assert (np.random.get_state()[1] == state).all()  # numpy's global generator left as it was
     assert a["vmavc"]["mean_ci"] != [3.0, 3.0]  # a real interval, not collapsed
+
+
+def _agg(mean, lo, hi, n):
+    return {"mean": mean, "iqm": mean, "mean_ci": [lo, hi], "iqm_ci": [lo, hi], "per_seed": [], "seeds": n}
+
+
+def test_the_readmes_headline_tables_are_written_from_the_comparisons(tmp_path):
+    from conftest import _load_tool
+
+    report = _load_tool("report")
+    ev = {"name": "test", "episodes": 2, "test": "episode_seed(seed + 1000000, i)"}
+    cartpole = {"env": "cartpole", "seeds": [1, 2, 3], "evaluation": ev,
+                "aggregate": {"mean_return": {"vmavc": _agg(200.0, 200.0, 200.0, 3), "sb3_ppo_10x": _agg(192.49, 190.0, 194.98, 2),
+                                              "sb3_dqn_10x": _agg(150.0, 150.0, 150.0, 1)}},
+                "per_seed": [{"seed": 1, "vmavc": {"mean_return": 200.0}, "sb3_ppo_10x": {"mean_return": 194.98}},
+                             {"seed": 2, "vmavc": {"mean_return": 200.0}, "sb3_ppo_10x": {"mean_return": 190.0},
+                              "sb3_dqn_10x": {"mean_return": 150.0}},
+                             {"seed": 3, "vmavc": {"mean_return": 200.0}}]}
+    rates = {"success_rate": (0.9, 0.8), "shot_down_rate": (0.1, 0.15), "fuel_out_rate": (0.0, 0.05)}
+    pen = {"env": "penetration", "seeds": [3, 4], "evaluation": ev,
+           "aggregate": {"mean_return": {"vmavc": _agg(1.0, 0.9, 1.1, 2), "vmc_cma": _agg(0.1, 0.1, 0.1, 1)},
+                         **{k: {"vmavc": _agg(sum(v) / 2, min(v), max(v), 2), "vmc_cma": _agg(v[1] / 2, v[1] / 2, v[1] / 2, 1)}
+                            for k, v in rates.items()}},
+           "per_seed": [{"seed": 3, "vmavc": {k: v[0] for k, v in rates.items()}},
+                        {"seed": 4, "vmavc": {k: v[1] for k, v in rates.items()}, "vmc_cma": {k: v[1] / 2 for k, v in rates.items()}}]}
+    for c in (cartpole, pen):
+        (tmp_path / c["env"]).mkdir()
+        (tmp_path / c["env"] / "comparison.json").write_text(json.dumps(c))
+    readme = tmp_path / "README.md"
+    readme.write_text("# x\n\n<!-- report:table1 -->\nold\n<!-- /report:table1 -->\n\ntext\n\n"
+                      "<!-- report:table2 -->\n<!-- /report:table2 -->\nend\n")
+    report.main(report.Config(runs=tmp_path, out=tmp_path / "report.md", readme=readme))
+    assert readme.read_text() == (
+        "# x\n\n<!-- report:table1 -->\n| method | CartPole-v0 (seeds 1-3) |\n|---|---|\n"
+        "| PPO in the dream, AVF critic (VMAV-C) | **200.0 [200.0, 200.0], IQM 200.0; 200.0 on every seed** |\n"
+        # 194.98 is under CartPole-v0's 195: never printed as 195.0
+        "| SB3 PPO from pixels, 10x the real steps | 192.5 [190.0, 194.98], IQM 192.5; 194.98 / 190.0 (2 seeds) |\n"
+        "| SB3 DQN from pixels, 10x the real steps | 150.0 [150.0, 150.0], IQM 150.0; 150.0 (seed 2 only) |\n"
+        "<!-- /report:table1 -->\n\ntext\n\n<!-- report:table2 -->\n"
+        "| method | success [95% CI] | per seed (3, 4) | shot down [95% CI] | per seed (3, 4) "
+        "| fuel out [95% CI] | per seed (3, 4) |\n"
+        "|---|---|---|---|---|---|---|\n"
+        "| PPO in the dream, AVF critic (VMAV-C) | **85.0 [80.0, 90.0]** | 90.0 / 80.0 | 12.5 [10.0, 15.0] | 10.0 / 15.0 "
+        "| 2.5 [0.0, 5.0] | 0.0 / 5.0 |\n"
+        "| CMA-ES in the dream (World Models' VM-C) | 40.0 [40.0, 40.0] (seed 4) | - / 40.0 | **7.5 [7.5, 7.5] (seed 4)** | - / 7.5 "
+        "| 2.5 [2.5, 2.5] (seed 4) | - / 2.5 |\n"
+        "<!-- /report:table2 -->\nend\n")
+    assert (tmp_path / "report.md").exists()
+    readme.write_text("# a README without the blocks\n")
+    with pytest.raises(Exception, match="one block <!-- report:table1 -->"):
+        report.main(report.Config(runs=tmp_path, out=tmp_path / "again.md", readme=readme))
+    assert not (tmp_path / "again.md").exists()  # nothing written

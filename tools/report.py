@@ -4,14 +4,17 @@ Table 1 (classic control: the real return, mean and IQM with 95% stratified-boot
 over seeds, per method and env) and Table 2 (the penetration mission: success, shot-down and fuel-out rates), each cell with its seeds;
 what each method spent (real env steps, dream steps, training time) and Fig. 7 (AVF against MLP
 critic: real and dream return and value loss over training, copied beside the report as
-``img/critics_<env>.png``) per env.
+``img/critics_<env>.png``) per env. With ``--readme``, the headline tables of a README (its blocks
+between ``<!-- report:table1 -->`` and ``<!-- /report:table1 -->``, and ``table2``) are written
+from the same comparisons.
     python tools/report.py --runs runs
-    python tools/report.py --runs runs --out docs/report.md   # the committed report
+    python tools/report.py --runs docs/results --out docs/report.md --readme README.md   # the committed report
 """
 
 from __future__ import annotations
 
 import json
+import re
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,6 +34,9 @@ class Config:
     """folder holding <env>/comparison.json"""
     out: Path | None = None
     """the report's markdown file (default RUNS/report.md); its figures go to img/ beside it"""
+    readme: Path | None = None
+    """also rewrite this README's headline tables (its blocks between <!-- report:table1 --> and
+    <!-- /report:table1 -->, and table2) from the comparisons; a block it lacks is an error"""
 
 
 def _seeds(n: int) -> str:
@@ -244,10 +250,132 @@ def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None
     return "\n".join(lines)
 
 
+# The README's headline tables: one line per method, its seeds in one cell (Table 1) or a column (Table 2)
+
+
+def _seed_list(seeds: list[int]) -> str:
+    """``[1, 2, 3, 5]`` -> ``"1-3, 5"``."""
+    runs, out = [], []
+    for s in sorted(seeds):
+        if runs and s == runs[-1][1] + 1:
+            runs[-1][1] = s
+        else:
+            runs.append([s, s])
+    for a, b in runs:
+        out.append(str(a) if a == b else f"{a}, {b}" if b == a + 1 else f"{a}-{b}")
+    return ", ".join(out)
+
+
+def _number(x: float, threshold: float | None, digits: int = 1) -> str:
+    """``x`` to ``digits`` decimals, with more where fewer would print a value under the env's
+    ``threshold`` (gymnasium's ``reward_threshold``) as reaching it (194.98, not 195.0)."""
+    d = digits
+    while threshold is not None and x < threshold and round(x, d) >= threshold and d < 6:
+        d += 1
+    return f"{x:.{d}f}"
+
+
+def _per_seed(c: dict, m: str, key: str) -> dict[int, float]:
+    """Method ``m``'s value of ``key`` on each seed that measured it, from ``c``'s per-seed rows."""
+    return {r["seed"]: r[m][key] for r in c["per_seed"] if m in r and r[m].get(key) is not None}
+
+
+def _threshold(env: str) -> float | None:
+    import gymnasium as gym
+
+    return gym.spec(get_spec(env).gym_id).reward_threshold
+
+
+def readme_table1(found: dict[str, dict]) -> str:
+    """The classic-control envs' returns: mean [95% CI], IQM and every seed, a method per line."""
+    classic = [e for e in found if not get_spec(e).outcomes]
+    if not classic:
+        raise VmavcError("Table 1 needs a comparison of a classic-control env")
+    lines = ["| method | " + " | ".join(f"{get_spec(e).gym_id} (seeds {_seed_list(found[e]['seeds'])})" for e in classic) + " |",
+             "|---|" + "---|" * len(classic)]
+    top = {e: best(found[e]["aggregate"], "mean_return", True) for e in classic}
+    for m in (m for m in METHODS if any(m in found[e]["aggregate"]["mean_return"] for e in classic)):
+        cells = []
+        for e in classic:
+            a, t = found[e]["aggregate"]["mean_return"].get(m), _threshold(e)
+            if a is None:
+                cells.append("not run")
+                continue
+            f = lambda x, t=t: _number(x, t)  # noqa: E731
+            per = _per_seed(found[e], m, "mean_return")
+            values, full = [f(v) for v in per.values()], len(per) == len(found[e]["seeds"])
+            if full and len(values) > 1 and len(set(values)) == 1:
+                seeds = f"{values[0]} on every seed"
+            else:
+                seeds = " / ".join(values) + ("" if full else f" (seed {next(iter(per))} only)" if len(per) == 1
+                                              else f" ({_seeds(len(per))})")
+            cells.append(marked(f"{f(a['mean'])} [{f(a['mean_ci'][0])}, {f(a['mean_ci'][1])}], IQM {f(a['iqm'])}; {seeds}",
+                                top[e] == m))
+        lines.append(f"| {METHODS[m]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def readme_table2(env: str, c: dict) -> str:
+    """An env with outcomes: each rate's mean [95% CI] and its value on every seed (- where a
+    seed has no cell), in %, a method per line."""
+    spec, agg = get_spec(env), c["aggregate"]
+    keys = [k for k in spec.outcomes if k in agg]
+    if not keys:
+        raise VmavcError(f"{env}'s comparison holds none of its rates {tuple(spec.outcomes)}")
+    seeds = [r["seed"] for r in c["per_seed"]]
+    aimed = next(iter(spec.outcomes))
+    lines = ["| method | " + " | ".join(f"{k.removesuffix('_rate').replace('_', ' ')} [95% CI] | per seed ("
+                                        + ", ".join(map(str, seeds)) + ")" for k in keys) + " |",
+             "|---|" + "---|---|" * len(keys)]
+    top = {k: best(agg, k, k == aimed) for k in keys}
+    for m in (m for m in METHODS if m in agg[keys[0]]):
+        cells = []
+        for k in keys:
+            a, per = agg[k][m], _per_seed(c, m, k)
+            f = lambda x: f"{100 * x:.1f}"  # noqa: E731
+            mean = f"{f(a['mean'])} [{f(a['mean_ci'][0])}, {f(a['mean_ci'][1])}]"
+            if len(per) < len(seeds):
+                mean += f" (seed{'s' if len(per) > 1 else ''} {', '.join(map(str, per))})"
+            values = [f(per[s]) if s in per else "-" for s in seeds]
+            cells += [marked(mean, top[k] == m),
+                      f"{values[0]} on every seed" if len(set(values)) == 1 and len(seeds) > 1 else " / ".join(values)]
+        lines.append(f"| {METHODS[m]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def readme_tables(found: dict[str, dict]) -> dict[str, str]:
+    """The README's blocks by name: ``table1`` (the classic-control envs) and ``table2`` (each env
+    with outcomes, in turn), where the comparisons have them."""
+    tables = {}
+    if any(not get_spec(e).outcomes for e in found):
+        tables["table1"] = readme_table1(found)
+    outcome_envs = [e for e in found if get_spec(e).outcomes]
+    if outcome_envs:
+        tables["table2"] = "\n\n".join(readme_table2(e, found[e]) for e in outcome_envs)
+    return tables
+
+
+def update_readme(text: str, tables: dict[str, str]) -> str:
+    """``text`` with each ``<!-- report:NAME -->`` ... ``<!-- /report:NAME -->`` block holding
+    ``tables[NAME]``; a table whose block ``text`` lacks is an error."""
+    for name, table in tables.items():
+        block = re.compile(rf"(<!-- report:{name} -->\n).*?(<!-- /report:{name} -->)", re.S)
+        if len(block.findall(text)) != 1:
+            raise VmavcError(f"the README needs one block <!-- report:{name} --> ... <!-- /report:{name} --> for {name}")
+        text = block.sub(lambda mt, t=table: mt.group(1) + t + "\n" + mt.group(2), text)
+    return text
+
+
 def main(cfg: Config) -> Path:
     found = comparisons(cfg.runs)
     path = cfg.out or cfg.runs / "report.md"
+    if cfg.readme is not None and not cfg.readme.is_file():
+        raise VmavcError(f"--readme {cfg.readme}: no such file")
+    readme = update_readme(cfg.readme.read_text(), readme_tables(found)) if cfg.readme is not None else None
     out = atomic_write_text(path, build(cfg.runs, found, path.parent))
+    if readme is not None:
+        atomic_write_text(cfg.readme, readme)
+        print(f"report: the headline tables of {cfg.readme}")
     print(out.read_text())
     print(f"report: {out}")
     # the page: each compared env's first seed, frame by frame, and these tables (where the runs are here)
