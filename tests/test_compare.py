@@ -239,6 +239,30 @@ def test_cells_run_later_merge_into_a_comparison(tmp_path):
     other = {**rerun, "methods": {**rerun["methods"], "random": _cell(-470.0)}}  # another world model's
     with pytest.raises(Exception, match="not the comparison's world model"):
         compare.merge_cells(got, [other], only=("pgpe_vob",))
+    # --new-seeds: a seed the comparison lacks joins it, flown on the episodes its rule gives
+    new = {"env": "acrobot", "seed": 5, "evaluation": {"split": "test", "base_seed": 1000005, "episodes": 3},
+           "methods": {"vmavc": _cell(-90.0), "random": _cell(-496.0)}}
+    ck5 = tmp_path / "runs" / "acrobot" / "seed5" / "checkpoints" / "acrobot"
+    ck5.mkdir(parents=True)
+    (ck5 / "compare.json").write_text(json.dumps(new))
+    (ck5 / "eval.json").write_text(json.dumps({"real_env_steps": 40}))
+    args = ("compare.py", "--env", "acrobot", "--seeds", "5", "--runs", tmp_path / "runs", "--into", into)
+    line = one_error_line(run_inproc(*args, folder="tools"))
+    assert "seed 5 is not one of the comparison's seeds [1, 2] (--new-seeds adds it)" in line
+    out = run_inproc(*args, "--new-seeds", folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "merged: seed 5 vmavc, seed 5 random; seed 5 is new" in out.stdout
+    grown = json.loads(into.read_text())
+    assert grown["seeds"] == [1, 2, 5] and grown["evaluation"]["base_seeds"] == {"1": 1000001, "2": 1000002, "5": 1000005}
+    assert grown["aggregate"]["mean_return"]["random"]["per_seed"] == [-500.0, -498.0, -496.0]
+    assert grown["aggregate"]["mean_return"]["vmavc"]["per_seed"] == [-90.0]
+    assert grown["aggregate"]["mean_return"]["sb3_ppo"] == got["aggregate"]["mean_return"]["sb3_ppo"]  # no new cell
+    assert grown["cost"]["vmavc"]["real_env_steps"] == [40] and grown["cost"]["random"]["seeds"] == [1, 2, 5]
+    assert grown["per_seed"][2] == {"seed": 5, "vmavc": _cell(-90.0), "random": _cell(-496.0)}
+    assert grown["critic_curves"] == {"avf": [], "mlp": [], "real": {"avf": [], "mlp": []}}  # no PPO run on file
+    compare.check_aggregates(grown)  # its stored aggregates are its own per-seed values'
+    with pytest.raises(Exception, match="not the comparison's episodes"):  # seed 6 flown on seed 5's episodes
+        compare.merge_cells(got, [{**new, "seed": 6}], new_seeds={6: 40})
 
 
 def test_model_free_rows_carry_over_to_a_comparison_on_new_world_models(tmp_path):

@@ -69,6 +69,10 @@ class Config(RunConfig):
     """with --into: merge only these rows' cells of the seeds' compare.json files (empty: every
     cell); their other cells that the comparison holds must have measured the same there (the
     same world model, e.g. its pipeline run again for rows it lacked)"""
+    new_seeds: bool = False
+    """with --into: the --seeds that the comparison does not hold join it (each flown on the
+    episodes its rule gives, e.g. episode_seed(seed + 1000000, i); its world model's real env
+    steps read from its eval.json); without it such a seed is refused"""
     carry: Path | None = None
     """with --into: take the cells from this other comparison.json of the env (e.g. one on the
     world models of an earlier default) instead of the seeds' compare.json files: the --methods
@@ -148,7 +152,21 @@ def merge_into(cfg: Config, folder: Path) -> dict:
         reports = seed_reports(cfg, folder)
     else:
         reports = compare.carried_reports(read_comparison(cfg.carry, "--carry", cfg.env), cfg.methods, cfg.seeds)
-    merged = compare.merge_cells(comparison, reports, compare.check_methods(cfg.cells, cfg.env) if cfg.cells else ())
+    new = {}
+    if cfg.new_seeds:
+        if cfg.carry is not None:
+            raise VmavcError("--new-seeds adds seeds from their own runs under --runs, not from --carry")
+        held = {str(s) for s in comparison["seeds"]}
+        for seed in (s for s in cfg.seeds if str(s) not in held):
+            ev = folder / f"seed{seed}" / "checkpoints" / cfg.env / "eval.json"
+            new[seed] = json.loads(ev.read_text()).get("real_env_steps") if ev.exists() else None
+    merged = compare.merge_cells(comparison, reports, compare.check_methods(cfg.cells, cfg.env) if cfg.cells else (), new)
+    if new:  # Fig. 7's curves of the new seeds' two PPO runs join the comparison's, in its order of seeds
+        curves = compare.critic_curves([folder / f"seed{s}" / "checkpoints" / cfg.env for s in merged["seeds"]
+                                        if s in new])
+        old = comparison.get("critic_curves") or {"avf": [], "mlp": [], "real": {"avf": [], "mlp": []}}
+        merged["critic_curves"] = {"avf": old["avf"] + curves["avf"], "mlp": old["mlp"] + curves["mlp"],
+                                   "real": {k: old["real"].get(k, []) + curves["real"][k] for k in ("avf", "mlp")}}
     if cfg.note:
         merged["note"] = cfg.note
     atomic_write_json(cfg.into, merged)

@@ -408,28 +408,43 @@ def check_aggregates(comparison: dict) -> None:
         raise VmavcError("the comparison's aggregates are not those of its own per-seed values: not merging it")
 
 
-def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = ()) -> dict:
+def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = (),
+                new_seeds: dict[int, int | None] | None = None) -> dict:
     """``comparison`` (a ``comparison.json``) with the cells of ``reports`` (per-seed
     ``compare.json`` reports of the same env and evaluation episodes, e.g. a row run later on its
     own) that it lacks, its aggregates and costs recomputed, and a merged PGPE cell's gradient
     variance. ``only``: merge these rows' cells alone; a report's other cells that the comparison
     also holds must have measured the same (its aggregated keys: the same world model, run
-    again). Refused: a cell it already holds with another value, a report of another env or on
-    other episodes, and a comparison whose stored aggregates its own per-seed values no longer
-    give (nothing is silently rewritten)."""
+    again). ``new_seeds``: seeds the comparison does not hold that join it, by seed the real env
+    steps of their world model's data (None: no world model), each flown on the episodes the
+    comparison's rule gives it (the same offset from the seed). Refused: a cell it already holds
+    with another value, a report of another env or on other episodes, a seed it lacks that
+    ``new_seeds`` does not name, and a comparison whose stored aggregates its own per-seed
+    values no longer give (nothing is silently rewritten)."""
     keys = tuple(comparison["aggregate"])
     world = world_steps_of(comparison)
     by_seed = {r["seed"]: r for r in _reports_of(comparison)}
     variance = dict(comparison.get("gradient_variance", {}))
+    ev, new_seeds = comparison["evaluation"], dict(new_seeds or {})
+    base_seeds = dict(ev["base_seeds"])
     added = []
     for rep in reports:
         seed = rep["seed"]
         where = rep["evaluation"]
-        want = episodes_of(comparison, seed)
         if rep["env"] != comparison["env"]:
             raise VmavcError(f"seed {seed}'s report is of {rep['env']!r}, not {comparison['env']!r}")
-        if want["base_seed"] is None:
-            raise VmavcError(f"seed {seed} is not one of the comparison's seeds {comparison['seeds']}")
+        if seed not in by_seed:
+            if seed not in new_seeds:
+                raise VmavcError(f"seed {seed} is not one of the comparison's seeds {comparison['seeds']} "
+                                 "(--new-seeds adds it)")
+            offsets = {b - int(s) for s, b in ev["base_seeds"].items()}
+            if len(offsets) != 1:
+                raise VmavcError(f"the comparison's evaluation episodes follow no one rule ({ev['base_seeds']}): "
+                                 "a new seed's cannot be checked")
+            base_seeds[str(seed)] = seed + offsets.pop()
+            by_seed[seed] = {"seed": seed, "methods": {}}
+            world[seed] = new_seeds[seed]
+        want = episodes_of({"evaluation": {**ev, "base_seeds": base_seeds}}, seed)
         if {k: where.get(k) for k in want} != want:
             raise VmavcError(f"seed {seed} was flown on {where}, not the comparison's episodes {want}")
         row = by_seed[seed]
@@ -452,10 +467,12 @@ def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = (
     check_aggregates(comparison)  # last, as it is the dear part
     merged = list(by_seed.values())  # the comparison's order of seeds: its rows' intervals move only where cells join
     methods = tuple(m for m in METHODS if any(m in r["methods"] for r in merged))
-    out = {**comparison, "methods": {m: METHODS[m] for m in methods}, "aggregate": aggregate(merged, methods, keys),
+    out = {**comparison, "seeds": [r["seed"] for r in merged], "evaluation": {**ev, "base_seeds": base_seeds},
+           "methods": {m: METHODS[m] for m in methods}, "aggregate": aggregate(merged, methods, keys),
            "cost": costs(merged, methods, world), **({"gradient_variance": variance} if variance else {}),
            "per_seed": [{"seed": r["seed"], **{m: r["methods"][m] for m in methods if m in r["methods"]}} for r in merged]}
-    print("merged: " + (", ".join(f"seed {s} {m}" for s, m in added) or "nothing new"))
+    print("merged: " + (", ".join(f"seed {s} {m}" for s, m in added) or "nothing new")
+          + "".join(f"; seed {s} is new" for s in by_seed if str(s) not in ev["base_seeds"]))
     return out
 
 
