@@ -92,16 +92,17 @@ compare: venv
 	$(PY) tools/compare.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
 
 # Tables 1-2, the costs and Fig. 7 from every env's comparison under RUNS -> REPORT (its figures in
-# img/ beside it), the headline tables of README, and the page RUNS/report.html; trains nothing.
+# img/ beside it), and the page RUNS/report.html; trains nothing. From the committed results (the
+# default RUNS) it also rewrites README's headline tables; from other runs only with README=FILE.
 RUNS    ?= docs/results
 REPORT  ?= docs/report.md
-README  ?= README.md
+README  ?= $(if $(filter docs/results,$(RUNS)),README.md,)
 # World Models' temperature table: one controller per dream tau, dream against real return
 temperature: venv
 	$(PY) tools/temperature.py --env $(ENV) $(ARGS)
 
 report: venv
-	$(PY) tools/report.py --runs $(RUNS) --out $(REPORT) --readme $(README) $(ARGS)
+	$(PY) tools/report.py --runs $(RUNS) --out $(REPORT) $(if $(README),--readme $(README),) $(ARGS)
 
 # The page (no server): every env trained under ROOT, frame by frame -> ROOT/viewer.html
 viewer: venv
