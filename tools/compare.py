@@ -133,6 +133,11 @@ def seed_reports(cfg: Config, folder: Path) -> list[dict]:
     return reports
 
 
+def world_steps(ck: Path) -> int | None:
+    """The real env steps of the world model in checkpoint folder ``ck`` (its ``eval.json``), None without one."""
+    return json.loads((ck / "eval.json").read_text()).get("real_env_steps") if (ck / "eval.json").exists() else None
+
+
 def read_comparison(path: Path, flag: str, env: str) -> dict:
     """The ``comparison.json`` that ``flag`` names, refused unless it is ``env``'s."""
     if not path.is_file():
@@ -156,10 +161,7 @@ def merge_into(cfg: Config, folder: Path) -> dict:
     if cfg.new_seeds:
         if cfg.carry is not None:
             raise VmavcError("--new-seeds adds seeds from their own runs under --runs, not from --carry")
-        held = {str(s) for s in comparison["seeds"]}
-        for seed in (s for s in cfg.seeds if str(s) not in held):
-            ev = folder / f"seed{seed}" / "checkpoints" / cfg.env / "eval.json"
-            new[seed] = json.loads(ev.read_text()).get("real_env_steps") if ev.exists() else None
+        new = {s: world_steps(folder / f"seed{s}" / "checkpoints" / cfg.env) for s in cfg.seeds if s not in comparison["seeds"]}
     merged = compare.merge_cells(comparison, reports, compare.check_methods(cfg.cells, cfg.env) if cfg.cells else (), new)
     if new:  # Fig. 7's curves of the new seeds' two PPO runs join the comparison's, in its order of seeds
         curves = compare.critic_curves([folder / f"seed{s}" / "checkpoints" / cfg.env for s in merged["seeds"]
@@ -208,10 +210,7 @@ def main(cfg: Config) -> dict:
              "test": "episode_seed(seed + %d, i)" % cfg.eval.test_seed_offset,
              "base_seeds": {s: eval_base_seed(dataclasses.replace(cfg, seed=s)) for s in seeds}}
     variance = {r["seed"]: r["gradient_variance"] for r in reports if r.get("gradient_variance")}
-    world = {}
-    for seed, ck in zip(seeds, ckpts):
-        ev = json.loads((ck / "eval.json").read_text()) if (ck / "eval.json").exists() else {}
-        world[seed] = ev.get("real_env_steps")
+    world = {seed: world_steps(ck) for seed, ck in zip(seeds, ckpts)}
     curves = compare.critic_curves(ckpts)
     # the first seed's figures of the real and the dream episode (Figs. 8, 13-15), beside the results
     figures = {}

@@ -280,17 +280,19 @@ def _per_seed(c: dict, m: str, key: str) -> dict[int, float]:
     return {r["seed"]: r[m][key] for r in c["per_seed"] if m in r and r[m].get(key) is not None}
 
 
+def _every_seed(values: list[str]) -> str:
+    """A row's printed values by seed: ``"200.0 on every seed"`` where two or more are one value."""
+    return f"{values[0]} on every seed" if len(values) > 1 and len(set(values)) == 1 else " / ".join(values)
+
+
 def _threshold(env: str) -> float | None:
     import gymnasium as gym
 
     return gym.spec(get_spec(env).gym_id).reward_threshold
 
 
-def readme_table1(found: dict[str, dict]) -> str:
-    """The classic-control envs' returns: mean [95% CI], IQM and every seed, a method per line."""
-    classic = [e for e in found if not get_spec(e).outcomes]
-    if not classic:
-        raise VmavcError("Table 1 needs a comparison of a classic-control env")
+def readme_table1(found: dict[str, dict], classic: list[str]) -> str:
+    """The ``classic`` envs' returns: mean [95% CI], IQM and every seed, a method per line."""
     lines = ["| method | " + " | ".join(f"{get_spec(e).gym_id} (seeds {_seed_list(found[e]['seeds'])})" for e in classic) + " |",
              "|---|" + "---|" * len(classic)]
     top = {e: best(found[e]["aggregate"], "mean_return", True) for e in classic}
@@ -303,12 +305,9 @@ def readme_table1(found: dict[str, dict]) -> str:
                 continue
             f = lambda x, t=t: _number(x, t)  # noqa: E731
             per = _per_seed(found[e], m, "mean_return")
-            values, full = [f(v) for v in per.values()], len(per) == len(found[e]["seeds"])
-            if full and len(values) > 1 and len(set(values)) == 1:
-                seeds = f"{values[0]} on every seed"
-            else:
-                seeds = " / ".join(values) + ("" if full else f" (seed {next(iter(per))} only)" if len(per) == 1
-                                              else f" ({_seeds(len(per))})")
+            values = [f(v) for v in per.values()]
+            seeds = _every_seed(values) if len(per) == len(found[e]["seeds"]) else " / ".join(values) + (
+                f" (seed {next(iter(per))} only)" if len(per) == 1 else f" ({_seeds(len(per))})")
             cells.append(marked(f"{f(a['mean'])} [{f(a['mean_ci'][0])}, {f(a['mean_ci'][1])}], IQM {f(a['iqm'])}; {seeds}",
                                 top[e] == m))
         lines.append(f"| {METHODS[m]} | " + " | ".join(cells) + " |")
@@ -337,8 +336,7 @@ def readme_table2(env: str, c: dict) -> str:
             if len(per) < len(seeds):
                 mean += f" (seed{'s' if len(per) > 1 else ''} {', '.join(map(str, per))})"
             values = [f(per[s]) if s in per else "-" for s in seeds]
-            cells += [marked(mean, top[k] == m),
-                      f"{values[0]} on every seed" if len(set(values)) == 1 and len(seeds) > 1 else " / ".join(values)]
+            cells += [marked(mean, top[k] == m), _every_seed(values)]
         lines.append(f"| {METHODS[m]} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -346,13 +344,10 @@ def readme_table2(env: str, c: dict) -> str:
 def readme_tables(found: dict[str, dict]) -> dict[str, str]:
     """The README's blocks by name: ``table1`` (the classic-control envs) and ``table2`` (each env
     with outcomes, in turn), where the comparisons have them."""
-    tables = {}
-    if any(not get_spec(e).outcomes for e in found):
-        tables["table1"] = readme_table1(found)
+    classic = [e for e in found if not get_spec(e).outcomes]
     outcome_envs = [e for e in found if get_spec(e).outcomes]
-    if outcome_envs:
-        tables["table2"] = "\n\n".join(readme_table2(e, found[e]) for e in outcome_envs)
-    return tables
+    return {**({"table1": readme_table1(found, classic)} if classic else {}),
+            **({"table2": "\n\n".join(readme_table2(e, found[e]) for e in outcome_envs)} if outcome_envs else {})}
 
 
 def update_readme(text: str, tables: dict[str, str]) -> str:

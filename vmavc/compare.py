@@ -427,6 +427,7 @@ def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = (
     variance = dict(comparison.get("gradient_variance", {}))
     ev, new_seeds = comparison["evaluation"], dict(new_seeds or {})
     base_seeds = dict(ev["base_seeds"])
+    offsets = {b - int(s) for s, b in ev["base_seeds"].items()}  # a new seed's episodes: the same offset
     added = []
     for rep in reports:
         seed = rep["seed"]
@@ -437,14 +438,13 @@ def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = (
             if seed not in new_seeds:
                 raise VmavcError(f"seed {seed} is not one of the comparison's seeds {comparison['seeds']} "
                                  "(--new-seeds adds it)")
-            offsets = {b - int(s) for s, b in ev["base_seeds"].items()}
             if len(offsets) != 1:
                 raise VmavcError(f"the comparison's evaluation episodes follow no one rule ({ev['base_seeds']}): "
                                  "a new seed's cannot be checked")
-            base_seeds[str(seed)] = seed + offsets.pop()
+            base_seeds[str(seed)] = seed + next(iter(offsets))
             by_seed[seed] = {"seed": seed, "methods": {}}
             world[seed] = new_seeds[seed]
-        want = episodes_of({"evaluation": {**ev, "base_seeds": base_seeds}}, seed)
+        want = {**episodes_of(comparison, seed), "base_seed": base_seeds.get(str(seed))}
         if {k: where.get(k) for k in want} != want:
             raise VmavcError(f"seed {seed} was flown on {where}, not the comparison's episodes {want}")
         row = by_seed[seed]
