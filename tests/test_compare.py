@@ -504,7 +504,7 @@ def test_the_readmes_headline_tables_are_written_from_the_comparisons(tmp_path):
         "| CMA-ES in the dream (World Models' VM-C) | 40.0 [40.0, 40.0] (seed 4) | - / 40.0 | **7.5 [7.5, 7.5] (seed 4)** | - / 7.5 "
         "| 2.5 [2.5, 2.5] (seed 4) | - / 2.5 |\n"
         "<!-- /report:table2 -->\nend\n")
-    assert (tmp_path / "report.md").exists()
+    assert "| 192.5 [190.0, 194.98]<br>IQM 192.5; 2 seeds: " in (tmp_path / "report.md").read_text()  # the report's too
     readme.write_text("# a README without the blocks\n")
     with pytest.raises(Exception, match="one block <!-- report:table1 -->"):
         report.main(report.Config(runs=tmp_path, out=tmp_path / "again.md", readme=readme))

@@ -43,10 +43,12 @@ def _seeds(n: int) -> str:
     return f"{n} seed" + ("s" if n != 1 else "")
 
 
-def cell(a: dict | None, scale: float = 1.0, digits: int = 1) -> str:
+def cell(a: dict | None, scale: float = 1.0, digits: int = 1, threshold: float | None = None) -> str:
+    """An aggregate's mean [95% CI], IQM and every seed's value; a value under ``threshold`` (the
+    env's ``reward_threshold``) never printed as reaching it (:func:`_number`)."""
     if a is None:
         return "-"
-    f = lambda x: f"{x * scale:.{digits}f}"  # noqa: E731
+    f = lambda x: _number(x * scale, threshold, digits)  # noqa: E731
     return (f"{f(a['mean'])} [{f(a['mean_ci'][0])}, {f(a['mean_ci'][1])}]<br>IQM {f(a['iqm'])}; "
             f"{_seeds(a['seeds'])}: " + " / ".join(f(x) for x in a["per_seed"]))
 
@@ -223,8 +225,8 @@ def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None
                   "|---|" + "---|" * len(classic)]
         top = {e: best(found[e]["aggregate"], "mean_return", True) for e in classic}
         for m in methods:
-            lines.append(f"| {METHODS[m]} | " + " | ".join(marked(cell(found[e]["aggregate"]["mean_return"].get(m)),
-                                                                   top[e] == m) for e in classic) + " |")
+            cells = (cell(found[e]["aggregate"]["mean_return"].get(m), threshold=_threshold(e)) for e in classic)
+            lines.append(f"| {METHODS[m]} | " + " | ".join(marked(c, top[e] == m) for c, e in zip(cells, classic)) + " |")
         lines += ["", "Evaluation episodes: " + "; ".join(
             f"{get_spec(e).gym_id} {found[e]['evaluation']['episodes']} per seed, {found[e]['evaluation']['name']} range "
             f"({found[e]['evaluation'][found[e]['evaluation']['name']]})" for e in classic), ""]
