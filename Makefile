@@ -4,6 +4,8 @@ ENV     ?= cartpole
 ROOT    ?= .
 SEED    ?= 0
 WORKERS ?= 2
+# `make test`'s pytest-xdist processes, each running one test file at a time (CI's machine has 2 cores)
+TEST_WORKERS ?= 2
 # PyTorch pinned to the builds this project is measured with (CPU here, CUDA where present).
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
@@ -21,7 +23,7 @@ venv: .venv/.installed
 
 test: venv
 	@command -v chromium >/dev/null || echo "note: the browser test of the viewer is skipped: install Chromium (apt-get install chromium)"
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 collect: venv
 	$(PY) stages/01_collect.py $(STAGE) --data.workers $(WORKERS) $(ARGS)

@@ -6,6 +6,10 @@ from pathlib import Path
 import pytest
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+# Ray starts its workers at nice 15, so that a local cluster yields to the rest of the machine;
+# under `pytest -n 2` the Ray tasks would then wait on the other test worker's process. In the
+# tests they are equals (read by the raylet that ray.init() starts).
+os.environ.setdefault("RAY_worker_niceness", "0")
 REPO = Path(__file__).resolve().parents[1]
 
 
