@@ -224,8 +224,9 @@ def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None
                   "| method | " + " | ".join(get_spec(e).gym_id for e in classic) + " |",
                   "|---|" + "---|" * len(classic)]
         top = {e: best(found[e]["aggregate"], "mean_return", True) for e in classic}
+        bar = {e: _threshold(e) for e in classic}
         for m in methods:
-            cells = (cell(found[e]["aggregate"]["mean_return"].get(m), threshold=_threshold(e)) for e in classic)
+            cells = (cell(found[e]["aggregate"]["mean_return"].get(m), threshold=bar[e]) for e in classic)
             lines.append(f"| {METHODS[m]} | " + " | ".join(marked(c, top[e] == m) for c, e in zip(cells, classic)) + " |")
         lines += ["", "Evaluation episodes: " + "; ".join(
             f"{get_spec(e).gym_id} {found[e]['evaluation']['episodes']} per seed, {found[e]['evaluation']['name']} range "
@@ -298,10 +299,11 @@ def readme_table1(found: dict[str, dict], classic: list[str]) -> str:
     lines = ["| method | " + " | ".join(f"{get_spec(e).gym_id} (seeds {_seed_list(found[e]['seeds'])})" for e in classic) + " |",
              "|---|" + "---|" * len(classic)]
     top = {e: best(found[e]["aggregate"], "mean_return", True) for e in classic}
+    bar = {e: _threshold(e) for e in classic}
     for m in (m for m in METHODS if any(m in found[e]["aggregate"]["mean_return"] for e in classic)):
         cells = []
         for e in classic:
-            a, t = found[e]["aggregate"]["mean_return"].get(m), _threshold(e)
+            a, t = found[e]["aggregate"]["mean_return"].get(m), bar[e]
             if a is None:
                 cells.append("not run")
                 continue
