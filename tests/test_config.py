@@ -9,7 +9,7 @@ import pytest
 from conftest import one_error_line, run_inproc, run_script
 
 from vmavc import VmavcError
-from vmavc.config import RunConfig, first_collection_budget, first_collection_episodes, resolve, to_dict
+from vmavc.config import RunConfig, first_collection_budget, first_collection_episodes, resolve, shield_settings, to_dict
 
 
 def test_resolution_order():
@@ -19,6 +19,9 @@ def test_resolution_order():
     assert pen.mdn.epochs == 200 and pen.data.policy == "mix:0.5" and pen.dream.failure_hazard == 4.0
     assert pen.data.obs == "ego4zt" and pen.rounds.rounds == 5 and pen.ppo.final_controllers == 5
     assert pen.vae.z_dim == 64 and pen.vae.colour_weight == 0.5
+    assert pen.eval.shield_horizon == 8 and pen.eval.shield_margin == 0.1 and pen.eval.episodes == 200
+    assert shield_settings(pen) == {"horizon": 8, "draws": 16, "margin": 0.1, "failure_hazard": 4.0}
+    assert shield_settings(resolve("cartpole")) is None  # the shield is the penetration spec's, off elsewhere
     assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole").data.episodes == 2000
     assert resolve("cartpole").mdn.epochs == 25
     mc = resolve("mountaincar")

@@ -418,6 +418,22 @@ def test_penetration_smoke_pipeline(tmp_path):
     assert replayed["episodes"] == 4 and len(replayed["outcomes"]) == 4
     assert replayed["outcomes"][:3] != [None] * 3
     assert (ck / "controller.pt").read_bytes() == before
+    # the shield (--eval.shield-horizon): M looks ahead before each decision. Every decision of
+    # every episode is counted once, and the outcomes do not depend on the number of workers
+    reports = []
+    for workers in ("1", "2"):
+        ev = run_script("07_evaluate.py", "--env", "penetration", "--root", tmp_path, *SMOKE, "--eval.episodes", "24",
+                        "--eval.workers", workers, "--eval.video-episodes", "0", "--eval.shield-horizon", "3",
+                        "--eval.shield-draws", "4", "--eval.shield-margin", "0.0", timeout=300)
+        assert ev.returncode == 0, ev.stderr[-3000:]
+        assert "the shield (3 decisions ahead, margin 0.0) overrode the controller on" in ev.stdout
+        reports.append(json.loads((ck / "eval.json").read_text()))
+    for r in reports:
+        sh = r["shield"]
+        assert sh["decisions"] == sum(r["lengths"]) and 0 <= sh["overrides"] <= sh["decisions"]
+        assert (sh["horizon"], sh["draws"], sh["margin"]) == (3, 4, 0.0)
+    assert reports[0]["outcomes"] == reports[1]["outcomes"] and reports[0]["lengths"] == reports[1]["lengths"]
+    assert reports[0]["shield"]["overrides"] == reports[1]["shield"]["overrides"]
     again = run_script("final_round.py", "--root", tmp_path, "--preset", "smoke", "--out", out, timeout=60, folder="tools")
     assert "exists: choose a new folder" in one_error_line(again)
 

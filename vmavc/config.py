@@ -279,6 +279,24 @@ class EvalConfig:
     one per core is the sweet spot, as for collection)"""
     dream_episodes: int = 256
     """dream episodes for dream_mean_return"""
+    shield_horizon: int = 0
+    """a look-ahead in M before each real decision (vmavc.agents.shield), this many decisions
+    deep for each possible action, the controller choosing the later ones; 0: no shield. The
+    real episodes of the evaluation and of the env's figure; the rounds collect without it"""
+    shield_draws: int = 16
+    """dream branches per action of the shield's look-ahead"""
+    shield_margin: float = 0.05
+    """the shield overrides the controller's action when another action's look-ahead is better
+    by more than this"""
+
+
+def shield_settings(cfg: "RunConfig") -> dict | None:
+    """The evaluation agent's shield (:class:`vmavc.agents.shield.Shield`'s settings), or None."""
+    e = cfg.eval
+    if e.shield_horizon == 0:
+        return None
+    return {"horizon": e.shield_horizon, "draws": e.shield_draws, "margin": e.shield_margin,
+            "failure_hazard": cfg.dream.failure_hazard}
 
 
 def eval_base_seed(cfg: "RunConfig", split: str | None = None) -> int:
@@ -477,7 +495,8 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
     "eval": {"episodes": (_INT, 1, 10**7, True, True), "seed_offset": (_INT, 0, 2**30, True, True),
              "test_seed_offset": (_INT, 0, 2**30, True, True),
              "video_episodes": (_INT, 0, 1000, True, True), "dream_episodes": (_INT, 1, 2**20, True, True),
-             "workers": (_INT, 1, 256, True, True)},
+             "workers": (_INT, 1, 256, True, True), "shield_horizon": (_INT, 0, 10**4, True, True),
+             "shield_draws": (_INT, 1, 2**16, True, True), "shield_margin": (_FLOAT, 0, 1, True, True)},
 }
 
 
@@ -525,6 +544,9 @@ def validate(cfg: RunConfig) -> None:
         raise VmavcError("--dream.failures expected needs a world model with a terminal-reward head (--mdn.terminal-reward)")
     if cfg.dream.failures == "expected" and cfg.dream.done_mode != "sample":
         raise VmavcError("--dream.failures expected takes the expectation of sampled dones: it needs --dream.done-mode sample")
+    if cfg.eval.shield_horizon and not cfg.mdn.terminal_reward:
+        raise VmavcError("--eval.shield-horizon needs a world model with a terminal-reward head (--mdn.terminal-reward): "
+                         "the shield tells failures from other endings by their reward")
     if cfg.ppo.minibatches > cfg.ppo.num_envs * cfg.ppo.num_steps:
         raise VmavcError(f"--ppo.minibatches {cfg.ppo.minibatches} is more than the {cfg.ppo.num_envs * cfg.ppo.num_steps} "
                          "dream steps of one update")

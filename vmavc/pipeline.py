@@ -37,7 +37,14 @@ from vmavc.agents.policies import make_policy
 from vmavc.agents.ppo import train_controller
 from vmavc.agents.visualize import attention_figure, compare, write_outputs
 from vmavc.checkpoint import check_env, load_checkpoint, resolve_device, versions
-from vmavc.config import RunConfig, eval_base_seed, first_collection_budget, first_collection_episodes, to_dict
+from vmavc.config import (
+    RunConfig,
+    eval_base_seed,
+    first_collection_budget,
+    first_collection_episodes,
+    shield_settings,
+    to_dict,
+)
 from vmavc.data.collect import collect as collect_episodes
 from vmavc.data.latents import encode_episodes, latents_valid
 from vmavc.data.store import EpisodeStore, read_header
@@ -198,7 +205,7 @@ def evaluate(cfg: RunConfig) -> dict:
     r = evaluate_agent(cfg.ckpt_dir, cfg.episodes_path, env=cfg.env, episodes=e.episodes, seed=eval_base_seed(cfg),
                        video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes, workers=e.workers,
                        split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
-                              "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"})
+                              "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"}, shield=shield_settings(cfg))
     if (cfg.ckpt_dir / "critic_avf.pt").exists() or (cfg.ckpt_dir / "avf.pt").exists():
         attention_figure(cfg.ckpt_dir, cfg.episodes_path, cfg.ckpt_dir / "attention.png", env=cfg.env)
     spec = get_spec(cfg.env)
@@ -207,6 +214,10 @@ def evaluate(cfg: RunConfig) -> dict:
         extra = f" in {r['real_decisions']} decisions" + extra
     print(f"evaluate: {r['env_id']} real return {r['mean_return']:.1f} +- {r['std_return']:.1f} over {r['episodes']} "
           f"{e.split} episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")
+    if "shield" in r:
+        sh = r["shield"]
+        print(f"evaluate: the shield ({sh['horizon']} decisions ahead, margin {sh['margin']}) "
+              f"overrode the controller on {100 * sh['override_rate']:.1f}% of the decisions")
     if "members" in r:  # an ensemble controller: each member alone on the same episodes
         key = next(iter(spec.outcomes), "mean_return")
         print(f"evaluate: the ensemble's {len(r['members'])} members alone, {key}: "
@@ -240,7 +251,7 @@ def episode_figure(cfg: RunConfig, *, episodes: int = 12, out: Path | None = Non
         return None
     name, draw = spec.episode_figure
     set_threads(cfg.threads)
-    flown = fly_episodes(cfg.ckpt_dir, cfg.env, episodes, seed=eval_base_seed(cfg))
+    flown = fly_episodes(cfg.ckpt_dir, cfg.env, episodes, seed=eval_base_seed(cfg), shield=shield_settings(cfg))
     path = draw(flown, out or cfg.ckpt_dir / name)
     print(f"{name}: {path} ({', '.join(f'{k} {v}' for k, v in outcome_counts(flown).items())})")
     return path

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vmavc.agents.shield import Shield
 from vmavc.checkpoint import check_env
 from vmavc.errors import VmavcError
 from vmavc.io import file_sha256
@@ -45,10 +46,14 @@ def load_world_model(ckpt_dir: str | Path, env: str | None = None, device: str |
 
 class Agent:
     def __init__(self, ckpt_dir: str | Path, device: str | torch.device = "cpu", batch: int = 1, env: str | None = None,
-                 controller="controller.pt", mdnrnn: str = "mdnrnn.pt", vae: str = "vae.pt"):
+                 controller="controller.pt", mdnrnn: str = "mdnrnn.pt", vae: str = "vae.pt",
+                 shield: dict | None = None):
         """``controller``: a controller checkpoint in ``ckpt_dir`` (checked to be trained in
         the dream of M, the checkpoint ``mdnrnn`` of ``ckpt_dir``, whose latents are those of
-        V, the checkpoint ``vae``), or any object with ``act(z, h, greedy) -> actions``."""
+        V, the checkpoint ``vae``), or any object with ``act(z, h, greedy) -> actions``.
+        ``shield``: :class:`~vmavc.agents.shield.Shield`'s settings (``horizon``, ``draws``,
+        ``margin``, ``failure_hazard``): M looks ahead before each decision and overrides the
+        controller's action where it is riskier than another by more than the margin."""
         ckpt_dir = Path(ckpt_dir)
         self.device = torch.device(device)
         self.vae, self.mdn = load_world_model(ckpt_dir, env, self.device, mdnrnn, vae)
@@ -66,6 +71,7 @@ class Agent:
         else:
             raise VmavcError(f"controller must be a checkpoint file name or have act(z, h, greedy), got {controller!r}")
         self.batch = batch
+        self.shield = Shield(self.mdn, batch, **shield) if shield else None
         self.last_z: torch.Tensor | None = None
         self.reset()
 
@@ -84,6 +90,13 @@ class Agent:
     # the real-env loop's policy protocol
     def begin(self, slot: int, seed: int) -> None:
         self.reset(np.array([slot]))
+        if self.shield is not None:
+            self.shield.begin(slot, seed)
+
+    def idle(self, slot: int) -> None:
+        """The real-env loop has no more episodes for row ``slot``."""
+        if self.shield is not None:
+            self.shield.idle(slot)
 
     @torch.no_grad()
     def encode(self, frames: np.ndarray) -> torch.Tensor:
@@ -93,7 +106,12 @@ class Agent:
 
     @torch.no_grad()
     def decide(self, z: torch.Tensor, greedy: bool = True) -> torch.Tensor:
-        return self.controller.act(z, self.state[0], greedy=greedy)
+        """The controller's actions for the latents ``z`` seen now (and M's memory), through the
+        shield where the agent has one."""
+        a = self.controller.act(z, self.state[0], greedy=greedy)
+        if self.shield is not None:
+            a = self.shield.filter(self.controller, z, self.state, a)
+        return a
 
     @torch.no_grad()
     def advance(self, z: torch.Tensor, a: torch.Tensor) -> None:

@@ -47,6 +47,9 @@ class _VideoRecorder:
         self.started += 1
         self.agent.begin(slot, seed)
 
+    def idle(self, slot: int) -> None:
+        self.agent.idle(slot)
+
     def act(self, frames: np.ndarray, infos: list[dict]) -> np.ndarray:
         actions = self.agent.act(frames, infos)
         slots = [s for s, e in enumerate(self.slot_ep) if e in self.videos]
@@ -93,6 +96,8 @@ def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episod
     ``agent.batch`` at a time: {index: (return, length, outcome info)} and the videos of the
     indices below ``video_episodes``."""
     envs = [make_pixel_env(agent.env, agent.obs_preset) for _ in range(agent.batch)]
+    if agent.shield is not None:
+        decisions0, overrides0 = agent.shield.decisions, agent.shield.overrides
     videos: dict[int, list] = {j: [] for j, i in enumerate(indices) if i < video_episodes}
     out = {}
     for rec in run_episodes(envs, _VideoRecorder(agent, videos), seeds):
@@ -101,7 +106,10 @@ def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episod
             bar.update(1)
     for e in envs:
         e.close()
-    return {"episodes": out, "videos": {indices[j]: v for j, v in videos.items()}}
+    counts = {}
+    if agent.shield is not None:  # this share's decisions and overrides (a worker's agent is a copy)
+        counts = {"shield_decisions": agent.shield.decisions - decisions0, "shield_overrides": agent.shield.overrides - overrides0}
+    return {"episodes": out, "videos": {indices[j]: v for j, v in videos.items()}, **counts}
 
 
 _WORKER_AGENT: Agent | None = None
@@ -142,8 +150,9 @@ def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episod
     played = {i: r for p in parts for i, r in p["episodes"].items()}
     videos = {i: v for p in parts for i, v in p["videos"].items()}
     returns, lengths, infos = ([played[i][k] for i in range(episodes)] for k in range(3))
+    counts = {k: sum(p[k] for p in parts) for k in ("shield_decisions", "shield_overrides") if agent.shield is not None}
     return {"returns": returns, "lengths": lengths, "infos": infos, "videos": videos, "env": agent.env,
-            "action_repeat": spec.preset(agent.obs_preset).action_repeat}
+            "action_repeat": spec.preset(agent.obs_preset).action_repeat, **counts}
 
 
 def evaluate_policy(env: str, obs: str, policy: str, episodes: int, seed: int) -> dict:
@@ -192,11 +201,14 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
 
 
 def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
-             dream_episodes: int = 256, progress: bool = True, split: dict | None = None, workers: int = 1) -> dict:
+             dream_episodes: int = 256, progress: bool = True, split: dict | None = None, workers: int = 1,
+             shield: dict | None = None) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
     ``eval_real.gif``) there and returns the report. An ensemble controller's members are also
     evaluated alone on the same real episodes (``members``: each one's summary). ``workers``:
-    processes playing the real episodes (:func:`evaluate_real`)."""
+    processes playing the real episodes (:func:`evaluate_real`). ``shield``: the agent's
+    look-ahead in M (:class:`~vmavc.agents.shield.Shield`'s settings) in every real episode
+    (the members' too); the report gives the settings and how often it overrode the controller."""
     if episodes <= 0:
         raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
     for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):
@@ -204,7 +216,7 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
             raise VmavcError(f"no {name} in {ckpt_dir}: run the training stages first")
     spec = get_spec(env)
     t0 = time.perf_counter()
-    agent = Agent(ckpt_dir, batch=10, env=env)  # 10 real episodes in lockstep
+    agent = Agent(ckpt_dir, batch=10, env=env, shield=shield)  # 10 real episodes in lockstep
     real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress, workers=workers)
     dream = evaluate_dream(agent, dream_episodes, seed=seed)
     members = []
@@ -244,6 +256,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
                    if k not in ("mean_return", "mean_length")})
     if members:
         report["members"] = members
+    if shield:
+        report["shield"] = {**shield, "decisions": real["shield_decisions"], "overrides": real["shield_overrides"],
+                            "override_rate": real["shield_overrides"] / max(real["shield_decisions"], 1)}
     if spec.references:  # on the same episodes, deciding as often as the agent
         report["references"] = {p: evaluate_policy(env, agent.obs_preset, p, episodes, seed) for p in spec.references}
     atomic_write_json(ckpt_dir / "eval.json", report)
@@ -252,13 +267,14 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     return report
 
 
-def fly_episodes(ckpt_dir: Path, env: str, episodes: int = 12, seed: int = 0) -> list[dict]:
-    """Greedy real episodes of the agent in ``ckpt_dir``, one at a time: per episode the info
-    after the reset and after each decision (``infos``), the ``actions`` and the ``outcome``
-    (for the env's episode figure, e.g. the penetration mission's routes)."""
+def fly_episodes(ckpt_dir: Path, env: str, episodes: int = 12, seed: int = 0, shield: dict | None = None) -> list[dict]:
+    """Greedy real episodes of the agent in ``ckpt_dir`` (through ``shield`` where given, as
+    :func:`evaluate`), one at a time: per episode the info after the reset and after each
+    decision (``infos``), the ``actions`` and the ``outcome`` (for the env's episode figure,
+    e.g. the penetration mission's routes)."""
     if episodes < 1:
         raise VmavcError(f"--episodes must be positive, got {episodes}")
-    agent = Agent(ckpt_dir, batch=1, env=env)
+    agent = Agent(ckpt_dir, batch=1, env=env, shield=shield)
     e = make_pixel_env(env, agent.obs_preset)
     out = [{"infos": rec.infos, "actions": rec.actions, "outcome": rec.final_info.get("outcome") or "truncated"}
            for rec in run_episodes([e], agent, [episode_seed(seed, i) for i in range(episodes)], record=True)]

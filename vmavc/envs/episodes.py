@@ -68,6 +68,8 @@ def run_episodes(envs: Sequence[gym.Env], policy: BatchPolicy, seeds: Sequence[i
         nonlocal next_ep
         if next_ep >= len(seeds):
             slot_ep[s] = -1
+            if callable(idle := getattr(policy, "idle", None)):  # a policy may skip work for idle slots
+                idle(s)
             return
         seed = int(seeds[next_ep])
         slot_ep[s] = next_ep

@@ -134,8 +134,8 @@ class MDNRNN(Loadable, nn.Module):
             return self._heads(h.float(), z_next), (hn.squeeze(0).float(), cn.squeeze(0).float())
 
     def sample_step(self, z: torch.Tensor, a: torch.Tensor, state, temperature: float = 1.0,
-                    generator: torch.Generator | None = None, in_place: bool = False
-                    ) -> tuple[MDNOutput, torch.Tensor, tuple]:
+                    generator: torch.Generator | None = None, in_place: bool = False,
+                    noise: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[MDNOutput, torch.Tensor, tuple]:
         """One dream step: (output with done and reward filled, drawn z_{t+1}, new state).
 
         Draws what :func:`sample_next` draws from :meth:`step`'s output, from the same random
@@ -146,13 +146,19 @@ class MDNRNN(Loadable, nn.Module):
         step is :meth:`_dream_cell`'s, equal to :meth:`step`'s up to float rounding.
         ``in_place``: write the new (h, c) over ``state``'s tensors, the gates in a buffer the
         model keeps (for a caller that owns ``state``, as the dream does: no new memory touched
-        every step, which on the CPU costs more than the mixture head)."""
+        every step, which on the CPU costs more than the mixture head). ``noise``: the draw's
+        random numbers given instead, uniform (B, K) for the component and standard normal (B, Z)
+        for z_{t+1} (for a caller that draws each row from its own generator)."""
         h, c = self._dream_cell(self._inputs(z, a), state, in_place)
         k, zd = self.k, self.z_dim
         w, b = self.head.weight, self.head.bias
         logpi = F.log_softmax(F.linear(h, w[:k], b[:k]), -1)
-        comp = _gumbel_argmax(logpi / temperature, generator)
-        eps = torch.randn(h.shape[0], zd, generator=generator, device=h.device, dtype=h.dtype)
+        if noise is None:
+            comp = _gumbel_argmax(logpi / temperature, generator)
+            eps = torch.randn(h.shape[0], zd, generator=generator, device=h.device, dtype=h.dtype)
+        else:
+            u, eps = noise
+            comp = (logpi / temperature - torch.log(-torch.log(u.clamp_min(1e-20)))).argmax(-1)
         z_next = torch.empty_like(eps)
         scale = math.sqrt(temperature)
         # component j's rows of the head, [mu_j; logsigma_j]: (K, 2Z, H), (K, 2Z)

@@ -103,8 +103,10 @@ PENETRATION = EnvSpec(
         # dream steps of one PPO controller trained from scratch (ppo.total_steps): 100 generations
         # of candidates that crash within a few decisions spend only about 0.5 million
         "es": {"cma_diagonal": True, "generations": 10_000, "dream_steps": 2_000_000},
-        # a success rate from 200 episodes: a 95% interval about +-4 points wide at 90%
-        "eval": {"episodes": 200},
+        # a success rate from 200 episodes: a 95% interval about +-4 points wide at 90%. The shield
+        # looks 8 decisions ahead in M before each real decision and takes another action when the
+        # controller's is 10 points riskier (chosen on validation episodes of PPO seeds 11-13)
+        "eval": {"episodes": 200, "shield_horizon": 8, "shield_margin": 0.1},
     },
     description="the penetration mission: fly through an air-defence area to a target (success, shot down, fuel out)",
 )
