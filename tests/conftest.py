@@ -78,6 +78,22 @@ def collect(env: str, out, **kw) -> dict:
     return collect_episodes(env, out, make_policy=make_policy, **kw)
 
 
+def action_latch(m) -> None:
+    """Zero every weight of MDN-RNN ``m`` and make its LSTM unit 0 a latch on its cell input: input
+    and output gates open (bias +10), forget gate shut (bias -10), so h_0 follows tanh of the
+    cell input ``g`` of the step just taken; the caller wires ``g`` (row 2H of weight_ih) to the
+    actions' one-hots."""
+    import torch
+
+    h = m.hidden
+    with torch.no_grad():
+        for p in m.parameters():
+            p.zero_()
+        m.lstm.bias_ih_l0[0] = 10.0  # i
+        m.lstm.bias_ih_l0[h] = -10.0  # f
+        m.lstm.bias_ih_l0[3 * h] = 10.0  # o
+
+
 def one_error_line(out: subprocess.CompletedProcess) -> str:
     """The single ``error: ...`` line of a failed command (asserts exit status 2 and one line)."""
     lines = out.stderr.strip().splitlines()

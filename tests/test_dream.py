@@ -10,6 +10,7 @@ import gymnasium
 import numpy as np
 import pytest
 import torch
+from conftest import action_latch
 
 import vmavc  # noqa: F401  (registers vmavc/Dream-v0)
 from vmavc import VmavcError
@@ -61,12 +62,8 @@ def action_done_mdn() -> MDNRNN:
     h_0 ~ +0.76 after action 1 and -0.76 after action 0; every other unit stays 0. The head's
     done logit is 10 h_0 - 3. The next z is N(0, 1) (mu = 0, log sigma = 0)."""
     m = MDNRNN(Z, A, H, K, predict_reward=False)
+    action_latch(m)
     with torch.no_grad():
-        for p in m.parameters():
-            p.zero_()
-        m.lstm.bias_ih_l0[0] = 10.0  # i
-        m.lstm.bias_ih_l0[H] = -10.0  # f
-        m.lstm.bias_ih_l0[3 * H] = 10.0  # o
         m.lstm.weight_ih_l0[2 * H, Z] = -5.0  # g <- one-hot action 0
         m.lstm.weight_ih_l0[2 * H, Z + 1] = 5.0  # g <- one-hot action 1
         m.head.weight[done_index(m), 0] = 10.0

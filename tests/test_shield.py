@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import pytest
 import torch
+from conftest import action_latch
 
 from vmavc import VmavcError
 from vmavc.agents.shield import Shield
@@ -21,12 +22,8 @@ def action_fails_mdn(bad: int = 0, terminal: float = -1.0) -> MDNRNN:
     +10), forget gate shut (bias -10), cell input g = tanh(10) for that action's one-hot, 0
     otherwise, so h_0 ~ 0.76 after it and 0 after any other. The done logit is 40 h_0 - 15."""
     m = MDNRNN(Z, A, H, K, predict_reward=True, terminal_reward=True)
+    action_latch(m)
     with torch.no_grad():
-        for p in m.parameters():
-            p.zero_()
-        m.lstm.bias_ih_l0[0] = 10.0  # i
-        m.lstm.bias_ih_l0[H] = -10.0  # f
-        m.lstm.bias_ih_l0[3 * H] = 10.0  # o
         m.lstm.weight_ih_l0[2 * H, Z + bad] = 10.0  # g <- one-hot of the bad action
         i = m.k + 2 * m.k * m.z_dim  # the done logit's row; then reward, terminal reward
         m.head.weight[i, 0] = 40.0
