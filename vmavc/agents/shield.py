@@ -27,7 +27,7 @@ class Shield:
         numbers, seeded by its episode's reset seed (:meth:`begin`): an episode's look-ahead does
         not depend on which other episodes share the batch, so the evaluation's outcomes do not
         depend on its number of workers. ``failure_hazard`` k: a branch's chance of a failure
-        ending each step is 1 - (1 - p)^k, as in the dream (:class:`~vmavc.envs.dream.DreamVecEnv`)."""
+        ending each step is 1 - (1 - p)^k, as in the dream (:meth:`~vmavc.models.mdnrnn.MDNOutput.done_prob`)."""
         if not mdn.terminal_reward:
             raise VmavcError("the shield needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
         if horizon < 1 or draws < 1:
@@ -80,10 +80,8 @@ class Shield:
             u = torch.cat([torch.rand(rep, k, generator=g, device=z.device) for g in gens])
             eps = torch.cat([torch.randn(rep, zd, generator=g, device=z.device) for g in gens])
             o, zz, st = self.mdn.sample_step(zz, a, st, 1.0, noise=(u, eps))
-            p = torch.sigmoid(o.done_logit)
+            p = o.done_prob(self.failure_hazard)
             failing = o.terminal_reward < 0
-            if self.failure_hazard != 1:
-                p = torch.where(failing, 1 - (1 - p).pow(self.failure_hazard), p)
             risk += alive * p * failing
             alive = alive * (1 - p)
             if t + 1 < self.horizon:

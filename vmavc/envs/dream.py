@@ -216,10 +216,7 @@ class DreamVecEnv(VectorEnv):
                                                                in_place=True)
         else:
             out = self._ensemble_step(a)
-        p_done = torch.sigmoid(out.done_logit)
-        if self.failure_hazard != 1:
-            p_fail = 1 - (1 - p_done).pow(self.failure_hazard)
-            p_done = torch.where(out.terminal_reward < 0, p_fail, p_done)
+        p_done = out.done_prob(self.failure_hazard)
         if self.done_mode == "sample":
             terminated = torch.rand(self.num_envs, generator=self.generator, device=self.device) < p_done
         else:

@@ -41,6 +41,15 @@ class MDNOutput:
             return self.reward
         return torch.where(done.bool(), self.terminal_reward, self.reward)
 
+    def done_prob(self, failure_hazard: float = 1.0) -> torch.Tensor:
+        """Each step's chance of ending the episode: sigmoid of the done logit, and where the
+        terminal-reward head pays the ending below zero (a failure), 1 - (1 - p)^failure_hazard,
+        as if the step's danger were faced that many times (the dream's pessimism)."""
+        p = torch.sigmoid(self.done_logit)
+        if failure_hazard != 1:
+            p = torch.where(self.terminal_reward < 0, 1 - (1 - p).pow(failure_hazard), p)
+        return p
+
 
 class MDNRNN(Loadable, nn.Module):
     checkpoint_kind = "mdnrnn"
@@ -153,12 +162,10 @@ class MDNRNN(Loadable, nn.Module):
         k, zd = self.k, self.z_dim
         w, b = self.head.weight, self.head.bias
         logpi = F.log_softmax(F.linear(h, w[:k], b[:k]), -1)
-        if noise is None:
-            comp = _gumbel_argmax(logpi / temperature, generator)
+        u, eps = noise if noise is not None else (None, None)
+        comp = _gumbel_argmax(logpi / temperature, generator, u)
+        if eps is None:
             eps = torch.randn(h.shape[0], zd, generator=generator, device=h.device, dtype=h.dtype)
-        else:
-            u, eps = noise
-            comp = (logpi / temperature - torch.log(-torch.log(u.clamp_min(1e-20)))).argmax(-1)
         z_next = torch.empty_like(eps)
         scale = math.sqrt(temperature)
         # component j's rows of the head, [mu_j; logsigma_j]: (K, 2Z, H), (K, 2Z)
@@ -286,7 +293,9 @@ def sample_next(out: MDNOutput, temperature: float = 1.0, generator: torch.Gener
     return mu + sigma * eps
 
 
-def _gumbel_argmax(logits: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    """A draw from softmax(logits) over the last axis by Gumbel-max (cheaper than multinomial)."""
-    u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
+def _gumbel_argmax(logits: torch.Tensor, generator: torch.Generator | None, u: torch.Tensor | None = None) -> torch.Tensor:
+    """A draw from softmax(logits) over the last axis by Gumbel-max (cheaper than multinomial),
+    from the uniform numbers ``u`` where given (else drawn with ``generator``)."""
+    if u is None:
+        u = torch.rand(logits.shape, generator=generator, device=logits.device, dtype=logits.dtype)
     return (logits - torch.log(-torch.log(u.clamp_min(1e-20)))).argmax(-1)
