@@ -19,8 +19,8 @@ def test_resolution_order():
     assert pen.mdn.epochs == 200 and pen.data.policy == "mix:0.5" and pen.dream.failure_hazard == 4.0
     assert pen.data.obs == "ego4zt" and pen.rounds.rounds == 5 and pen.ppo.final_controllers == 5
     assert pen.vae.z_dim == 64 and pen.vae.colour_weight == 0.5
-    assert pen.eval.shield_horizon == 8 and pen.eval.shield_margin == 0.1 and pen.eval.episodes == 200
-    assert shield_settings(pen) == {"horizon": 8, "draws": 16, "margin": 0.1, "failure_hazard": 4.0}
+    assert pen.eval.shield_horizon == 8 and pen.eval.shield_margin == 0.3 and pen.eval.episodes == 200
+    assert shield_settings(pen) == {"horizon": 8, "draws": 16, "margin": 0.3, "failure_hazard": 4.0}
     assert shield_settings(resolve("cartpole")) is None  # the shield is the penetration spec's, off elsewhere
     assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole").data.episodes == 2000
     assert resolve("cartpole").mdn.epochs == 25
