@@ -110,6 +110,10 @@ def test_collect_with_trained_controller(smoke_root, tmp_path):
                          f"controller:{tmp_path / 'empty'}", "--out", tmp_path / "x.h5")
     assert "no checkpoint" in one_error_line(missing)
     assert not (tmp_path / "x.h5").exists()
+    unshielded = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "1", "--data.policy",
+                            f"shielded:{ck}:0.1", "--out", tmp_path / "x.h5")
+    assert "evaluates without a shield" in one_error_line(unshielded)
+    assert not (tmp_path / "x.h5").exists()
 
 
 def test_controller_policy_memory_follows_the_action_taken(smoke_root):
@@ -336,6 +340,8 @@ def test_rounds_within_a_step_budget(tmp_path):
     (["--rounds.rounds", "-1"], "--rounds.rounds must be in [0,"),
     (["--rounds.rounds", "2", "--rounds.episodes", "3", "--rounds.epsilon", "1.5"], "--rounds.epsilon must be in [0, 1]"),
     (["--ppo.final-controllers", "0"], "--ppo.final-controllers must be in [1,"),
+    (["--rounds.rounds", "1", "--rounds.episodes", "3", "--rounds.shield"], "needs --eval.shield-horizon > 0"),
+    (["--env", "penetration", "--rounds.rounds", "0", "--rounds.shield"], "needs --rounds.rounds > 0"),
 ])
 def test_bad_rounds(tmp_path, args, msg):
     assert msg in one_error_line(run_script("run_pipeline.py", "--root", tmp_path, *args))
@@ -365,11 +371,27 @@ def _scripted_outcomes(seed: int, episodes: int, repeat: int) -> list[str]:
 def test_penetration_smoke_pipeline(tmp_path):
     """The penetration mission end to end on smoke settings: its agent decides every 4 env
     steps, its evaluation adds the outcome rates and the references on the same episodes at
-    that rate, each round's controller is kept, and the routes figure is drawn."""
+    that rate, each round's controller is kept (and collects with the evaluation's shield,
+    --rounds.shield), and the routes figure is drawn."""
     res = run_script("run_pipeline.py", "--env", "penetration", "--root", tmp_path, *SMOKE, "--rounds.rounds", "2",
-                     "--ppo.final-controllers", "3", timeout=400)
+                     "--ppo.final-controllers", "3", "--rounds.shield", timeout=400)
     assert res.returncode == 0, res.stderr[-3000:]
     ck = tmp_path / "checkpoints" / "penetration"
+    with h5py.File(tmp_path / "data" / "penetration" / "episodes.h5") as f:
+        assert json.loads(f.attrs["policies"]) == ["mix:0.5", f"shielded:{ck}:0.2"]
+    assert "with the shield" in res.stdout
+    # shielded:DIR: the agent flies with the shield of DIR's saved config; every decision of a
+    # collected episode goes through it
+    from vmavc.agents.policies import make_policy
+    from vmavc.envs.episodes import run_episodes
+    from vmavc.envs.registry import make_pixel_env
+
+    pol = make_policy(f"shielded:{ck}:0", "penetration", 3)
+    sh = pol.agent.shield
+    assert (sh.horizon, sh.draws, sh.margin, sh.failure_hazard) == (8, 16, 0.3, 4.0)
+    assert make_policy(f"controller:{ck}:0", "penetration", 3).agent.shield is None
+    rec = next(run_episodes([make_pixel_env("penetration")], pol, [5]))
+    assert sh.decisions == rec.length > 0
     report = json.loads((ck / "eval.json").read_text())
     assert report["action_repeat"] == 4 and report["env_id"] == "vmavc/Penetration-v0"
     assert all(1 <= n <= 100 for n in report["lengths"])  # decisions: at most 400 env steps / 4

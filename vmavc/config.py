@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -259,6 +260,10 @@ class RoundsConfig:
     final_from_scratch: bool = False
     """train the last round's controller from scratch (ppo.total_steps dream steps in the last
     world model) instead of going on from the previous round's (ppo.round_steps)"""
+    shield: bool = False
+    """a round's collecting controller flies with the evaluation's shield (--eval.shield-*), as
+    it is evaluated: its data shows M the episodes of the agent it reports, not of the bare
+    controller (the collector's ``shielded:DIR:EPSILON`` policy); slower to collect"""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -282,7 +287,8 @@ class EvalConfig:
     shield_horizon: int = 0
     """a look-ahead in M before each real decision (vmavc.agents.shield), this many decisions
     deep for each possible action, the controller choosing the later ones; 0: no shield. The
-    real episodes of the evaluation and of the env's figure; the rounds collect without it"""
+    real episodes of the evaluation and of the env's figure; the rounds collect with it only
+    under --rounds.shield"""
     shield_draws: int = 16
     """dream branches per action of the shield's look-ahead"""
     shield_margin: float = 0.05
@@ -290,13 +296,33 @@ class EvalConfig:
     by more than this"""
 
 
-def shield_settings(cfg: "RunConfig") -> dict | None:
-    """The evaluation agent's shield (:class:`vmavc.agents.shield.Shield`'s settings), or None."""
-    e = cfg.eval
-    if e.shield_horizon == 0:
+def shield_settings(cfg: "RunConfig | dict") -> dict | None:
+    """The evaluation agent's shield (:class:`vmavc.agents.shield.Shield`'s settings), or None;
+    of a resolved config or of its saved form (``config.json``'s ``config``)."""
+    c = cfg if isinstance(cfg, dict) else to_dict(cfg)
+    e = c["eval"]
+    if e["shield_horizon"] == 0:
         return None
-    return {"horizon": e.shield_horizon, "draws": e.shield_draws, "margin": e.shield_margin,
-            "failure_hazard": cfg.dream.failure_hazard}
+    return {"horizon": e["shield_horizon"], "draws": e["shield_draws"], "margin": e["shield_margin"],
+            "failure_hazard": c["dream"]["failure_hazard"]}
+
+
+def saved_shield_settings(ckpt_dir: str | Path) -> dict:
+    """The shield the run whose checkpoints are in ``ckpt_dir`` evaluates with, read from the
+    resolved config saved there (``config.json``); a clear error where there is none."""
+    path = Path(ckpt_dir) / "config.json"
+    try:
+        saved = json.loads(path.read_text())["config"]
+    except FileNotFoundError:
+        raise VmavcError(f"{path} is missing: the shield of a shielded:DIR policy is the one DIR's run evaluates "
+                         "with, read from the config saved beside its checkpoints") from None
+    except (json.JSONDecodeError, KeyError, TypeError) as err:
+        raise VmavcError(f"{path} is not a saved run config ({err})") from None
+    settings = shield_settings(saved)
+    if settings is None:
+        raise VmavcError(f"the run in {ckpt_dir} evaluates without a shield (its --eval.shield-horizon is 0): "
+                         "use controller:DIR[:EPSILON]")
+    return settings
 
 
 def eval_base_seed(cfg: "RunConfig", split: str | None = None) -> int:
@@ -405,8 +431,8 @@ def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str,
 
 
 # ---- collecting policies by spec string -----------------------------------------------------------
-POLICY_USAGE = ("use 'random', 'sticky:K' with K >= 1, 'scripted', 'mix:P' with P in [0, 1] or "
-                "'controller:DIR[:EPSILON]' with EPSILON in [0, 1]")
+POLICY_USAGE = ("use 'random', 'sticky:K' with K >= 1, 'scripted', 'mix:P' with P in [0, 1], "
+                "'controller:DIR[:EPSILON]' or 'shielded:DIR[:EPSILON]' with EPSILON in [0, 1]")
 
 
 def _probability(text: str, spec: str) -> float:
@@ -422,8 +448,9 @@ def _probability(text: str, spec: str) -> float:
 def parse_policy(spec: str, env: str) -> tuple[str, float | str | None, float]:
     """A collecting policy's spec string -> (kind, argument, epsilon): ``("random", None, 0)``,
     ``("sticky", K, 0)``,
-    ``("scripted", None, 0)``, ``("mix", P, 0)`` or ``("controller", DIR, EPSILON)``; a clear
-    error for anything else, or for a reference the env has none of."""
+    ``("scripted", None, 0)``, ``("mix", P, 0)``, ``("controller", DIR, EPSILON)`` or
+    ``("shielded", DIR, EPSILON)``; a clear error for anything else, or for a reference the env
+    has none of."""
     if spec == "random":
         return "random", None, 0.0
     if spec.startswith("sticky:"):
@@ -438,8 +465,8 @@ def parse_policy(spec: str, env: str) -> tuple[str, float | str | None, float]:
         if get_spec(env).reference is None:
             raise VmavcError(f"bad policy {spec!r}: {env} has no scripted reference policy; {POLICY_USAGE}")
         return ("scripted", None, 0.0) if spec == "scripted" else ("mix", _probability(spec[4:], spec), 0.0)
-    if spec.startswith("controller:"):
-        rest = spec[len("controller:"):]
+    kind, colon, rest = spec.partition(":")
+    if kind in ("controller", "shielded") and colon:
         folder, sep, eps = rest.rpartition(":")
         if not sep or not folder:  # no epsilon given
             folder, eps = rest, "0"
@@ -448,7 +475,7 @@ def parse_policy(spec: str, env: str) -> tuple[str, float | str | None, float]:
         epsilon = _probability(eps, spec)
         if not Path(folder).is_dir():
             raise VmavcError(f"bad policy {spec!r}: {folder} is not a folder of checkpoints; {POLICY_USAGE}")
-        return "controller", folder, epsilon
+        return kind, folder, epsilon
     raise VmavcError(f"unknown policy {spec!r}: {POLICY_USAGE}")
 
 
@@ -544,6 +571,10 @@ def validate(cfg: RunConfig) -> None:
         raise VmavcError("--dream.failures expected needs a world model with a terminal-reward head (--mdn.terminal-reward)")
     if cfg.dream.failures == "expected" and cfg.dream.done_mode != "sample":
         raise VmavcError("--dream.failures expected takes the expectation of sampled dones: it needs --dream.done-mode sample")
+    if cfg.rounds.shield and not cfg.eval.shield_horizon:
+        raise VmavcError("--rounds.shield collects with the evaluation's shield: it needs --eval.shield-horizon > 0")
+    if cfg.rounds.shield and not cfg.rounds.rounds:
+        raise VmavcError("--rounds.shield is the rounds' collecting policy: it needs --rounds.rounds > 0")
     if cfg.eval.shield_horizon and not cfg.mdn.terminal_reward:
         raise VmavcError("--eval.shield-horizon needs a world model with a terminal-reward head (--mdn.terminal-reward): "
                          "the shield tells failures from other endings by their reward")

@@ -307,8 +307,10 @@ def main(cfg: RunConfig) -> dict:
     if rounds and not rounds_begun:
         keep("eval.json", "eval_round0.json")
     for r in range(1, rounds + 1):
-        print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps})")
-        run("collect", collect, cfg, episodes=first + r * k, policy=f"controller:{ckpt}:{eps}")
+        shielded = cfg.rounds.shield
+        print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps}"
+              f"{', with the shield' if shielded else ''})")
+        run("collect", collect, cfg, episodes=first + r * k, policy=f"{'shielded' if shielded else 'controller'}:{ckpt}:{eps}")
         updated = read_header(cfg.episodes_path)["updated"]
         if v_rounds:  # V goes on, weights and optimizer, on the grown file; the previous round's V is kept
             prev_v, prev_last = ckpt / f"vae_round{r - 1}.pt", ckpt / f"vae_last_round{r - 1}.pt"

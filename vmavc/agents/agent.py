@@ -3,8 +3,9 @@
 :class:`Agent` holds V, M and C and a batch of B memories; as a policy of the real-env loop
 (:func:`vmavc.envs.episodes.run_episodes`) it encodes the frames, picks actions from
 [z, h] and advances the MDN-RNN with (z, a). :class:`ControllerPolicy` is the collector's
-``controller:DIR[:EPS]`` policy: one agent whose action is replaced by a uniform random one
-with probability ``epsilon``, its memory advanced with the action it really took.
+``controller:DIR[:EPS]`` policy (``shielded:DIR[:EPS]`` with the evaluation's shield): one
+agent whose action is replaced by a uniform random one with probability ``epsilon``, its memory
+advanced with the action it really took.
 
 The three checkpoints must belong together: M trained on latents of this V, C trained in the
 dream of this M, all for the same env; :func:`load_world_model` and :class:`Agent` refuse
@@ -129,12 +130,14 @@ class Agent:
 
 
 class ControllerPolicy:
-    """Collector policy (one slot): the trained agent's greedy action with probability
-    ``1 - epsilon``, else a uniform random one; either way M's memory advances with the action
-    taken, so the agent's memory always matches what it did."""
+    """Collector policy (one slot): the trained agent's greedy action (through ``shield``, the
+    :class:`Agent`'s, where given) with probability ``1 - epsilon``, else a uniform random one;
+    either way M's memory advances with the action taken, so the agent's memory always matches
+    what it did."""
 
-    def __init__(self, ckpt_dir: str | Path, epsilon: float = 0.0, n_actions: int = 2, env: str | None = None):
-        self.agent = Agent(ckpt_dir, env=env)
+    def __init__(self, ckpt_dir: str | Path, epsilon: float = 0.0, n_actions: int = 2, env: str | None = None,
+                 shield: dict | None = None):
+        self.agent = Agent(ckpt_dir, env=env, shield=shield)
         if self.agent.mdn.n_actions != n_actions:
             raise VmavcError(f"the controller in {ckpt_dir} has {self.agent.mdn.n_actions} actions, the env {n_actions}")
         self.epsilon, self.n_actions = epsilon, n_actions
@@ -142,7 +145,7 @@ class ControllerPolicy:
 
     def begin(self, slot: int, seed: int) -> None:
         self.rng = np.random.default_rng(seed)
-        self.agent.reset()
+        self.agent.begin(0, seed)
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, infos: list[dict]) -> np.ndarray:

@@ -6,12 +6,14 @@
 ``mix:P``                          per episode, ``scripted`` with probability P, else ``random``
 ``controller:DIR[:EPSILON]``       the trained agent in DIR (a checkpoint folder), with
                                    probability EPSILON of a uniform random action
+``shielded:DIR[:EPSILON]``         the same agent flying with the shield DIR's run evaluates
+                                   with (its saved config.json's --eval.shield-*)
 """
 
 from __future__ import annotations
 
 from vmavc.agents.agent import ControllerPolicy
-from vmavc.config import parse_policy
+from vmavc.config import parse_policy, saved_shield_settings
 from vmavc.envs.episodes import BatchPolicy, MixPolicy, RandomPolicy, ReferencePolicy
 from vmavc.envs.registry import get_spec
 
@@ -28,4 +30,5 @@ def make_policy(spec: str, env: str, n_actions: int) -> BatchPolicy:
         return ReferencePolicy(get_spec(env).reference)
     if kind == "mix":
         return MixPolicy(arg, ReferencePolicy(get_spec(env).reference), RandomPolicy(n_actions))
-    return ControllerPolicy(arg, epsilon=eps, n_actions=n_actions, env=env)
+    shield = saved_shield_settings(arg) if kind == "shielded" else None
+    return ControllerPolicy(arg, epsilon=eps, n_actions=n_actions, env=env, shield=shield)

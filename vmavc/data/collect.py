@@ -67,7 +67,7 @@ def _play(env, policy, job: _Job, i: int) -> Episode:
 
 
 def _worker(job: _Job, tasks: mp.Queue, results: mp.Queue, parent: int) -> None:
-    start_worker(parent, torch_threads=job.policy.startswith("controller:"))
+    start_worker(parent, torch_threads=job.policy.startswith(("controller:", "shielded:")))
     env, policy = _make(job)
     while True:
         i = tasks.get()
