@@ -312,13 +312,14 @@ def saved_shield_settings(ckpt_dir: str | Path) -> dict:
     resolved config saved there (``config.json``); a clear error where there is none."""
     path = Path(ckpt_dir) / "config.json"
     try:
-        saved = json.loads(path.read_text())["config"]
+        settings = shield_settings(json.loads(path.read_text())["config"])
     except FileNotFoundError:
         raise VmavcError(f"{path} is missing: the shield of a shielded:DIR policy is the one DIR's run evaluates "
                          "with, read from the config saved beside its checkpoints") from None
-    except (json.JSONDecodeError, KeyError, TypeError) as err:
+    except KeyError as err:
+        raise VmavcError(f"{path} is not a saved run config: it has no {err}") from None
+    except (json.JSONDecodeError, TypeError) as err:
         raise VmavcError(f"{path} is not a saved run config ({err})") from None
-    settings = shield_settings(saved)
     if settings is None:
         raise VmavcError(f"the run in {ckpt_dir} evaluates without a shield (its --eval.shield-horizon is 0): "
                          "use controller:DIR[:EPSILON]")
