@@ -432,6 +432,8 @@ def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str,
 
 
 # ---- collecting policies by spec string -----------------------------------------------------------
+CONTROLLER_POLICIES = ("controller", "shielded")
+"""the spec kinds that load a trained agent (DIR[:EPSILON])"""
 POLICY_USAGE = ("use 'random', 'sticky:K' with K >= 1, 'scripted', 'mix:P' with P in [0, 1], "
                 "'controller:DIR[:EPSILON]' or 'shielded:DIR[:EPSILON]' with EPSILON in [0, 1]")
 
@@ -467,7 +469,7 @@ def parse_policy(spec: str, env: str) -> tuple[str, float | str | None, float]:
             raise VmavcError(f"bad policy {spec!r}: {env} has no scripted reference policy; {POLICY_USAGE}")
         return ("scripted", None, 0.0) if spec == "scripted" else ("mix", _probability(spec[4:], spec), 0.0)
     kind, colon, rest = spec.partition(":")
-    if kind in ("controller", "shielded") and colon:
+    if kind in CONTROLLER_POLICIES and colon:
         folder, sep, eps = rest.rpartition(":")
         if not sep or not folder:  # no epsilon given
             folder, eps = rest, "0"

@@ -272,6 +272,7 @@ def main(cfg: RunConfig) -> dict:
     t_all = time.perf_counter()
     rounds, k, eps = cfg.rounds.rounds, cfg.rounds.episodes, cfg.rounds.epsilon
     ckpt = cfg.ckpt_dir
+    round_policy = f"{'shielded' if cfg.rounds.shield else 'controller'}:{ckpt}:{eps}"
 
     def run(name: str, fn, *args, **kwargs):
         t0 = time.perf_counter()
@@ -307,10 +308,9 @@ def main(cfg: RunConfig) -> dict:
     if rounds and not rounds_begun:
         keep("eval.json", "eval_round0.json")
     for r in range(1, rounds + 1):
-        shielded = cfg.rounds.shield
         print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps}"
-              f"{', with the shield' if shielded else ''})")
-        run("collect", collect, cfg, episodes=first + r * k, policy=f"{'shielded' if shielded else 'controller'}:{ckpt}:{eps}")
+              f"{', with the shield' if cfg.rounds.shield else ''})")
+        run("collect", collect, cfg, episodes=first + r * k, policy=round_policy)
         updated = read_header(cfg.episodes_path)["updated"]
         if v_rounds:  # V goes on, weights and optimizer, on the grown file; the previous round's V is kept
             prev_v, prev_last = ckpt / f"vae_round{r - 1}.pt", ckpt / f"vae_last_round{r - 1}.pt"

@@ -25,6 +25,7 @@ from typing import Callable
 import numpy as np
 from tqdm import tqdm
 
+from vmavc.config import CONTROLLER_POLICIES
 from vmavc.data.store import Episode, EpisodeStore, EpisodeWriter
 from vmavc.envs.episodes import BatchPolicy, EpisodeRecord, run_episodes
 from vmavc.envs.registry import get_spec, make_pixel_env
@@ -67,7 +68,7 @@ def _play(env, policy, job: _Job, i: int) -> Episode:
 
 
 def _worker(job: _Job, tasks: mp.Queue, results: mp.Queue, parent: int) -> None:
-    start_worker(parent, torch_threads=job.policy.startswith(("controller:", "shielded:")))
+    start_worker(parent, torch_threads=job.policy.partition(":")[0] in CONTROLLER_POLICIES)
     env, policy = _make(job)
     while True:
         i = tasks.get()
