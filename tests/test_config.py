@@ -53,6 +53,8 @@ def test_resolution_order():
     ({"ppo": {"minibatches": 10**6}}, r"--ppo.minibatches"),
     ({"dream": {"temperature": 0.0}}, r"--dream.temperature must be in \(0"),
     ({"dream": {"failure_hazard": 2.0}}, "terminal-reward head"),
+    ({"mdn": {"danger_weight": 4.0}}, "marks none: leave it at 1"),
+    ({"mdn": {"danger_weight": 0.0}}, r"--mdn.danger-weight must be in \(0"),
     ({"dream": {"failures": "expected"}}, "terminal-reward head"),
     ({"eval": {"episodes": 0}}, r"--eval.episodes must be in \[1"),
     ({"data": {"episodes": 5, "steps": 10}}, "exactly one of them"),

@@ -121,6 +121,22 @@ def test_mdn_loss_by_hand_and_mask():
         mdn_loss(out, z_next, done, mask, torch.zeros(1, 2), {"gmm": 1.0, "done": 1.0})
 
 
+def test_done_loss_weighted_per_step_by_hand():
+    """``done_weight`` scales each real step's BCE (both classes), the mean still over real steps."""
+    out = MDNOutput(
+        logpi=torch.zeros(1, 3, 1), mu=torch.zeros(1, 3, 1, 1), logsigma=torch.zeros(1, 3, 1, 1),
+        done_logit=torch.tensor([[0.0, math.log(3.0), 5.0]]), reward=None, h=torch.zeros(1, 3, 4),
+    )
+    done, mask = torch.tensor([[1.0, 0.0, 1.0]]), torch.tensor([[True, True, False]])
+    weight = torch.tensor([[4.0, 2.0, 100.0]])  # the padded step's weight must not count
+    parts = mdn_loss(out, torch.zeros(1, 3, 1), done, mask, done_weight=weight)
+    # step 0: q = 1/2, d = 1 -> log 2; step 1: q = 3/4, d = 0 -> -log(1/4) = log 4
+    assert parts["done"].item() == pytest.approx((4 * math.log(2) + 2 * math.log(4)) / 2)
+    plain = mdn_loss(out, torch.zeros(1, 3, 1), done, mask)["done"].item()
+    assert plain == pytest.approx((math.log(2) + math.log(4)) / 2)
+    assert mdn_loss(out, torch.zeros(1, 3, 1), done, mask, done_weight=torch.ones(1, 3))["done"].item() == pytest.approx(plain)
+
+
 def test_terminal_reward_head_in_loss():
     """The terminal head is scored on done steps, the reward head on the others."""
     out = MDNOutput(

@@ -407,6 +407,19 @@ def test_reference_at_the_agents_decision_rate():
     assert burns.min() >= 4 * 0.004 - 1e-9 and burns.max() <= 4 * 0.008 + 1e-9
 
 
+def test_danger_is_inside_an_engagement_circle():
+    """The spec's danger marks the steps whose next state is inside a circle (engage_margin < 0,
+    the 7th state value)."""
+    from vmavc.envs.registry import get_spec
+
+    spec = get_spec("penetration")
+    states = np.zeros((4, 9), np.float32)
+    states[:, 6] = [-80.0, 0.0, 35.0, -0.5]
+    assert spec.danger_of(states).tolist() == [True, False, False, True]
+    with pytest.raises(VmavcError, match="marks no steps of danger"):
+        get_spec("cartpole").danger_of(np.zeros((2, 4), np.float32))
+
+
 def test_decision_hazard_by_hand():
     """The true shot-down probability of one decision: each of its env steps' shot probability
     at the position that step reaches, skipped on a step that reaches the target or leaves the

@@ -314,6 +314,9 @@ def test_final_round_replays_a_run_without_rounds(smoke_root, tmp_path):
     ens = run_script("final_round.py", "--root", smoke_root, "--env", "cartpole", *SMOKE, "--out", tmp_path / "ens",
                      "--members", "1", timeout=60, folder="tools")
     assert "holds no rounds" in one_error_line(ens)
+    refit = run_script("refit_world_model.py", "--root", smoke_root, "--env", "cartpole", *SMOKE, "--out",
+                       tmp_path / "refit", timeout=60, folder="tools")
+    assert "holds no rounds" in one_error_line(refit)
 
 
 def test_rounds_within_a_step_budget(tmp_path):
@@ -375,7 +378,7 @@ def _scripted_outcomes(seed: int, episodes: int, repeat: int) -> list[str]:
     return outcomes
 
 
-def test_penetration_smoke_pipeline(tmp_path):
+def test_penetration_smoke_pipeline(tmp_path, monkeypatch):
     """The penetration mission end to end on smoke settings: its agent decides every 4 env
     steps, its evaluation adds the outcome rates and the references on the same episodes at
     that rate, each round's controller is kept (and collects with the evaluation's shield,
@@ -429,6 +432,63 @@ def test_penetration_smoke_pipeline(tmp_path):
     for m in report["members"]:
         assert len(m["outcomes"]) == report["episodes"]
     assert "the ensemble's 3 members alone" in res.stdout
+    # --mdn.danger-weight: the steps that end inside an engagement circle (the state after them)
+    # weigh w in M's done loss, the others 1; M trained with it differs from M trained without
+    from vmavc.config import MDNConfig
+    from vmavc.data.latents import LatentEpisodes
+    from vmavc.train.mdnrnn import train_mdnrnn
+
+    data_dir = tmp_path / "data" / "penetration"
+    with h5py.File(data_dir / "episodes.h5") as f:
+        state, fs = f["state"][:], f["episodes/frame_start"][:]
+        lengths, ss = f["episodes/length"][:], f["episodes/step_start"][:]
+    inside = np.concatenate([state[a + 1 : a + n + 1, 6] < 0 for a, n in zip(fs, lengths)])
+    assert 0 < inside.sum() < len(inside)  # the smoke data enters circles and flies outside them
+    weighted = LatentEpisodes(data_dir / "latents.h5", data_dir / "episodes.h5", "env", 5.0)
+    assert weighted.danger.tolist() == inside.tolist()
+    e = int(np.flatnonzero([inside[s0 : s0 + n].any() for s0, n in zip(ss, lengths)])[0])
+    b = weighted.batch(np.array([[e, 0]]), 8)
+    n = min(8, int(lengths[e]))
+    assert b["danger"][0, :n].tolist() == inside[ss[e] : ss[e] + n].tolist() and not b["danger"][0, n:].any()
+    assert b["done_weight"][0, :n].tolist() == np.where(inside[ss[e] : ss[e] + n], 5.0, 1.0).tolist()
+    plain = LatentEpisodes(data_dir / "latents.h5", data_dir / "episodes.h5").batch(np.array([[e, 0]]), 8)
+    assert "done_weight" not in plain and plain["danger"].tolist() == b["danger"].tolist()
+    # M's validation reports the done head on the held-out steps of danger
+    m = torch.load(ck / "mdnrnn.pt", weights_only=False)["metrics"]
+    test_eps = weighted.episode_ids("test")
+    assert m["danger_steps"] == sum(int(inside[ss[i] : ss[i] + lengths[i]].sum()) for i in test_eps)
+    # the smoke data's few in-circle steps are all in its test split: for M's training, a danger
+    # that marks half the steps (west of the median x)
+    import dataclasses
+
+    from vmavc.envs import registry
+
+    west = float(np.median(state[:, 0]))
+    monkeypatch.setitem(registry._REGISTRY, "penetration",
+                        dataclasses.replace(registry.get_spec("penetration"), danger=lambda s: s[:, 0] < west))
+    models = []
+    for j, w in enumerate((1.0, 1.0, 50.0)):
+        cfg = MDNConfig(hidden=16, n_gaussians=2, epochs=1, batch_size=8, predict_reward=True, terminal_reward=True,
+                        danger_weight=w)
+        train_mdnrnn(data_dir / "episodes.h5", data_dir / "latents.h5", tmp_path / f"m{j}", cfg, seed=0,
+                     progress=False, tensorboard=False, threads=1, device="cpu")
+        models.append(torch.load(tmp_path / f"m{j}" / "mdnrnn_last.pt", weights_only=False)["state_dict"])
+    assert all(torch.equal(v, models[1][k]) for k, v in models[0].items())  # reproducible
+    assert any(not torch.equal(v, models[2][k]) for k, v in models[0].items())
+    monkeypatch.undo()
+    # the last M refitted (tools/refit_world_model.py) with the run's own settings: the run's final
+    # model again (the same seed, data and start), scored beside it on the held-out steps
+    refit = run_script("refit_world_model.py", "--root", tmp_path, "--preset", "smoke", "--out", tmp_path / "refit",
+                       "--threads", "1", timeout=300, folder="tools")
+    assert refit.returncode == 0, refit.stderr[-3000:]
+    rep = json.loads((tmp_path / "refit" / "checkpoints" / "penetration" / "refit.json").read_text())
+    assert rep["from"].endswith("mdnrnn_round1.pt") and rep["split"] == "test"
+    assert rep["refit"]["nll"] == rep["run"]["nll"] and rep["refit"]["danger_steps"] == m["danger_steps"]
+    assert rep["run"]["danger_done_bce"] == pytest.approx(m["danger_done_bce"])
+    assert "steps of danger: p(done)" in refit.stdout
+    again = run_script("refit_world_model.py", "--root", tmp_path, "--preset", "smoke", "--out", tmp_path / "refit",
+                       timeout=60, folder="tools")
+    assert "exists: choose a new folder" in one_error_line(again)
     # the last round replayed (tools/final_round.py): an ensemble dream of the run's model and
     # one member fine-tuned from round 1's, a pessimistic dream, a new root; the run is untouched
     before = (ck / "controller.pt").read_bytes()

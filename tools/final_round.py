@@ -15,7 +15,6 @@ between settings are the controller's, measured against the spread over PPO seed
 from __future__ import annotations
 
 import dataclasses
-import os
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,34 +45,15 @@ class Config(RunConfig):
     """real evaluation episodes (the first 100 are the pipeline's own evaluation's)"""
 
 
-def last_round(ckpt_dir: Path) -> int | None:
-    """The round the last controller went on from (its ``controller_round<r>.pt``); None for a
-    run without iterative rounds, whose only controller was trained from scratch."""
-    rounds = pipeline.round_controllers(ckpt_dir)
-    return rounds[-1][0] if rounds else None
-
-
-def new_root(out: Path, env: str, src_data: Path) -> Path:
-    """out/checkpoints/<env> (empty) and out/data/<env> -> the run's data (read only here)."""
-    (out / "checkpoints" / env).mkdir(parents=True)
-    (out / "data").mkdir()
-    os.symlink(src_data.resolve(), out / "data" / env)
-    return out / "checkpoints" / env
-
-
 def main(cfg: Config) -> dict:
-    src = cfg.ckpt_dir
-    if not (src / "mdnrnn.pt").exists():
-        raise VmavcError(f"no finished run under {cfg.root} (no {src / 'mdnrnn.pt'})")
-    if cfg.out.exists():
-        raise VmavcError(f"--out {cfg.out} exists: choose a new folder")
+    src = pipeline.finished_run(cfg, cfg.out)
     if cfg.ppo_seed is not None:
         check_seed(cfg.ppo_seed, "--ppo-seed")
-    r = last_round(src)
+    r = pipeline.last_round(src)
     if r is None and cfg.members:
         raise VmavcError(f"--members fine-tunes each dream member from the previous round's MDN-RNN, and {src} "
                          "holds no rounds (no controller_round<r>.pt)")
-    dst = new_root(cfg.out, cfg.env, cfg.data_dir)
+    dst = pipeline.replay_root(cfg.out, cfg.env, cfg.data_dir)
     for p in src.iterdir():  # the run's models; not its final controller, critic or reports
         if p.suffix == ".pt" and p.name not in ("controller.pt", "controller_last.pt") and \
                 not p.name.startswith(("critic_", "controller_member")):
@@ -81,7 +61,7 @@ def main(cfg: Config) -> dict:
     members = []
     for k in range(1, cfg.members + 1):
         root = cfg.out / "members" / str(k)
-        mdst = new_root(root, cfg.env, cfg.data_dir)
+        mdst = pipeline.replay_root(root, cfg.env, cfg.data_dir)
         shutil.copy2(src / "vae.pt", mdst / "vae.pt")
         pipeline.train_m(dataclasses.replace(cfg, root=root, seed=100 * k + cfg.seed), fresh=True,
                          init_from=src / f"mdnrnn_round{r}.pt", epochs=cfg.member_epochs)

@@ -102,6 +102,9 @@ class MDNConfig:
     """weight of the reward MSE (models that predict reward)"""
     done_pos_weight: float = 10.0
     """weight of the rare done=1 class in the BCE"""
+    danger_weight: float = 1.0
+    """weight in the done BCE of the steps that end where a failure is at stake (the env's spec's
+    ``danger``: the penetration mission's engagement circles), both classes; 1 = every step alike"""
     grad_clip: float = 1.0
     """gradient-norm clip"""
     predict_reward: bool = False
@@ -500,7 +503,8 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
             "round_epochs": (_INT, 1, 10**6, True, True), "batch_size": (_INT, 1, 65536, True, True),
             "lr": (_FLOAT, 0, 10, False, True), "beta_gmm": (_FLOAT, 0, 1e6, True, True),
             "beta_done": (_FLOAT, 0, 1e6, True, True), "beta_reward": (_FLOAT, 0, 1e6, True, True),
-            "done_pos_weight": (_FLOAT, 0, 1e6, False, True), "grad_clip": (_FLOAT, 0, 1e9, False, True),
+            "done_pos_weight": (_FLOAT, 0, 1e6, False, True),
+            "danger_weight": (_FLOAT, 0, 1e6, False, True), "grad_clip": (_FLOAT, 0, 1e9, False, True),
             "head_hidden": (_INT, 0, 16384, True, True), "max_batches_per_epoch": (_INT, 1, 10**9, True, True)},
     "avf": {"window": (_INT, 1, 4096, True, True), "n_step": (_INT, 1, 4096, True, True),
             "epochs": (_INT, 1, 10**6, True, True), "batch_size": (_INT, 1, 65536, True, True),
@@ -566,6 +570,9 @@ def validate(cfg: RunConfig) -> None:
             raise VmavcError(f"unknown --mdn.reward {cfg.mdn.reward!r} for {cfg.env}; choose one of: {names}")
         if not cfg.mdn.predict_reward:
             raise VmavcError(f"--mdn.reward {cfg.mdn.reward} needs a reward head (--mdn.predict-reward)")
+    if cfg.mdn.danger_weight != 1 and spec.danger is None:
+        raise VmavcError(f"--mdn.danger-weight weighs the steps {cfg.env}'s spec marks as dangerous, and it marks none: "
+                         "leave it at 1")
     if cfg.mdn.terminal_reward and not cfg.mdn.predict_reward:
         raise VmavcError("--mdn.terminal-reward needs --mdn.predict-reward")
     if cfg.dream.failure_hazard != 1 and not cfg.mdn.terminal_reward:

@@ -27,6 +27,7 @@ stage wrote, and checks that it belongs to this env and run.
 from __future__ import annotations
 
 import json
+import os
 import re
 import time
 from pathlib import Path
@@ -263,6 +264,33 @@ def round_controllers(ckpt: Path) -> list[tuple[int, Path]]:
     order (the controller each round went on from)."""
     return sorted((int(m.group(1)), p) for p in ckpt.glob("controller_round*.pt")
                   if (m := re.fullmatch(r"controller_round(\d+)\.pt", p.name)))
+
+
+def last_round(ckpt_dir: Path) -> int | None:
+    """The round the last controller went on from (its ``controller_round<r>.pt``; its M was
+    fine-tuned from ``mdnrnn_round<r>.pt``); None for a run without iterative rounds."""
+    rounds = round_controllers(ckpt_dir)
+    return rounds[-1][0] if rounds else None
+
+
+def finished_run(cfg: RunConfig, out: Path) -> Path:
+    """The checkpoint folder of the finished run under ``cfg.root``, for work replayed on it into
+    ``out``, which must not exist yet."""
+    src = cfg.ckpt_dir
+    if not (src / "mdnrnn.pt").exists():
+        raise VmavcError(f"no finished run under {cfg.root} (no {src / 'mdnrnn.pt'})")
+    if out.exists():
+        raise VmavcError(f"--out {out} exists: choose a new folder")
+    return src
+
+
+def replay_root(out: Path, env: str, src_data: Path) -> Path:
+    """A new root for work replayed on a finished run's data: out/checkpoints/<env> (empty) and
+    out/data/<env> -> the run's data (read only there). Returns the checkpoint folder."""
+    (out / "checkpoints" / env).mkdir(parents=True)
+    (out / "data").mkdir()
+    os.symlink(Path(src_data).resolve(), out / "data" / env)
+    return out / "checkpoints" / env
 
 
 def main(cfg: RunConfig) -> dict:

@@ -87,9 +87,12 @@ class LatentEpisodes:
     """Encoded episodes in memory (latents are ~100x smaller than frames): per episode, the
     latent mean/log-std of its T+1 frames and its T actions, rewards, terminated flags.
     ``reward``: the reward to learn, the env's own (``env``) or one of its spec's shaped rewards,
-    computed from each step's env reward, terminated flag and the state it led to."""
+    computed from each step's env reward, terminated flag and the state it led to.
+    Where the env's spec marks steps of ``danger`` (the state a step led to), batches carry them
+    as ``danger``; ``danger_weight`` w != 1: each step's weight in M's done loss, w on those
+    steps and 1 elsewhere (batches carry it as ``done_weight``)."""
 
-    def __init__(self, latents_path: Path, episodes_path: Path, reward: str = "env"):
+    def __init__(self, latents_path: Path, episodes_path: Path, reward: str = "env", danger_weight: float = 1.0):
         if not Path(latents_path).exists():
             raise VmavcError(f"no latents at {latents_path}: run stages/03_encode.py first")
         try:
@@ -109,12 +112,17 @@ class LatentEpisodes:
             self.rewards = s.read("rewards")
             self.terminated = s.read("terminated")
             n_frames = s.n_frames
-            self.reward = reward
-            if reward != "env":  # the state after step t of episode e is frame frame_start[e] + t + 1
+            self.reward, self.danger, self.danger_weight = reward, None, float(danger_weight)
+            spec = get_spec(self.env)
+            if danger_weight != 1 and spec.danger is None:
+                raise VmavcError(f"{self.env}'s spec marks no steps of danger: the danger weight must stay 1, got {danger_weight}")
+            if reward != "env" or spec.danger is not None:  # the state after step t of episode e is frame frame_start[e] + t + 1
                 step_ep = np.repeat(np.arange(len(self.lengths)), self.lengths)
                 next_frame = self.frame_start[step_ep] + (np.arange(len(step_ep)) - self.step_start[step_ep]) + 1
-                self.rewards = get_spec(self.env).learnt_reward(reward, self.rewards, self.terminated,
-                                                                s.read("state")[next_frame])
+                next_state = s.read("state")[next_frame]
+                self.rewards = spec.learnt_reward(reward, self.rewards, self.terminated, next_state)
+                if spec.danger is not None:
+                    self.danger = spec.danger_of(next_state)
         if self.mu.shape != self.logstd.shape or len(self.mu) != n_frames or not np.isfinite(self.mu).all() \
                 or not np.isfinite(self.logstd).all():
             raise VmavcError(f"{latents_path} does not match {episodes_path} ({len(self.mu)} latents for {n_frames} frames, "
@@ -142,13 +150,16 @@ class LatentEpisodes:
 
     def batch(self, windows: np.ndarray, seq_len: int, rng: np.random.Generator | None = None) -> dict[str, np.ndarray]:
         """Arrays for windows: z (B, L+1, Z) sampled from N(mu, std) when ``rng`` is given (the
-        mean otherwise), actions, rewards, done (= terminated), mask (B, L). Padding is masked."""
+        mean otherwise), actions, rewards, done (= terminated), mask (B, L); danger (B, L) where the
+        spec marks it, done_weight (B, L) with a ``danger_weight``. Padding is masked."""
         b, z = len(windows), self.z_dim
         out = {
             "z": np.zeros((b, seq_len + 1, z), np.float32), "actions": np.zeros((b, seq_len), np.int64),
             "rewards": np.zeros((b, seq_len), np.float32), "done": np.zeros((b, seq_len), np.float32),
             "mask": np.zeros((b, seq_len), bool),
         }
+        if self.danger is not None:
+            out["danger"] = np.zeros((b, seq_len), bool)
         for i, (e, s) in enumerate(windows):
             t = int(self.lengths[e])
             m = min(seq_len, t - s)
@@ -159,6 +170,10 @@ class LatentEpisodes:
             out["rewards"][i, :m] = self.rewards[ss : ss + m]
             out["done"][i, :m] = self.terminated[ss : ss + m]
             out["mask"][i, :m] = True
+            if self.danger is not None:
+                out["danger"][i, :m] = self.danger[ss : ss + m]
+        if self.danger_weight != 1:
+            out["done_weight"] = np.where(out["danger"], np.float32(self.danger_weight), np.float32(1.0))
         return out
 
     def start_latents(self, split: str | None = None) -> tuple[np.ndarray, np.ndarray]:

@@ -55,6 +55,9 @@ class EnvSpec:
         drawn after evaluation from their per-decision ``info`` traces; None for none.
     decision_hazard: ``hazard(info_before, action, info_after, repeat) -> p``: the true
         probability of a failure ending over one decision (the dream's done calibration); or None.
+    danger: ``danger(next_state (N, S)) -> (N,) bool``: the steps that end where a failure is at
+        stake (the penetration mission: inside an engagement circle), which ``--mdn.danger-weight``
+        weighs more in M's done loss; or None.
     state_features: ``features(states (N, S)) -> {name: (N,)}``, the true state as the state
         probe reads it (angles as cos/sin); default: one feature per state dimension.
     position_like: the features the world model must see (positions, cos/sin of angles).
@@ -79,6 +82,7 @@ class EnvSpec:
     references: tuple[str, ...] = ()
     episode_figure: tuple[str, Callable[[list[dict], Any], Any]] | None = None
     decision_hazard: Callable[[dict, int, dict, int], float] | None = None
+    danger: Callable[[np.ndarray], np.ndarray] | None = None
     state_features: Callable[[np.ndarray], dict[str, np.ndarray]] | None = None
     position_like: tuple[str, ...] = ()
     config: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -127,6 +131,15 @@ class EnvSpec:
         if out.shape != rewards.shape or not np.isfinite(out).all():
             raise VmavcError(f"{self.name}'s reward {name!r} gave {out.shape} values (or non-finite ones) for {rewards.shape} steps")
         return out
+
+    def danger_of(self, next_state: np.ndarray) -> np.ndarray:
+        """(N,) bool: the steps whose state after them is one of :attr:`danger`."""
+        if self.danger is None:
+            raise VmavcError(f"{self.name}'s spec marks no steps of danger")
+        d = np.asarray(self.danger(next_state))
+        if d.shape != (len(next_state),) or d.dtype != bool:
+            raise VmavcError(f"{self.name}'s danger gave {d.shape} {d.dtype} values for {len(next_state)} steps, not booleans")
+        return d
 
     def episode_extras(self, states: np.ndarray) -> dict[str, np.ndarray]:
         return {} if self.extras is None else self.extras(states)

@@ -251,11 +251,13 @@ def mdn_loss(
     reward: torch.Tensor | None = None,
     scales: dict[str, float] | None = None,
     done_pos_weight: float = 1.0,
+    done_weight: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
     """The MDN-RNN loss: ``beta1 * L_G + beta2 * L_p (+ beta3 * L_r)``, averaged over real steps.
 
     - ``L_G = -mean_t log sum_j pi_j N(z_{t+1} | mu_j, sigma_j)`` (nats per step, summed over Z)
-    - ``L_p = -mean_t [w d log q + (1 - d) log(1 - q)]``, q = sigmoid(done_logit), w = done_pos_weight
+    - ``L_p = -mean_t v_t [w d log q + (1 - d) log(1 - q)]``, q = sigmoid(done_logit), w = done_pos_weight,
+      v_t = ``done_weight`` (B, T) (1 where not given)
     - ``L_r = mean_t (r_hat - r)^2`` when the model predicts reward; with a terminal head,
       ``r_hat`` is the terminal head's prediction on done steps and the reward head's elsewhere
 
@@ -270,6 +272,8 @@ def mdn_loss(
         out.done_logit, done.to(z_next.dtype), reduction="none",
         pos_weight=torch.tensor(done_pos_weight, dtype=z_next.dtype, device=z_next.device),
     )
+    if done_weight is not None:
+        bce = bce * done_weight.to(bce.dtype)
     terms["done"] = (bce * m).sum() / n
     if out.reward is not None:
         if reward is None:

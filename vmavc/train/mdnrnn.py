@@ -1,6 +1,7 @@
 """Train M on 32-step windows of the encoded episodes (z re-sampled from the VAE's mu/std
 every time, as in the paper); validate on the test split: mixture NLL against the "next z =
-this z" baseline, done-prediction AUC and F1, reward error."""
+this z" baseline, done-prediction AUC and F1, reward error and, where the env's spec marks steps
+of danger, the done head on those steps (its BCE, mean p(done) and the done rate)."""
 
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
     model.eval()
     rng = np.random.default_rng(12345)
     w = data.windows(split, seq_len)
-    nll, base, n, scores, labels, r_err = 0.0, 0.0, 0, [], [], 0.0
+    nll, base, n, scores, labels, danger, r_err = 0.0, 0.0, 0, [], [], [], 0.0
     sig = torch.as_tensor(baseline_sigma, device=device)
     for i in range(0, len(w), 256):
         b = _to(data.batch(w[i : i + 256], seq_len, rng), device)
@@ -74,6 +75,8 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
         n += int(m.sum())
         scores.append(torch.sigmoid(out.done_logit)[m].cpu().numpy())
         labels.append(b["done"][m].cpu().numpy())
+        if "danger" in b:
+            danger.append(b["danger"][m].cpu().numpy())
         if out.reward is not None and reward_scale:
             r_err += (out.reward_given(b["done"]) - b["rewards"]).pow(2)[m].sum().item()
     s, y = np.concatenate(scores), np.concatenate(labels) > 0.5
@@ -86,7 +89,21 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
     }
     if reward_scale:
         out["reward_mse"] = r_err / n
+    if danger:
+        out.update(danger_metrics(s, y, np.concatenate(danger)))
     return out
+
+
+def danger_metrics(p: np.ndarray, done: np.ndarray, danger: np.ndarray) -> dict[str, float]:
+    """The done head on the steps of danger: their number, the held-out BCE of its p(done), its
+    mean p(done) and the steps' done rate (a calibrated head has the two alike); nan without any."""
+    k = int(danger.sum())
+    if k == 0:
+        return {"danger_steps": 0, "danger_done_bce": float("nan"), "danger_done_p": float("nan"),
+                "danger_done_rate": float("nan")}
+    q, d = np.clip(p[danger].astype(np.float64), 1e-7, 1 - 1e-7), done[danger].astype(np.float64)
+    return {"danger_steps": k, "danger_done_bce": float(-(d * np.log(q) + (1 - d) * np.log(1 - q)).mean()),
+            "danger_done_p": float(q.mean()), "danger_done_rate": float(d.mean())}
 
 
 def baseline_sigma(data: LatentEpisodes, seed: int = 0) -> np.ndarray:
@@ -115,7 +132,7 @@ def train_mdnrnn(
     device = setup_torch(threads, device, seed)
     precision = check_lstm_precision(resolve_precision(cfg.precision, device), device)
     dataset = dataset_identity(episodes_path)
-    data = LatentEpisodes(latents_path, episodes_path, cfg.reward)
+    data = LatentEpisodes(latents_path, episodes_path, cfg.reward, cfg.danger_weight)
     dataset["vae_sha256"] = data.vae_sha256  # M belongs to the VAE whose latents it learnt
     spec = get_spec(data.env)
     predict_reward = cfg.predict_reward
@@ -165,7 +182,7 @@ def train_mdnrnn(
             with autocast(device, precision):
                 out, _ = model(b["z"][:, :-1], b["actions"], z_next=b["z"][:, 1:])
             parts = mdn_loss(out, b["z"][:, 1:], b["done"], b["mask"], b["rewards"] if predict_reward else None,
-                             scales, cfg.done_pos_weight)
+                             scales, cfg.done_pos_weight, b.get("done_weight"))
             loss = parts["loss"].item()
             check_finite(loss, f"MDN-RNN loss at epoch {epoch + 1}, step {step}", ck.best)
             opt.zero_grad(set_to_none=True)
@@ -183,8 +200,10 @@ def train_mdnrnn(
         metrics["precision"] = precision
         ck.end_epoch(epoch, model, opt, model.config, metrics["nll"], metrics)
         if progress:
+            danger = (f"; in danger: p(done) {metrics['danger_done_p']:.3f} against {metrics['danger_done_rate']:.3f} done, "
+                      f"bce {metrics['danger_done_bce']:.3f}") if metrics.get("danger_steps") else ""
             tqdm.write(f"mdnrnn epoch {epoch + 1}: val nll {metrics['nll']:.2f} (baseline {metrics['baseline_nll']:.2f}), "
-                       f"done auc {metrics['done_auc']:.3f} f1 {metrics['done_f1']:.3f}")
+                       f"done auc {metrics['done_auc']:.3f} f1 {metrics['done_f1']:.3f}{danger}")
     tb.close()
     return {"skipped": False, "epochs": epochs, **metrics, "seconds": time.perf_counter() - t0,
             "config": asdict(cfg)}

@@ -70,6 +70,12 @@ def _features(s: np.ndarray) -> dict[str, np.ndarray]:
             "site_left": np.clip(s[:, 8], -VIEW_SIDE, VIEW_SIDE)}
 
 
+def inside_circle(next_state: np.ndarray) -> np.ndarray:
+    """The steps that end inside an engagement circle (``engage_margin`` < 0): the only place
+    where the aircraft can be shot down."""
+    return next_state[:, STATE_KEYS.index("engage_margin")] < 0
+
+
 PENETRATION = EnvSpec(
     name="penetration", gym_id=ENV_ID, max_episode_steps=MAX_EPISODE_STEPS, make=_make,
     action_keys=("left", "up", "right"),  # turn left, keep the heading, turn right
@@ -83,7 +89,7 @@ PENETRATION = EnvSpec(
     position_like=("cos_target", "sin_target", "target_distance", "engage_margin", "site_ahead", "site_left"),
     outcomes={"success_rate": "success", "shot_down_rate": "shot_down", "fuel_out_rate": "fuel_empty"},
     reference=scripted_policy, references=("random", "scripted"),
-    episode_figure=("routes.png", routes_figure), decision_hazard=decision_hazard,
+    episode_figure=("routes.png", routes_figure), decision_hazard=decision_hazard, danger=inside_circle,
     config={
         # half scripted, half random episodes, so that the data shows successes as well as failures
         "data": {"episodes": 1000, "steps": None, "test_fraction": 0.2, "policy": "mix:0.5"},
