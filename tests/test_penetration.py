@@ -390,6 +390,29 @@ def test_scripted_beats_random():
     assert 70 / 4 <= scripted["mean_length"] <= 150 / 4  # decisions of 4 env steps
 
 
+def test_reference_results_kept_for_the_process(monkeypatch):
+    """A reference flies the same seeded episodes the same way every time: flown once per
+    process (every round's evaluation reuses it), returned as a copy; other episodes are flown."""
+    from vmavc.agents import evaluate as ev
+
+    flown, real_loop = [], ev.run_episodes
+    def counted(envs, pol, seeds, **kw):
+        flown.append(len(seeds))
+        return real_loop(envs, pol, seeds, **kw)
+
+    monkeypatch.setattr(ev, "run_episodes", counted)
+    monkeypatch.setattr(ev, "_POLICY_RESULTS", {})
+    first = ev.evaluate_policy("penetration", "ego4zt", "random", 3, 7)
+    first["outcomes"].append("tampered")
+    again = ev.evaluate_policy("penetration", "ego4zt", "random", 3, 7)
+    assert flown == [3] and len(again["outcomes"]) == 3
+    ev.evaluate_policy("penetration", "ego4zt", "random", 3, 8)
+    ev.evaluate_policy("penetration", "ego4zt", "scripted", 3, 7)
+    assert flown == [3, 3, 3]
+    monkeypatch.setattr(ev, "_POLICY_RESULTS", {})
+    assert ev.evaluate_policy("penetration", "ego4zt", "random", 3, 7) == again and flown == [3, 3, 3, 3]
+
+
 def test_reference_at_the_agents_decision_rate():
     """Through the agent's view the reference decides once per 4 env steps (its action held in
     between: the fuel burned between two decisions is that of 4 steps) and still succeeds."""

@@ -94,7 +94,7 @@ def test_free_dream_visualizer(smoke_root, tmp_path):
                                                    "--policy", "greedy"))
 
 
-def test_collect_with_trained_controller(smoke_root, tmp_path):
+def test_collect_with_trained_controller(smoke_root, tmp_path, monkeypatch):
     """The collector's policy hook: a trained agent (with 10% random actions) collects real
     episodes, recorded as such in the file."""
     ck = smoke_root / "checkpoints" / "cartpole"
@@ -121,6 +121,20 @@ def test_collect_with_trained_controller(smoke_root, tmp_path):
                             f"shielded:{tmp_path / 'empty'}", "--out", tmp_path / "x.h5")
     assert "is not a saved run config" in one_error_line(bad_config)
     assert not (tmp_path / "x.h5").exists()
+    # a trained agent by spec string is flown every time (its checkpoint may have changed), not kept
+    from vmavc.agents import evaluate as ev
+
+    flown, real_loop = [], ev.run_episodes
+    def counted(envs, pol, seeds, **kw):
+        flown.append(len(seeds))
+        return real_loop(envs, pol, seeds, **kw)
+
+    monkeypatch.setattr(ev, "run_episodes", counted)
+    from vmavc.data.store import read_header
+
+    obs = str(read_header(smoke_root / "data" / "cartpole" / "episodes.h5")["obs_preset"])
+    first = [ev.evaluate_policy("cartpole", obs, f"controller:{ck}", 2, 0) for _ in range(2)]
+    assert flown == [2, 2] and first[0] == first[1]
 
 
 def test_controller_policy_memory_follows_the_action_taken(smoke_root):

@@ -9,6 +9,7 @@ fly the same episodes at the agent's decision rate.
 
 from __future__ import annotations
 
+import copy
 import json
 import os
 import time
@@ -20,6 +21,7 @@ from tqdm import tqdm
 
 from vmavc.agents.agent import Agent
 from vmavc.agents.policies import make_policy
+from vmavc.config import CONTROLLER_POLICIES, parse_policy
 from vmavc.data.store import EpisodeStore
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.envs.episodes import run_episodes
@@ -155,15 +157,28 @@ def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episod
             "action_repeat": spec.preset(agent.obs_preset).action_repeat, **counts}
 
 
+_POLICY_RESULTS: dict[tuple, dict] = {}
+
+
 def evaluate_policy(env: str, obs: str, policy: str, episodes: int, seed: int) -> dict:
     """A policy by spec string (``random``, ``scripted``, ...) on the real episodes
-    ``episode_seed(seed, i)``, deciding as often as the agent does; its :func:`summarise`."""
+    ``episode_seed(seed, i)``, deciding as often as the agent does; its :func:`summarise`.
+    A policy that reads no checkpoint (not ``controller:`` or ``shielded:``) plays the same
+    episodes the same way every time: its result is kept for the process, so that the
+    references of every round's evaluation are flown once."""
+    key = (env, obs, policy, int(episodes), int(seed))
+    fixed = parse_policy(policy, env)[0] not in CONTROLLER_POLICIES
+    if fixed and key in _POLICY_RESULTS:
+        return copy.deepcopy(_POLICY_RESULTS[key])
     e = make_pixel_env(env, obs)
     pol = make_policy(policy, env, int(e.action_space.n))
     recs = list(run_episodes([e], pol, [episode_seed(seed, i) for i in range(episodes)]))
     e.close()
-    return {**summarise(get_spec(env), [r.ret for r in recs], [r.length for r in recs], [r.final_info for r in recs]),
-            "episodes": episodes}
+    out = {**summarise(get_spec(env), [r.ret for r in recs], [r.length for r in recs], [r.final_info for r in recs]),
+           "episodes": episodes}
+    if fixed:
+        _POLICY_RESULTS[key] = copy.deepcopy(out)
+    return out
 
 
 @torch.no_grad()
