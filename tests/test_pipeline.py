@@ -442,10 +442,18 @@ def test_penetration_smoke_pipeline(tmp_path, monkeypatch):
         assert member["train_state"]["init_sha256"] == r1_sha
         assert all(torch.equal(v, ens["state_dict"][f"members.{j}.{k}"]) for k, v in member["state_dict"].items())
     assert torch.load(ck / "controller_round1.pt", weights_only=False)["kind"] == "controller"  # rounds 1-2: one each
-    assert [m["member"] for m in report["members"]] == [0, 1, 2]
-    for m in report["members"]:
+    # the members fly alone only under --eval.members, after the ensemble, whose figures stay the same
+    assert "members" not in report and "members alone" not in res.stdout
+    ev = run_script("07_evaluate.py", "--env", "penetration", "--root", tmp_path, *SMOKE, "--eval.members", timeout=300)
+    assert ev.returncode == 0, ev.stderr[-3000:]
+    with_members = json.loads((ck / "eval.json").read_text())
+    assert [m["member"] for m in with_members["members"]] == [0, 1, 2]
+    for m in with_members["members"]:
         assert len(m["outcomes"]) == report["episodes"]
-    assert "the ensemble's 3 members alone" in res.stdout
+    assert "the ensemble's 3 members alone" in ev.stdout
+    for key in ("outcomes", "returns", "lengths", "dream_mean_return"):
+        assert with_members[key] == report[key], key
+    assert with_members["shield"]["overrides"] == report["shield"]["overrides"]
     # --mdn.danger-weight: the steps that end inside an engagement circle (the state after them)
     # weigh w in M's done loss, the others 1; M trained with it differs from M trained without
     from vmavc.config import MDNConfig

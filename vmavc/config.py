@@ -297,6 +297,10 @@ class EvalConfig:
     shield_margin: float = 0.05
     """the shield overrides the controller's action when another action's look-ahead is better
     by more than this"""
+    members: bool = False
+    """where the controller is an ensemble (``ppo.final_controllers`` > 1), its members also fly
+    the same real episodes, each alone (``eval.json``'s ``members``): one more real evaluation per
+    member, a diagnostic that leaves the ensemble's own figures as they are"""
 
 
 def shield_settings(cfg: "RunConfig | dict") -> dict | None:

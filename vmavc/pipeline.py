@@ -206,7 +206,8 @@ def evaluate(cfg: RunConfig) -> dict:
     r = evaluate_agent(cfg.ckpt_dir, cfg.episodes_path, env=cfg.env, episodes=e.episodes, seed=eval_base_seed(cfg),
                        video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes, workers=e.workers,
                        split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
-                              "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"}, shield=shield_settings(cfg))
+                              "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"}, shield=shield_settings(cfg),
+                       members=e.members)
     if (cfg.ckpt_dir / "critic_avf.pt").exists() or (cfg.ckpt_dir / "avf.pt").exists():
         attention_figure(cfg.ckpt_dir, cfg.episodes_path, cfg.ckpt_dir / "attention.png", env=cfg.env)
     spec = get_spec(cfg.env)

@@ -217,10 +217,11 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
 
 def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
              dream_episodes: int = 256, progress: bool = True, split: dict | None = None, workers: int = 1,
-             shield: dict | None = None) -> dict:
+             shield: dict | None = None, members: bool = False) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
-    ``eval_real.gif``) there and returns the report. An ensemble controller's members are also
-    evaluated alone on the same real episodes (``members``: each one's summary). ``workers``:
+    ``eval_real.gif``) there and returns the report. ``members``: an ensemble controller's
+    members also fly the same real episodes, each alone, after the ensemble (the report's
+    ``members``: each one's summary; nothing for a single controller). ``workers``:
     processes playing the real episodes (:func:`evaluate_real`). ``shield``: the agent's
     look-ahead in M (:class:`~vmavc.agents.shield.Shield`'s settings) in every real episode
     (the members' too); the report gives the settings and how often it overrode the controller."""
@@ -234,13 +235,13 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     agent = Agent(ckpt_dir, batch=10, env=env, shield=shield)  # 10 real episodes in lockstep
     real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress, workers=workers)
     dream = evaluate_dream(agent, dream_episodes, seed=seed)
-    members = []
-    if isinstance(agent.controller, ControllerEnsemble):  # each member alone, on the same episodes
+    member_reports = []
+    if members and isinstance(agent.controller, ControllerEnsemble):  # each member alone, on the same episodes
         ensemble = agent.controller
         for j, member in enumerate(ensemble.members):
             agent.controller = member
             m = evaluate_real(agent, episodes, seed=seed, progress=progress, workers=workers)
-            members.append({"member": j, **summarise(spec, m["returns"], m["lengths"], m["infos"])})
+            member_reports.append({"member": j, **summarise(spec, m["returns"], m["lengths"], m["infos"])})
         agent.controller = ensemble
     with EpisodeStore(episodes_path) as store:
         header, decisions, env_steps = store.attrs, store.n_steps, store.n_env_steps
@@ -269,8 +270,8 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     }
     report.update({k: v for k, v in summarise(spec, real["returns"], real["lengths"], real["infos"]).items()
                    if k not in ("mean_return", "mean_length")})
-    if members:
-        report["members"] = members
+    if member_reports:
+        report["members"] = member_reports
     if shield:
         report["shield"] = {**shield, "decisions": real["shield_decisions"], "overrides": real["shield_overrides"],
                             "override_rate": real["shield_overrides"] / max(real["shield_decisions"], 1)}
