@@ -41,7 +41,7 @@ evaluate: venv
 	$(PY) stages/07_evaluate.py $(STAGE) $(ARGS)
 dream: venv
 	$(PY) stages/visualize_dream.py $(STAGE) $(ARGS)
-# A person inside the dream (a pygame window; keys in vmavc/agents/play.py; ARGS="--record play.gif")
+# A person inside the dream (a pygame window; keys in vmavc/views/play.py; ARGS="--record play.gif")
 play: venv
 	$(PY) stages/play.py $(STAGE) $(ARGS)
 

@@ -1,5 +1,5 @@
 """Play inside the dream: a pygame window with the VAE's decoding of the dream, the real env
-beside it on TAB, the trained controller on C (vmavc.agents.play has every key).
+beside it on TAB, the trained controller on C (vmavc.views.play has every key).
     python stages/play.py --env cartpole
     python stages/play.py --env penetration --record play.gif
 """
@@ -9,9 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from vmavc.agents.play import DreamPlay, run, use_a_real_window
 from vmavc.cli import run_stage
 from vmavc.config import RunConfig
+from vmavc.views.play import DreamPlay, run, use_a_real_window
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -28,7 +28,7 @@ class Config(RunConfig):
 
 def main(cfg: Config) -> DreamPlay:
     use_a_real_window()
-    play = DreamPlay(cfg.ckpt_dir, cfg.env, seed=cfg.seed, temperature=cfg.temperature, scale=cfg.scale)
+    play = DreamPlay(cfg.run.ckpt, cfg.env, seed=cfg.seed, temperature=cfg.temperature, scale=cfg.scale)
     run(play, fps=cfg.fps, record=cfg.record)
     print(f"play: {len(play.history)} steps in {play.episode + 1} episodes"
           + (f"; recording {cfg.record}" if cfg.record else ""))

@@ -12,7 +12,7 @@ import pytest
 import torch
 from conftest import SMOKE, one_error_line, run_inproc
 
-from vmavc.compare import interval_estimates, table
+from vmavc.lab.compare import interval_estimates, table
 
 
 def test_interval_estimates_mean_and_iqm_by_hand():
@@ -30,7 +30,7 @@ def test_interval_estimates_mean_and_iqm_by_hand():
 def test_mean_and_iqm_are_rliables_to_the_bit():
     from rliable import metrics
 
-    from vmavc.compare import mean_and_iqm
+    from vmavc.lab.compare import mean_and_iqm
 
     rng = np.random.default_rng(0)
     for n in (1, 2, 3, 4, 5, 8, 11):
@@ -152,8 +152,8 @@ def test_model_free_rows_on_a_fresh_seed_collect_the_real_data_and_train_no_worl
     fresh seed collects that data (the pipeline's first stage, the same episodes) and trains no
     V or M; with rounds (whose episodes a controller collects) the whole pipeline runs first."""
     import vmavc.pipeline
-    from vmavc import compare
     from vmavc.config import resolve
+    from vmavc.lab import compare
 
     out = run_inproc("compare.py", "--seeds", "0", "--runs", tmp_path, *SMOKE, "--data.episodes", "4",
                      "--methods", "random", "sb3_ppo_10x", folder="tools")
@@ -186,7 +186,7 @@ def test_cells_run_later_merge_into_a_comparison(tmp_path):
     """--into: a row run later on the seeds it lacked joins an existing comparison.json; the
     cells it held stand, the intervals are recomputed over all, and a conflicting cell, other
     evaluation episodes or a comparison whose stored intervals its values no longer give are refused."""
-    from vmavc import compare
+    from vmavc.lab import compare
 
     ev = {"name": "test", "episodes": 3, "base_seeds": {"1": 1000001, "2": 1000002}}
     old = [{"seed": 1, "methods": {"random": _cell(-500.0), "sb3_ppo": _cell(-480.0, 30)}},
@@ -269,7 +269,7 @@ def test_model_free_rows_carry_over_to_a_comparison_on_new_world_models(tmp_path
     """--into with --carry: a comparison run again on new world models takes the model-free
     rows of the old one (same env and episodes), not its model-based ones; an edited source,
     another env's or a missing seed is refused."""
-    from vmavc import compare
+    from vmavc.lab import compare
 
     ev = {"name": "test", "episodes": 3, "base_seeds": {"1": 1000001, "2": 1000002}}
 

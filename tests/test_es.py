@@ -11,10 +11,10 @@ import torch
 from test_dream import MAX_STEPS, Z, action_done_mdn, done_index, save_mdn
 
 from vmavc import VmavcError
-from vmavc.agents.es import Population, dream_returns, gradient_variance, train_es
-from vmavc.agents.pgpe import baseline, gradient
 from vmavc.config import DreamConfig, ESConfig, resolve
 from vmavc.envs.dream import DreamVecEnv
+from vmavc.lab.es import Population, dream_returns, gradient_variance, train_es
+from vmavc.lab.pgpe import baseline, gradient
 from vmavc.models.controller import Controller
 
 
@@ -162,7 +162,7 @@ def test_es_learns_the_safe_action_in_the_dream(tmp_path, method, kw):
 def test_cma_diagonal_reaches_pycma_and_is_a_run_of_its_own(tmp_path, monkeypatch):
     import cma
 
-    from vmavc.agents.es import es_identity
+    from vmavc.lab.es import es_identity
 
     d, seen, real = _unsafe_zero_dream(tmp_path), [], cma.CMAEvolutionStrategy
 
@@ -181,7 +181,7 @@ def test_cma_diagonal_reaches_pycma_and_is_a_run_of_its_own(tmp_path, monkeypatc
 
 
 def test_es_stops_at_the_generation_that_reaches_its_dream_step_budget(tmp_path):
-    from vmavc.agents.es import es_identity
+    from vmavc.lab.es import es_identity
 
     d = _unsafe_zero_dream(tmp_path)
     kw = dict(seed=0, progress=False, tensorboard=False, threads=1, device="cpu")

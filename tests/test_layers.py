@@ -13,14 +13,17 @@ PKG = Path(__file__).resolve().parents[1] / "vmavc"
 # lowest first; the longest matching prefix decides a module's layer
 LAYERS = {
     "vmavc.errors": 0, "vmavc.version": 0, "vmavc.io": 0, "vmavc.seeding": 0, "vmavc.checkpoint": 0, "vmavc.workers": 0,
+    "vmavc.run": 0,  # the run's file names
     "vmavc.envs": 1,
     "vmavc.config": 2,
     "vmavc.data": 3,
     "vmavc.models": 4,
     "vmavc.envs.dream": 5, "vmavc.train": 5,  # the dream runs a trained M
     "vmavc.agents": 6,
-    "vmavc.pipeline": 7, "vmavc.cli": 7,
-    "vmavc": 8,  # the package's __init__
+    "vmavc.views": 7,  # figures, the play window, the viewer page
+    "vmavc.pipeline": 8, "vmavc.cli": 8,
+    "vmavc": 9,  # the package's __init__
+    "vmavc.lab": 10,  # comparison, ES/PGPE, model-free rows, sweeps, diagnostics, report: above the core
 }
 ENV_WORDS = ("cartpole", "mountaincar", "acrobot", "penetration", "frozenlake")
 ENV_MODULES = ("vmavc.envs.classic", "vmavc.envs.penetration")  # the registered envs' own modules
@@ -65,6 +68,18 @@ def test_no_module_imports_a_higher_layer(path):
     mod = module_name(path)
     bad = [i for i in imports(ast.parse(path.read_text())) if layer(i) > layer(mod)]
     assert not bad, f"{mod} (layer {layer(mod)}) imports higher layers: {bad}"
+
+
+@pytest.mark.parametrize("path", [p for p in MODULES if not module_name(p).startswith("vmavc.lab")],
+                         ids=lambda p: module_name(p))
+def test_the_core_imports_nothing_from_the_lab(path):
+    lab = [i for i in imports(ast.parse(path.read_text())) if i == "vmavc.lab" or i.startswith("vmavc.lab.")]
+    assert not lab, f"{module_name(path)} imports the lab: {lab}"
+
+
+def test_the_lab_check_catches_a_core_import_of_the_lab():
+    tree = ast.parse("def f():\n    from vmavc.lab.compare import METHODS\n")
+    assert "vmavc.lab.compare" in imports(tree)
 
 
 def test_the_check_catches_an_upward_import():

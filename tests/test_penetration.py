@@ -447,7 +447,7 @@ def test_decision_hazard_by_hand():
     """The true shot-down probability of one decision: each of its env steps' shot probability
     at the position that step reaches, skipped on a step that reaches the target or leaves the
     map; fewer steps where the episode ended part-way."""
-    from vmavc.agents.hazard import hazard_bins
+    from vmavc.lab.hazard import hazard_bins
 
     site = (500.0, 500.0, 200.0, 100.0)
     before = {"x": 430.0, "y": 500.0, "heading": 0.0, "target": (900.0, 500.0), "sites": [site]}

@@ -14,7 +14,7 @@ import torch
 from conftest import one_error_line, run_inproc
 
 from vmavc import VmavcError
-from vmavc.agents.play import DreamPlay, run
+from vmavc.views.play import DreamPlay, run
 
 
 def _post(*names):

@@ -11,9 +11,9 @@ import torch
 from test_dream import MAX_STEPS, Z, action_done_mdn, constant_done_mdn, save_mdn
 
 from vmavc import VmavcError
-from vmavc.agents.model_free import silence
 from vmavc.envs import dream_sb3
 from vmavc.envs.sb3 import DreamSB3VecEnv, SB3Controller
+from vmavc.lab.model_free import silence
 
 
 def test_truncated_episodes_carry_terminal_observation_and_the_time_limit_flag(tmp_path):
@@ -107,8 +107,8 @@ def test_an_sb3_policy_flies_the_real_env_as_the_agents_controller(smoke_run):
 
 @pytest.mark.parametrize("env,repeat", [("cartpole", 1), ("penetration", 4)])
 def test_model_free_budget_counts_env_steps_not_decisions(tmp_path, env, repeat):
-    from vmavc.agents import model_free
     from vmavc.envs import get_spec
+    from vmavc.lab import model_free
 
     obs = get_spec(env).default_obs
     meta = model_free.train("dqn", env, obs, 240, tmp_path / "dqn.zip", seed=0)
@@ -131,7 +131,7 @@ def test_model_free_budget_counts_env_steps_not_decisions(tmp_path, env, repeat)
 def test_a_killed_model_free_run_resumes_from_its_partial_save(tmp_path, monkeypatch):
     import pickle
 
-    from vmavc.agents import model_free
+    from vmavc.lab import model_free
 
     out, real_save, seen = tmp_path / "dqn.zip", model_free.Partial.save, {}
 
@@ -161,7 +161,7 @@ def test_a_killed_model_free_run_resumes_from_its_partial_save(tmp_path, monkeyp
 
 
 def test_learning_curve_bins_training_episodes_by_hand():
-    from vmavc.agents.model_free import learning_curve
+    from vmavc.lab.model_free import learning_curve
 
     c = learning_curve([(5, 1.0), (10, 3.0), (25, 4.0), (30, 5.0), (100, 7.0)], budget=100, bins=4)
     assert c["env_steps"] == [25, 50, 75, 100]

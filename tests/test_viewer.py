@@ -9,7 +9,7 @@ import shutil
 
 import pytest
 
-from vmavc.viewer import episode_view, markdown_tables, write_page
+from vmavc.views.viewer import episode_view, markdown_tables, write_page
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 

@@ -330,8 +330,8 @@ def test_dream_fidelity(world, tmp_path):
     """Held-out real action sequences replayed in the dream. With the done head forced to a
     constant p, a CartPole replay of an L-step episode pays +1 a step until the dream ends it,
     so its expected dream return is sum_{k<L} (1-p)^k = (1 - (1-p)^L) / p, computed here by hand."""
-    from vmavc.agents.fidelity import dream_fidelity, replay_in_dream
     from vmavc.data.latents import LatentEpisodes
+    from vmavc.lab.fidelity import dream_fidelity, replay_in_dream
 
     ep, lat, ck = paths(world["root"])
     r = dream_fidelity(ck, ep.parent, repeats=4)
@@ -474,10 +474,10 @@ def test_roc_auc_matches_pairwise_count():
 def test_penetration_dream_steps_are_decisions(tmp_path):
     """On the penetration mission's default view (a decision every 4 env steps) the store
     holds one frame per decision and the dream's episode cap is 400 / 4 decisions."""
-    from vmavc.agents.evaluate import fly_episodes
-    from vmavc.agents.hazard import hazard_calibration
+    from vmavc.agents.evaluate import record_episodes
     from vmavc.agents.ppo import train_controller
     from vmavc.config import AVFConfig, DreamConfig, PPOConfig
+    from vmavc.lab.hazard import hazard_calibration
     from vmavc.seeding import episode_seed
 
     ep, lat, ck = tmp_path / "episodes.h5", tmp_path / "latents.h5", tmp_path / "ck"
@@ -493,7 +493,7 @@ def test_penetration_dream_steps_are_decisions(tmp_path):
     # a (barely trained) controller's real routes over the true maps, as the evaluation flies them
     train_controller(ck, PPOConfig(num_envs=16, num_steps=8), DreamConfig(), window=AVFConfig().window, total_steps=128,
                      env="penetration", **CPU)
-    flown = fly_episodes(ck, "penetration", episodes=2, seed=1000)
+    flown = record_episodes(ck, "penetration", episodes=2, seed=1000)
     env = vmavc.envs.make_pixel_env("penetration")
     for i, r in enumerate(flown):
         _, info = env.reset(seed=episode_seed(1000, i))
@@ -506,7 +506,7 @@ def test_penetration_dream_steps_are_decisions(tmp_path):
     name, draw = vmavc.envs.get_spec("penetration").episode_figure
     assert draw(flown, tmp_path / name).stat().st_size > 5000
     with pytest.raises(VmavcError, match="episodes"):
-        fly_episodes(ck, "penetration", episodes=0)
+        record_episodes(ck, "penetration", episodes=0)
     # the dream's p(done) against the true hazard, decision by decision, on the same episodes
     cal = hazard_calibration(ck, "penetration", episodes=2, seed=1000, draws=3)
     assert cal["decisions"] == sum(len(r["actions"]) for r in flown)  # the same greedy flights
@@ -518,7 +518,7 @@ def test_penetration_dream_steps_are_decisions(tmp_path):
     with pytest.raises(VmavcError, match="positive"):
         hazard_calibration(ck, "penetration", episodes=0)
     with pytest.raises(VmavcError, match="trained for 'penetration', not 'cartpole'"):
-        fly_episodes(ck, "cartpole", episodes=1)
+        record_episodes(ck, "cartpole", episodes=1)
 
 
 def test_precision_resolution(monkeypatch):

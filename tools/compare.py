@@ -26,12 +26,12 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
-from vmavc import compare
 from vmavc.cli import run_stage
 from vmavc.config import RunConfig, eval_base_seed
 from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, atomic_write_text, require_writable
+from vmavc.lab import compare
 from vmavc.seeding import check_seed
 
 FIGURES = ("attention.png", "dream_compare.png")  # the pipeline's Fig. 8 and its real-against-dream filmstrip
@@ -83,7 +83,7 @@ class Config(RunConfig):
 
 
 def run_seeds(cfg: Config, methods: tuple[str, ...]) -> tuple[list[dict], dict[int, str]]:
-    """Every seed's :func:`vmavc.compare.one_seed`, one after another or as Ray tasks: the
+    """Every seed's :func:`vmavc.lab.compare.one_seed`, one after another or as Ray tasks: the
     reports of the seeds that finished and, by seed, why the others failed (a failing seed does
     not stop the others; run again to resume it from its checkpoints)."""
     folder = cfg.runs / cfg.env

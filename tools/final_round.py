@@ -53,7 +53,7 @@ def main(cfg: Config) -> dict:
     if r is None and cfg.members:
         raise VmavcError(f"--members fine-tunes each dream member from the previous round's MDN-RNN, and {src} "
                          "holds no rounds (no controller_round<r>.pt)")
-    dst = pipeline.replay_root(cfg.out, cfg.env, cfg.data_dir)
+    dst = pipeline.replay_root(cfg.out, cfg.env, cfg.run.data)
     for p in src.iterdir():  # the run's models; not its final controller, critic or reports
         if p.suffix == ".pt" and p.name not in ("controller.pt", "controller_last.pt") and \
                 not p.name.startswith(("critic_", "controller_member")):
@@ -61,7 +61,7 @@ def main(cfg: Config) -> dict:
     members = []
     for k in range(1, cfg.members + 1):
         root = cfg.out / "members" / str(k)
-        mdst = pipeline.replay_root(root, cfg.env, cfg.data_dir)
+        mdst = pipeline.replay_root(root, cfg.env, cfg.run.data)
         shutil.copy2(src / "vae.pt", mdst / "vae.pt")
         pipeline.train_m(dataclasses.replace(cfg, root=root, seed=100 * k + cfg.seed), fresh=True,
                          init_from=src / f"mdnrnn_round{r}.pt", epochs=cfg.member_epochs)

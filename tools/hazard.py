@@ -12,10 +12,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from vmavc.agents.hazard import hazard_calibration
 from vmavc.cli import run_stage
 from vmavc.config import RunConfig, eval_base_seed
 from vmavc.io import atomic_write_json
+from vmavc.lab.hazard import hazard_calibration
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -31,9 +31,9 @@ class Config(RunConfig):
 
 
 def main(cfg: Config) -> dict:
-    r = hazard_calibration(cfg.ckpt_dir, cfg.env, cfg.episodes, seed=eval_base_seed(cfg), draws=cfg.draws,
+    r = hazard_calibration(cfg.run.ckpt, cfg.env, cfg.episodes, seed=eval_base_seed(cfg), draws=cfg.draws,
                            temperature=cfg.dream.temperature)  # the evaluation's seeds
-    path = atomic_write_json(cfg.out or cfg.ckpt_dir / "hazard_calibration.json", r, indent=1)
+    path = atomic_write_json(cfg.out or cfg.run.ckpt / "hazard_calibration.json", r, indent=1)
     print(f"{r['decisions']} decisions in {r['episodes']} episodes ({', '.join(f'{k} {v}' for k, v in r['outcomes'].items())}); "
           f"failures {r['observed_shot_downs']}, expected under the true hazard {r['expected_shot_downs']:.1f}")
     print(f"  {'true hazard':<14} {'decisions':>9} {'mean true':>9} {'p teacher':>9} {'p dream':>9} {'fail':>5}")

@@ -41,11 +41,11 @@ def main(cfg: Config) -> dict:
     if r is None or not (src / f"mdnrnn_round{r}.pt").exists():
         raise VmavcError(f"{src} holds no rounds (no controller_round<r>.pt and mdnrnn_round<r>.pt): "
                          "the refit starts from the last-but-one round's MDN-RNN")
-    dst = pipeline.replay_root(cfg.out, cfg.env, cfg.data_dir)
+    dst = pipeline.replay_root(cfg.out, cfg.env, cfg.run.data)
     run = dataclasses.replace(cfg, root=cfg.out)
     pipeline.train_m(run, fresh=True, init_from=src / f"mdnrnn_round{r}.pt", epochs=cfg.mdn.round_epochs)
     device = setup_torch(cfg.threads, cfg.device, cfg.seed)
-    data = LatentEpisodes(cfg.latents_path, cfg.episodes_path, cfg.mdn.reward)
+    data = LatentEpisodes(cfg.run.latents, cfg.run.episodes, cfg.mdn.reward)
     split = "test" if len(data.episode_ids("test")) else "train"
     sigma = baseline_sigma(data)
     scores = {}

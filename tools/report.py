@@ -1,5 +1,5 @@
 """The paper's tables from every env's comparison (``RUNS/<env>/comparison.json``, written by
-``tools/compare.py``) -> ``RUNS/report.md`` and the page ``RUNS/report.html`` (:mod:`vmavc.viewer`):
+``tools/compare.py``) -> ``RUNS/report.md`` and the page ``RUNS/report.html`` (:mod:`vmavc.views.viewer`):
 Table 1 (classic control: the real return, mean and IQM with 95% stratified-bootstrap intervals
 over seeds, per method and env) and Table 2 (the penetration mission: success, shot-down and fuel-out rates), each cell with its seeds;
 what each method spent (real env steps, dream steps, training time) and Fig. 7 (AVF against MLP
@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from vmavc.cli import run_tool
-from vmavc.compare import METHODS
 from vmavc.envs import env_names, get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_text
+from vmavc.lab.compare import METHODS
 
 
 @dataclass(frozen=True)
@@ -89,7 +89,7 @@ def figures(runs: Path, env: str, c: dict, out_dir: Path) -> list[str]:
     """Fig. 7 of ``env`` drawn from its comparison's curves, and the first seed's attention
     weights (Fig. 8) and real-against-dream filmstrip (Figs. 13-15) where ``RUNS/<env>/`` has
     them, into ``out_dir/img``, as report lines."""
-    from vmavc.compare import critic_figure
+    from vmavc.lab.compare import critic_figure
 
     img, lines, gym_id = out_dir / "img", [], get_spec(env).gym_id
     img.mkdir(parents=True, exist_ok=True)
@@ -175,7 +175,7 @@ def efficiency_figure(c: dict, path: Path, title: str) -> Path | None:
 def sweep(runs: Path, env: str, out_dir: Path) -> list[str]:
     """The temperature sweep of ``env`` (``RUNS/<env>/temperature.json``, :mod:`tools.temperature`)
     as a table and a figure drawn from it, where there is one."""
-    from vmavc import temperature
+    from vmavc.lab import temperature
 
     f = runs / env / "temperature.json"
     if not f.exists():
@@ -378,7 +378,7 @@ def main(cfg: Config) -> Path:
     print(out.read_text())
     print(f"report: {out}")
     # the page: each compared env's first seed, frame by frame, and these tables (where the runs are here)
-    from vmavc.viewer import trained_runs, views_of, write_page
+    from vmavc.views.viewer import trained_runs, views_of, write_page
 
     roots = [cfg.runs / env / f"seed{c['seeds'][0]}" for env, c in found.items()]
     if trained_runs(roots):

@@ -52,7 +52,7 @@ def round_controllers(ckpt: Path) -> list[tuple[str, Path, Path, Path]]:
 
 def main(cfg: Config) -> dict:
     set_threads(cfg.threads)
-    ckpt, spec = cfg.ckpt_dir, get_spec(cfg.env)
+    ckpt, spec = cfg.run.ckpt, get_spec(cfg.env)
     seed = eval_base_seed(cfg, cfg.split)
     rows = []
     for name, controller, mdn, vae in round_controllers(ckpt):

@@ -16,13 +16,13 @@ import platform
 from dataclasses import dataclass
 from pathlib import Path
 
-from vmavc import temperature
 from vmavc.cli import run_stage
-from vmavc.compare import seed_configs, world_model
 from vmavc.config import RunConfig, eval_base_seed
 from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, atomic_write_text, require_writable
+from vmavc.lab import temperature
+from vmavc.lab.compare import seed_configs, world_model
 from vmavc.seeding import check_seed
 
 

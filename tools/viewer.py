@@ -1,4 +1,4 @@
-"""The static HTML page (vmavc.viewer): every env with a trained world model under the given
+"""The static HTML page (vmavc.views.viewer): every env with a trained world model under the given
 run roots (``<root>/checkpoints/<env>``), frame by frame, and the results tables.
     python tools/viewer.py                                  # ./viewer.html from ./checkpoints/*
     python tools/viewer.py --roots runs/cartpole/seed1 runs/acrobot/seed1 --tables runs/report.md --out runs/report.html
@@ -11,7 +11,7 @@ from pathlib import Path
 
 from vmavc.cli import run_tool
 from vmavc.errors import VmavcError
-from vmavc.viewer import views_of, write_page
+from vmavc.views.viewer import views_of, write_page
 
 
 @dataclass(frozen=True)

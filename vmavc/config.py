@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
+from vmavc.run import Run
 from vmavc.seeding import check_seed
 
 
@@ -367,20 +368,9 @@ class RunConfig:
     eval: EvalConfig = field(default_factory=EvalConfig)
 
     @property
-    def data_dir(self) -> Path:
-        return Path(self.root) / "data" / self.env
-
-    @property
-    def ckpt_dir(self) -> Path:
-        return Path(self.root) / "checkpoints" / self.env
-
-    @property
-    def episodes_path(self) -> Path:
-        return self.data_dir / "episodes.h5"
-
-    @property
-    def latents_path(self) -> Path:
-        return self.data_dir / "latents.h5"
+    def run(self) -> Run:
+        """The run's files (:class:`vmavc.run.Run`): ``<root>/data/<env>`` and ``<root>/checkpoints/<env>``."""
+        return Run.of(self.root, self.env)
 
 
 SECTIONS = ("data", "vae", "mdn", "avf", "ppo", "dream", "es", "rounds", "eval")

@@ -33,10 +33,9 @@ import time
 from pathlib import Path
 
 from vmavc.agents.evaluate import evaluate as evaluate_agent
-from vmavc.agents.evaluate import fly_episodes, outcome_counts
+from vmavc.agents.evaluate import outcome_counts, record_episodes
 from vmavc.agents.policies import make_policy
 from vmavc.agents.ppo import train_controller
-from vmavc.agents.visualize import attention_figure, compare, write_outputs
 from vmavc.checkpoint import check_env, load_checkpoint, resolve_device, versions
 from vmavc.config import (
     RunConfig,
@@ -58,24 +57,25 @@ from vmavc.train.common import check_same_data, dataset_identity, set_threads, s
 from vmavc.train.mdnrnn import train_mdnrnn
 from vmavc.train.probe import probe_figure, state_probe
 from vmavc.train.vae import train_vae
+from vmavc.views.figures import attention_figure, compare, write_outputs
 
 
 def prepare(cfg: RunConfig, command: str) -> None:
     """Before any work: the run's folders must be writable (checked by a real write), stale
     temporary files of killed writers are removed, and the resolved config is saved as
     ``checkpoints/<env>/config.json``."""
-    require_writable(cfg.data_dir)
-    require_writable(cfg.ckpt_dir)
-    clean_stale_temps(cfg.data_dir)
-    clean_stale_temps(cfg.ckpt_dir)
-    atomic_write_json(cfg.ckpt_dir / "config.json", {"command": command, "config": to_dict(cfg), "versions": versions()})
+    require_writable(cfg.run.data)
+    require_writable(cfg.run.ckpt)
+    clean_stale_temps(cfg.run.data)
+    clean_stale_temps(cfg.run.ckpt)
+    atomic_write_json(cfg.run.ckpt / "config.json", {"command": command, "config": to_dict(cfg), "versions": versions()})
 
 
 def check_data(cfg: RunConfig) -> dict:
     """The episode file's header, checked to be of this env."""
-    header = read_header(cfg.episodes_path)
+    header = read_header(cfg.run.episodes)
     if header["env"] != cfg.env:
-        raise VmavcError(f"{cfg.episodes_path} holds episodes of {header['env']!r}, not {cfg.env!r}: move it away "
+        raise VmavcError(f"{cfg.run.episodes} holds episodes of {header['env']!r}, not {cfg.env!r}: move it away "
                          "or point --root/--env at the matching run")
     return header
 
@@ -90,7 +90,7 @@ def collect(cfg: RunConfig, *, episodes: int | None = None, steps: int | None = 
         budget = {"episodes": episodes, "steps": steps}
     else:
         budget = {"episodes": d.episodes, "steps": d.steps}
-    s = collect_episodes(cfg.env, out or cfg.episodes_path, make_policy=make_policy, policy=policy or d.policy,
+    s = collect_episodes(cfg.env, out or cfg.run.episodes, make_policy=make_policy, policy=policy or d.policy,
                          obs=d.obs, size=d.size, workers=d.workers, seed=cfg.seed, test_fraction=d.test_fraction,
                          progress=progress, **budget)
     steps = f"{s['steps']} steps" + (f" ({s['env_steps']} env steps)" if s["env_steps"] != s["steps"] else "")
@@ -102,10 +102,10 @@ def collect(cfg: RunConfig, *, episodes: int | None = None, steps: int | None = 
 def train_v(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = None, epochs: int | None = None) -> dict:
     """Stage 2: train the VAE on the episodes' frames (resumes from ``vae_last.pt``)."""
     check_data(cfg)
-    m = train_vae(cfg.episodes_path, cfg.ckpt_dir, cfg.vae, seed=cfg.seed, fresh=fresh, threads=cfg.threads,
+    m = train_vae(cfg.run.episodes, cfg.run.ckpt, cfg.vae, seed=cfg.seed, fresh=fresh, threads=cfg.threads,
                   device=cfg.device, epochs=epochs, init_from=init_from)
     if m["skipped"]:
-        print(f"vae: already trained for {m['epochs']} epochs in {cfg.ckpt_dir} (use --fresh to retrain)")
+        print(f"vae: already trained for {m['epochs']} epochs in {cfg.run.ckpt} (use --fresh to retrain)")
     else:
         print(f"vae: val loss {m['loss']:.2f} (recon {m['recon']:.2f}, kl {m['kl']:.2f}, "
               f"mse/pixel {m['mse_per_pixel']:.5f}); {m['images_per_s']:.0f} img/s ({m['precision']}); {m['seconds']:.0f} s")
@@ -115,7 +115,7 @@ def train_v(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
 def encode(cfg: RunConfig, *, fresh: bool = False, batch: int = 512) -> dict:
     """Stage 3: encode every frame with the VAE (skipped when the latents are up to date)."""
     check_data(cfg)
-    episodes, vae_path, out = cfg.episodes_path, cfg.ckpt_dir / "vae.pt", cfg.latents_path
+    episodes, vae_path, out = cfg.run.episodes, cfg.run.ckpt / "vae.pt", cfg.run.latents
     device = setup_torch(cfg.threads, cfg.device, cfg.seed)
     dataset = dataset_identity(episodes)
     if not fresh and vae_path.exists() and latents_valid(out, episodes, vae_path):
@@ -134,9 +134,9 @@ def probe(cfg: RunConfig) -> dict:
     held-out reconstruction error beside the mean training frame's -> ``probe.json``, ``probe.png``."""
     check_data(cfg)
     set_threads(cfg.threads)
-    r = state_probe(cfg.episodes_path, cfg.latents_path, cfg.ckpt_dir / "vae.pt", seed=cfg.seed)
-    atomic_write_json(cfg.ckpt_dir / "probe.json", r)
-    probe_figure(r, cfg.ckpt_dir / "probe.png")
+    r = state_probe(cfg.run.episodes, cfg.run.latents, cfg.run.ckpt / "vae.pt", seed=cfg.seed)
+    atomic_write_json(cfg.run.ckpt / "probe.json", r)
+    probe_figure(r, cfg.run.ckpt / "probe.png")
     print("probe: held-out R^2 " + ", ".join(f"{k} {v:.3f}" for k, v in r["r2"].items())
           + f"; recon mse/pixel {r['recon_mse_per_pixel']:.5f} (mean frame {r['mean_frame_mse_per_pixel']:.5f})")
     for k in r["position_like"]:
@@ -151,10 +151,10 @@ def probe(cfg: RunConfig) -> dict:
 def train_m(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = None, epochs: int | None = None) -> dict:
     """Stage 4: train the MDN-RNN on the latents (resumes from ``mdnrnn_last.pt``)."""
     check_data(cfg)
-    m = train_mdnrnn(cfg.episodes_path, cfg.latents_path, cfg.ckpt_dir, cfg.mdn, epochs=epochs, seed=cfg.seed,
+    m = train_mdnrnn(cfg.run.episodes, cfg.run.latents, cfg.run.ckpt, cfg.mdn, epochs=epochs, seed=cfg.seed,
                      fresh=fresh, init_from=init_from, threads=cfg.threads, device=cfg.device)
     if m["skipped"]:
-        print(f"mdnrnn: already trained for {m['epochs']} epochs in {cfg.ckpt_dir} (use --fresh to retrain)")
+        print(f"mdnrnn: already trained for {m['epochs']} epochs in {cfg.run.ckpt} (use --fresh to retrain)")
     else:
         print(f"mdnrnn: val nll {m['nll']:.2f} vs baseline 'next z = z' {m['baseline_nll']:.2f}; "
               f"done auc {m['done_auc']:.4f}, f1 {m['done_f1']:.3f}; {m['sequences_per_s']:.0f} seq/s ({m['precision']}); "
@@ -165,14 +165,14 @@ def train_m(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
 def train_avf(cfg: RunConfig, *, fresh: bool = False) -> dict:
     """Stage 5: pre-train the AVF on the real encoded sequences (skipped when complete for this M)."""
     check_data(cfg)
-    mdn_path = cfg.ckpt_dir / "mdnrnn.pt"
+    mdn_path = cfg.run.ckpt / "mdnrnn.pt"
     check_env(load_checkpoint(mdn_path, "mdnrnn"), cfg.env, mdn_path)
-    if not fresh and avf_complete(cfg.ckpt_dir, cfg.avf, cfg.ppo.gamma):
-        print(f"avf: {cfg.ckpt_dir / 'avf.pt'} is up to date (use --fresh to retrain)")
+    if not fresh and avf_complete(cfg.run.ckpt, cfg.avf, cfg.ppo.gamma):
+        print(f"avf: {cfg.run.ckpt / 'avf.pt'} is up to date (use --fresh to retrain)")
         return {"skipped": True}
     if fresh:
-        (cfg.ckpt_dir / "avf_last.pt").unlink(missing_ok=True)
-    m = pretrain_avf(cfg.episodes_path, cfg.latents_path, cfg.ckpt_dir, cfg.avf, gamma=cfg.ppo.gamma, seed=cfg.seed,
+        (cfg.run.ckpt / "avf_last.pt").unlink(missing_ok=True)
+    m = pretrain_avf(cfg.run.episodes, cfg.run.latents, cfg.run.ckpt, cfg.avf, gamma=cfg.ppo.gamma, seed=cfg.seed,
                      threads=cfg.threads, device=cfg.device)
     print(f"avf: n-step TD loss {m['losses'][0]:.3f} -> {m['loss']:.3f} over {len(m['losses'])} epochs; {m['seconds']:.0f} s")
     return m
@@ -183,13 +183,13 @@ def train_c(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
     """Stage 6: PPO in the dream (the AVF as critic by default); skipped when complete for this
     M, resumed from ``controller_last.pt`` when interrupted. Defaults: ``ppo.total_steps`` and
     ``ppo.final_controllers`` (a run's last controller)."""
-    m = train_controller(cfg.ckpt_dir, cfg.ppo, cfg.dream, window=cfg.avf.window,
+    m = train_controller(cfg.run.ckpt, cfg.ppo, cfg.dream, window=cfg.avf.window,
                          total_steps=cfg.ppo.total_steps if total_steps is None else total_steps,
                          controllers=cfg.ppo.final_controllers if controllers is None else controllers,
                          seed=cfg.seed, env=cfg.env, fresh=fresh, init_from=init_from, threads=cfg.threads,
                          device=cfg.device)
     if m["skipped"]:
-        print(f"controller: complete in {cfg.ckpt_dir} (use --fresh to retrain)")
+        print(f"controller: complete in {cfg.run.ckpt} (use --fresh to retrain)")
     else:
         print(f"controller: dream return {m['dream_return']:.1f} after {m['dream_steps']} dream steps "
               f"({m['steps_per_s']:.0f} steps/s, critic {m['critic']}); {m['seconds']:.0f} s")
@@ -203,13 +203,13 @@ def evaluate(cfg: RunConfig) -> dict:
     check_data(cfg)
     set_threads(cfg.threads)
     e = cfg.eval
-    r = evaluate_agent(cfg.ckpt_dir, cfg.episodes_path, env=cfg.env, episodes=e.episodes, seed=eval_base_seed(cfg),
+    r = evaluate_agent(cfg.run.ckpt, cfg.run.episodes, env=cfg.env, episodes=e.episodes, seed=eval_base_seed(cfg),
                        video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes, workers=e.workers,
                        split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
                               "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"}, shield=shield_settings(cfg),
                        members=e.members)
-    if (cfg.ckpt_dir / "critic_avf.pt").exists() or (cfg.ckpt_dir / "avf.pt").exists():
-        attention_figure(cfg.ckpt_dir, cfg.episodes_path, cfg.ckpt_dir / "attention.png", env=cfg.env)
+    if (cfg.run.ckpt / "critic_avf.pt").exists() or (cfg.run.ckpt / "avf.pt").exists():
+        attention_figure(cfg.run.ckpt, cfg.run.episodes, cfg.run.ckpt / "attention.png", env=cfg.env)
     spec = get_spec(cfg.env)
     extra = "".join(f", {k} {r[k]:.3f}" + " [{:.3f}, {:.3f}]".format(*r[f"{k}_ci95"]) for k in spec.outcomes)
     if r.get("real_decisions") not in (None, r["real_env_steps"]):
@@ -231,17 +231,17 @@ def dream_video(cfg: RunConfig, *, mode: str = "compare", episode: int | None = 
                 steps: int = 200, temperature: float = 1.0, out: Path | None = None) -> tuple[Path, Path]:
     """Real frames | VAE reconstructions | the open-loop dream (``compare``), or a policy acting
     in the dream only (``free``) -> ``dream_<mode>.gif`` and a PNG plot."""
-    from vmavc.agents.visualize import free
+    from vmavc.views.figures import free
 
     check_data(cfg)
     set_threads(cfg.threads)
     if mode == "compare":
-        r = compare(cfg.ckpt_dir, cfg.episodes_path, episode, temperature, cfg.seed, env=cfg.env)
+        r = compare(cfg.run.ckpt, cfg.run.episodes, episode, temperature, cfg.seed, env=cfg.env)
     elif mode == "free":
-        r = free(cfg.ckpt_dir, cfg.episodes_path, policy, steps, temperature, cfg.seed, env=cfg.env)
+        r = free(cfg.run.ckpt, cfg.run.episodes, policy, steps, temperature, cfg.seed, env=cfg.env)
     else:
         raise VmavcError(f"--mode must be 'compare' or 'free', got {mode!r}")
-    gif, png = write_outputs(r, out or cfg.ckpt_dir / f"dream_{mode}.gif")
+    gif, png = write_outputs(r, out or cfg.run.ckpt / f"dream_{mode}.gif")
     print(f"dream: {gif} and {png}")
     return gif, png
 
@@ -253,8 +253,8 @@ def episode_figure(cfg: RunConfig, *, episodes: int = 12, out: Path | None = Non
         return None
     name, draw = spec.episode_figure
     set_threads(cfg.threads)
-    flown = fly_episodes(cfg.ckpt_dir, cfg.env, episodes, seed=eval_base_seed(cfg), shield=shield_settings(cfg))
-    path = draw(flown, out or cfg.ckpt_dir / name)
+    flown = record_episodes(cfg.run.ckpt, cfg.env, episodes, seed=eval_base_seed(cfg), shield=shield_settings(cfg))
+    path = draw(flown, out or cfg.run.ckpt / name)
     print(f"{name}: {path} ({', '.join(f'{k} {v}' for k, v in outcome_counts(flown).items())})")
     return path
 
@@ -277,7 +277,7 @@ def last_round(ckpt_dir: Path) -> int | None:
 def finished_run(cfg: RunConfig, out: Path) -> Path:
     """The checkpoint folder of the finished run under ``cfg.root``, for work replayed on it into
     ``out``, which must not exist yet."""
-    src = cfg.ckpt_dir
+    src = cfg.run.ckpt
     if not (src / "mdnrnn.pt").exists():
         raise VmavcError(f"no finished run under {cfg.root} (no {src / 'mdnrnn.pt'})")
     if out.exists():
@@ -300,7 +300,7 @@ def main(cfg: RunConfig) -> dict:
     times: dict[str, float] = {}
     t_all = time.perf_counter()
     rounds, k, eps = cfg.rounds.rounds, cfg.rounds.episodes, cfg.rounds.epsilon
-    ckpt = cfg.ckpt_dir
+    ckpt = cfg.run.ckpt
     round_policy = f"{'shielded' if cfg.rounds.shield else 'controller'}:{ckpt}:{eps}"
 
     def run(name: str, fn, *args, **kwargs):
@@ -320,7 +320,7 @@ def main(cfg: RunConfig) -> dict:
         return not path.exists() or load_checkpoint(path, kind)["dataset"].get("updated") != updated
 
     run("collect", collect, cfg, **first_collection_budget(cfg))
-    with EpisodeStore(cfg.episodes_path) as store:
+    with EpisodeStore(cfg.run.episodes) as store:
         first = first_collection_episodes(cfg, store.lengths if store.env_steps is None else store.env_steps)
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
     result = None
@@ -340,7 +340,7 @@ def main(cfg: RunConfig) -> dict:
         print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps}"
               f"{', with the shield' if cfg.rounds.shield else ''})")
         run("collect", collect, cfg, episodes=first + r * k, policy=round_policy)
-        updated = read_header(cfg.episodes_path)["updated"]
+        updated = read_header(cfg.run.episodes)["updated"]
         if v_rounds:  # V goes on, weights and optimizer, on the grown file; the previous round's V is kept
             prev_v, prev_last = ckpt / f"vae_round{r - 1}.pt", ckpt / f"vae_last_round{r - 1}.pt"
             v_stale = trained_before("vae_last.pt", "vae", updated)
@@ -381,4 +381,4 @@ def main(cfg: RunConfig) -> dict:
             f"{i}: return {e['mean_return']:.2f}" + (f", {key} {e[key]:.2f}" if key in e else "")
             for i, e in enumerate(evals)))
     return {"times": times, "total_seconds": total, "eval": result, "rounds": evals,
-            "obs_preset": str(read_header(cfg.episodes_path)["obs_preset"])}
+            "obs_preset": str(read_header(cfg.run.episodes)["obs_preset"])}

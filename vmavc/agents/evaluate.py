@@ -283,7 +283,7 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     return report
 
 
-def fly_episodes(ckpt_dir: Path, env: str, episodes: int = 12, seed: int = 0, shield: dict | None = None) -> list[dict]:
+def record_episodes(ckpt_dir: Path, env: str, episodes: int = 12, seed: int = 0, shield: dict | None = None) -> list[dict]:
     """Greedy real episodes of the agent in ``ckpt_dir`` (through ``shield`` where given, as
     :func:`evaluate`), one at a time: per episode the info after the reset and after each
     decision (``infos``), the ``actions`` and the ``outcome`` (for the env's episode figure,

@@ -22,7 +22,7 @@ import sys
 from dataclasses import dataclass, replace
 from typing import Any, Callable
 
-DUMMY_SET_BY_VMAVC = "SDL_VIDEODRIVER" not in os.environ  # (a window may undo it: vmavc.agents.play)
+DUMMY_SET_BY_VMAVC = "SDL_VIDEODRIVER" not in os.environ  # (a window may undo it: vmavc.views.play)
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_NO_SIGNAL_HANDLERS", "1")
 

@@ -2,10 +2,10 @@
 
 Per env with a trained world model: one real test episode frame by frame, the VAE's view of
 each frame and the dream run open-loop from the same start under the same actions
-(:func:`vmavc.agents.visualize.compare`), with a slider and play/pause; under them the
+(:func:`vmavc.views.figures.compare`), with a slider and play/pause; under them the
 dream's p(done) and reward at the slider's step (and over the whole episode), and the AVF's
 attention weights over its window of hidden states at that step
-(:func:`vmavc.agents.visualize.attention_weights`). Then the results tables (markdown pipe
+(:func:`vmavc.views.figures.attention_weights`). Then the results tables (markdown pipe
 tables, e.g. ``runs/report.md``). Frames are embedded as PNG data URIs; ``#frame=N`` in the
 address opens the page at step N (every env's slider).
 """
@@ -21,10 +21,10 @@ from pathlib import Path
 import numpy as np
 from PIL import Image
 
-from vmavc.agents.visualize import attention_weights, compare
 from vmavc.envs.registry import env_names, get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_text
+from vmavc.views.figures import attention_weights, compare
 
 
 def _png(img: np.ndarray) -> str:

@@ -1,5 +1,5 @@
 """C trained by evolution strategies inside the dream: CMA-ES (World Models' own controller,
-"VM-C") and PGPE with the optimal vector baseline (:mod:`vmavc.agents.pgpe`).
+"VM-C") and PGPE with the optimal vector baseline (:mod:`vmavc.lab.pgpe`).
 
 Both search over the flat parameter vector of the same controller that PPO trains (the
 paper's linear layer on [z, h], or the ``width`` hidden-layer one), so the trained result is
@@ -24,12 +24,12 @@ import torch
 from torch.func import functional_call, vmap
 from tqdm import tqdm
 
-from vmavc.agents.pgpe import BASELINES, gradient
 from vmavc.checkpoint import check_env, load_checkpoint, save_checkpoint
 from vmavc.config import DreamConfig, ESConfig
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.errors import VmavcError
 from vmavc.io import file_sha256
+from vmavc.lab.pgpe import BASELINES, gradient
 from vmavc.models.controller import Controller
 from vmavc.models.mdnrnn import MDNRNN
 from vmavc.train.common import TBLogger, setup_torch

@@ -41,7 +41,6 @@ from pathlib import Path
 import numpy as np
 
 from vmavc.agents.agent import Agent
-from vmavc.agents.es import gradient_variance, train_es
 from vmavc.agents.evaluate import evaluate_policy, evaluate_real, returns_summary
 from vmavc.agents.ppo import run_record, snapshot_controllers, train_controller
 from vmavc.checkpoint import load_checkpoint
@@ -50,6 +49,7 @@ from vmavc.data.store import EpisodeStore, read_header
 from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, file_sha256
+from vmavc.lab.es import gradient_variance, train_es
 
 METHODS = {
     "vmavc": "PPO in the dream, AVF critic (VMAV-C)",
@@ -90,7 +90,7 @@ def check_methods(methods, env: str) -> tuple[str, ...]:
 def train_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
     """Train ``method``'s controller in the run's dream (``vmavc``: the pipeline's, already
     trained). Returns its training metrics (skipped when complete)."""
-    ckpt = cfg.ckpt_dir
+    ckpt = cfg.run.ckpt
     common = dict(seed=cfg.seed, env=cfg.env, progress=progress, threads=cfg.threads, device=cfg.device)
     if method == "vmavc":
         if not (ckpt / "controller.pt").exists():
@@ -109,11 +109,11 @@ def train_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
     if method == "sb3_dream":
         return train_sb3_in_dream(cfg, ckpt / FILES[method], progress=progress)
     if method in PIXEL_AGENTS:  # model-free: as many real env steps as the world model was trained on (or k times)
-        from vmavc.agents import model_free
+        from vmavc.lab import model_free
         from vmavc.train.common import setup_torch
 
         dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
-        with EpisodeStore(cfg.episodes_path) as store:
+        with EpisodeStore(cfg.run.episodes) as store:
             steps, obs = store.n_env_steps or store.n_steps, str(store.attrs["obs_preset"])
         algo, times = PIXEL_AGENTS[method]
         return model_free.train(algo, cfg.env, obs, times * steps, ckpt / FILES[method], seed=cfg.seed, device=str(dev),
@@ -127,18 +127,18 @@ def train_sb3_in_dream(cfg: RunConfig, out: Path, *, progress: bool = True) -> d
     skipped when complete for the same settings and M."""
     from stable_baselines3 import PPO
 
-    from vmavc.agents.model_free import save_model, silence, trained
     from vmavc.envs.sb3 import dream_sb3
+    from vmavc.lab.model_free import save_model, silence, trained
     from vmavc.train.common import setup_torch
 
     kwargs = dict(n_steps=256, batch_size=1024, n_epochs=4, learning_rate=3e-4, gamma=cfg.ppo.gamma,
                   ent_coef=cfg.ppo.ent_coef)
-    identity = {"mdnrnn_sha256": file_sha256(cfg.ckpt_dir / "mdnrnn.pt"), "num_envs": 64, "kwargs": kwargs,
+    identity = {"mdnrnn_sha256": file_sha256(cfg.run.ckpt / "mdnrnn.pt"), "num_envs": 64, "kwargs": kwargs,
                 "steps": cfg.ppo.total_steps, "seed": cfg.seed, "temperature": cfg.dream.temperature}
     if (done := trained(out, identity)) is not None:
         return {"skipped": True, **done}
     dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
-    env = dream_sb3(cfg.ckpt_dir, num_envs=64, seed=cfg.seed, temperature=cfg.dream.temperature, device=str(dev))
+    env = dream_sb3(cfg.run.ckpt, num_envs=64, seed=cfg.seed, temperature=cfg.dream.temperature, device=str(dev))
     model = silence(PPO("MlpPolicy", env, seed=cfg.seed, device=str(dev), verbose=0, **kwargs))
     t0 = time.perf_counter()
     model.learn(cfg.ppo.total_steps)
@@ -154,23 +154,23 @@ def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> di
 
     set_threads(cfg.threads)
     spec, e, seed = get_spec(cfg.env), cfg.eval, eval_base_seed(cfg)
-    obs = str(read_header(cfg.episodes_path)["obs_preset"])
+    obs = str(read_header(cfg.run.episodes)["obs_preset"])
     if method in ("random", "scripted"):
         r = evaluate_policy(cfg.env, obs, method, e.episodes, seed)
         r.pop("outcomes", None)
         return r
     if method in PIXEL_AGENTS:
-        from vmavc.agents import model_free
+        from vmavc.lab import model_free
 
-        return model_free.evaluate(PIXEL_AGENTS[method][0], cfg.ckpt_dir / FILES[method], cfg.env, obs, e.episodes, seed)
+        return model_free.evaluate(PIXEL_AGENTS[method][0], cfg.run.ckpt / FILES[method], cfg.env, obs, e.episodes, seed)
     controller = FILES[method]
     if method == "sb3_dream":  # the SB3 policy on [z, h], through the same agent loop
         from stable_baselines3 import PPO
 
         from vmavc.envs.sb3 import SB3Controller
 
-        controller = SB3Controller(PPO.load(cfg.ckpt_dir / FILES[method], device="cpu"))
-    agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=controller)
+        controller = SB3Controller(PPO.load(cfg.run.ckpt / FILES[method], device="cpu"))
+    agent = Agent(cfg.run.ckpt, batch=10, env=cfg.env, controller=controller)
     real = evaluate_real(agent, e.episodes, seed=seed, progress=progress, workers=e.workers)
     return returns_summary(spec, real["returns"], real["lengths"], real["infos"])
 
@@ -180,9 +180,9 @@ def real_curve(cfg: RunConfig, method: str, episodes: int, *, progress: bool = T
     (:func:`vmavc.agents.ppo.snapshot_controllers`) flown on the first ``episodes`` episodes of
     the run's evaluation range. Empty when its checkpoint has no snapshots."""
     seed, out = eval_base_seed(cfg), []
-    snaps = snapshot_controllers(cfg.ckpt_dir / FILES[method])
+    snaps = snapshot_controllers(cfg.run.ckpt / FILES[method])
     for step, controller in snaps:
-        agent = Agent(cfg.ckpt_dir, batch=10, env=cfg.env, controller=controller)
+        agent = Agent(cfg.run.ckpt, batch=10, env=cfg.env, controller=controller)
         real = evaluate_real(agent, episodes, seed=seed, progress=False, workers=cfg.eval.workers)
         out.append({"step": step, "mean_return": float(np.mean(real["returns"])), "episodes": episodes})
         if progress:
@@ -197,7 +197,7 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
     not evaluated again. ``curve_episodes`` > 0: the PPO methods' real return over training
     (:func:`real_curve`) as well, on that many of the evaluation episodes."""
     methods = check_methods(methods, cfg.env)
-    out = cfg.ckpt_dir / "compare.json"
+    out = cfg.run.ckpt / "compare.json"
     old = json.loads(out.read_text()) if out.exists() else {}
     base = eval_base_seed(cfg)
     where = {"split": cfg.eval.split, "base_seed": base, "episodes": cfg.eval.episodes,
@@ -211,7 +211,7 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
     for m in methods:
         t0 = time.perf_counter()
         train = train_method(cfg, m, progress=progress) if m in FILES else {}
-        sha = file_sha256(cfg.ckpt_dir / FILES[m]) if m in FILES else None
+        sha = file_sha256(cfg.run.ckpt / FILES[m]) if m in FILES else None
         if not (m in results and results[m].get("controller_sha256") == sha):
             train = {k: v for k, v in train.items() if k != "curve"}
             ev = evaluate_method(cfg, m, progress=progress)
@@ -249,7 +249,7 @@ def world_model(cfg: RunConfig, methods=None) -> None:
     """Run the whole pipeline where ``cfg.root`` has no finished run (its ``eval.json``). Where
     every one of ``methods`` is model-free and the run has no rounds (whose episodes the
     controller collects), the real data alone fix their budget: only the collection runs."""
-    if (cfg.ckpt_dir / "eval.json").exists():
+    if (cfg.run.ckpt / "eval.json").exists():
         return
     from vmavc import pipeline
 
@@ -271,11 +271,11 @@ def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = Tr
 
 
 def pgpe_variance(cfg: RunConfig) -> dict:
-    """The vector-baseline paper's claim on this dream (:func:`vmavc.agents.es.gradient_variance`)
+    """The vector-baseline paper's claim on this dream (:func:`vmavc.lab.es.gradient_variance`)
     at PGPE's first search distribution (mu = 0, sigma = sigma0) and at its last one."""
     import torch
 
-    path = cfg.ckpt_dir / FILES[VARIANCE_ROW]
+    path = cfg.run.ckpt / FILES[VARIANCE_ROW]
     ck = load_checkpoint(path) if path.exists() else None
     out = {}
     if ck is None:
@@ -284,7 +284,7 @@ def pgpe_variance(cfg: RunConfig) -> dict:
     d = len(search["mu"])
     for name, (mu, sigma) in {"start": (torch.zeros(d), torch.full((d,), cfg.es.sigma0)),
                               "end": (search["mu"], search["sigma"])}.items():
-        out[name] = gradient_variance(cfg.ckpt_dir, mu, sigma, cfg.dream, width=cfg.ppo.controller_width,
+        out[name] = gradient_variance(cfg.run.ckpt, mu, sigma, cfg.dream, width=cfg.ppo.controller_width,
                                       samples=cfg.es.popsize, rollouts=cfg.es.rollouts, repeats=16, seed=cfg.seed)
         v = out[name]["variance_total"]
         print(f"compare: seed {cfg.seed} PGPE gradient variance at the {name} (sum over {out[name]['dimensions']} dims): "

@@ -11,7 +11,7 @@ tau, so the controllers differ only in the dream they were trained in: PPO with 
 at the run's PPO settings, from scratch in the run's (last round's) world model,
 ``dream.temperature`` replaced -> ``controller_tau<tau>.pt`` and
 ``<ckpt>/temperature.json``; :func:`aggregate` gives the mean over seeds with 95%
-stratified-bootstrap intervals (:func:`vmavc.compare.interval_estimates`).
+stratified-bootstrap intervals (:func:`vmavc.lab.compare.interval_estimates`).
 """
 
 from __future__ import annotations
@@ -24,11 +24,11 @@ from pathlib import Path
 from vmavc.agents.agent import Agent
 from vmavc.agents.evaluate import evaluate_dream, evaluate_real, returns_summary
 from vmavc.agents.ppo import train_controller
-from vmavc.compare import interval_estimates
 from vmavc.config import RunConfig, eval_base_seed
 from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_path, atomic_write_json, file_sha256
+from vmavc.lab.compare import interval_estimates
 
 TAUS = (0.1, 0.5, 1.0, 1.15, 1.3)  # World Models' Doom table
 DREAM_EPISODES = 256
@@ -54,7 +54,7 @@ def run_seed(cfg: RunConfig, taus=TAUS, *, progress: bool = True) -> dict:
     """Train (or find trained) one controller per ``tau`` in the run's dream and score it in the
     dream at that tau and on the run's evaluation episodes -> ``<ckpt>/temperature.json``; a tau
     whose controller and evaluation range are unchanged is not evaluated again."""
-    taus, ckpt = check_taus(taus), cfg.ckpt_dir
+    taus, ckpt = check_taus(taus), cfg.run.ckpt
     for name in ("vae.pt", "mdnrnn.pt"):
         if not (ckpt / name).exists():
             raise VmavcError(f"no {name} in {ckpt}: run the pipeline for seed {cfg.seed} first")
