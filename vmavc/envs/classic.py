@@ -151,7 +151,7 @@ CARTPOLE = EnvSpec(
         "band": ObsPreset("band", (40, 120), resize_view(rows=(140, 340)), description="full-width band, rows 140:340, at 40x120"),
         "full64": ObsPreset("full64", (64, 64), resize_view(), description="whole frame at 64x64"),
     },
-    default_obs="strip", constant_reward=1.0,
+    default_obs="strip", constant_reward=1.0, solved=("mean_return", 195.0),
     state_features=_cartpole_features, position_like=("x", "cos_theta", "sin_theta"),
     # M 25 epochs with PPO's 1,000,000 dream steps: solved on seeds 1-5 held out within 5 minutes
     # (with 600,000 dream steps a seed in five missed 195; docs/experiments.md, the 5-minute pipeline)
@@ -166,6 +166,7 @@ MOUNTAINCAR = EnvSpec(
              "paper4": ObsPreset("paper4", (80, 120), resize_view(), action_repeat=4,
                                  description="whole frame at 80x120, a decision every 4 env steps")},
     action_keys=("left", "down", "right"),  # accelerate left, don't, accelerate right
+    solved=("mean_return", -110.0),
     extras=_mountaincar_dis, state_features=_mountaincar_features, position_like=("position",),
     shaped_rewards={"shaped": _mountaincar_shaped, "shaped_timed": _mountaincar_shaped_timed},
     # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): a decision every 4
@@ -192,6 +193,7 @@ MOUNTAINCAR = EnvSpec(
 ACROBOT = EnvSpec(
     name="acrobot", gym_id="Acrobot-v1", max_episode_steps=500, presets=_whole_frame(), default_obs="paper",
     action_keys=("left", "down", "right"),  # torque -1, 0, +1
+    solved=("mean_return", -100.0),
     constant_reward=-1.0, state_features=_acrobot_features, position_like=("cos_1", "sin_1", "cos_12", "sin_12"),
     # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): sticky random
     # actions swing the links up (26 of 67 episodes reach the line, against about 3 in 100 for

@@ -61,6 +61,12 @@ class EnvSpec:
     state_features: ``features(states (N, S)) -> {name: (N,)}``, the true state as the state
         probe reads it (angles as cos/sin); default: one feature per state dimension.
     position_like: the features the world model must see (positions, cos/sin of angles).
+    solved: ``(report key, bar)``: the figure of a real evaluation (``eval.json``) at or above
+        which the env counts as solved (CartPole-v0's mean return 195, the penetration
+        mission's success rate 0.9); None where there is none.
+    failure: the outcome (of ``outcomes``) that counts as the failure, the ending a world model
+        must not under-rate (the penetration mission's ``shot_down``); None where no ending is
+        worse than another.
     config: the env's overlay on the default run config, ``{"section": {"field": value}}``.
     action_keys: one pygame key name per action, for a person playing in the dream (``make
         play``; default: the digits 1..n).
@@ -85,6 +91,8 @@ class EnvSpec:
     danger: Callable[[np.ndarray], np.ndarray] | None = None
     state_features: Callable[[np.ndarray], dict[str, np.ndarray]] | None = None
     position_like: tuple[str, ...] = ()
+    solved: tuple[str, float] | None = None
+    failure: str | None = None
     config: dict[str, dict[str, Any]] = field(default_factory=dict)
     action_keys: tuple[str, ...] = ()
     description: str = ""
@@ -94,6 +102,16 @@ class EnvSpec:
             raise ValueError(f"env {self.name!r}: default preset {self.default_obs!r} is not one of its presets")
         if self.max_episode_steps < 1:
             raise ValueError(f"env {self.name!r}: max_episode_steps must be positive")
+        if self.failure is not None and self.failure not in self.outcomes.values():
+            raise ValueError(f"env {self.name!r}: failure {self.failure!r} is not one of its outcomes {sorted(self.outcomes.values())}")
+
+    def is_solved(self, report: dict) -> bool | None:
+        """Whether a real evaluation's ``report`` (``eval.json``) reaches :attr:`solved`; None
+        where the env has no bar."""
+        if self.solved is None:
+            return None
+        key, bar = self.solved
+        return report[key] >= bar
 
     def preset(self, obs: str | None = None, size: tuple[int, int] | None = None) -> ObsPreset:
         """The observation preset ``obs`` (default: the env's default), optionally at another ``size`` (H, W)."""

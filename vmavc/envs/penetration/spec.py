@@ -88,6 +88,7 @@ PENETRATION = EnvSpec(
     # what decides a shot-down or an arrival, as the heading-up view shows it
     position_like=("cos_target", "sin_target", "target_distance", "engage_margin", "site_ahead", "site_left"),
     outcomes={"success_rate": "success", "shot_down_rate": "shot_down", "fuel_out_rate": "fuel_empty"},
+    solved=("success_rate", 0.9), failure="shot_down",
     reference=scripted_policy, references=("random", "scripted"),
     episode_figure=("routes.png", routes_figure), decision_hazard=decision_hazard, danger=inside_circle,
     config={
