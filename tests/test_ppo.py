@@ -7,9 +7,14 @@ import math
 import pytest
 import torch
 
-from vmavc.agents.ppo import HistoryBuffer, gae, make_critic, ppo_loss
+from vmavc.agents.ppo import HistoryBuffer, gae, make_critic, ppo_loss, train_controller
+from vmavc.checkpoint import load_checkpoint, save_checkpoint
+from vmavc.config import DreamConfig, PPOConfig
+from vmavc.io import file_sha256
 from vmavc.models.avf import AVF, MLPCritic, push_history
 from vmavc.models.controller import Controller
+from vmavc.models.mdnrnn import MDNRNN
+from vmavc.run import Run
 
 
 # ---------------------------------------------------------------------------- ppo_loss
@@ -279,3 +284,51 @@ def test_controller_shapes():
     with torch.no_grad():
         c.net[-1].weight.normal_()
     assert torch.equal(c.act(z, h), c(z, h).argmax(-1))
+
+
+# ---------------------------------------------------------------------------- the critic's start
+def _tiny_dream(d) -> Run:
+    """A random MDN-RNN (z 4, h 16) of a CartPole-like dream in ``d``."""
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=4, n_actions=2, hidden=16, n_gaussians=2, predict_reward=False)
+    dream = {"env": "cartpole", "start_mu": torch.randn(10, 4), "start_logstd": torch.full((10, 4), -1.0),
+             "constant_reward": 1.0, "max_episode_steps": 20, "real_env_steps": 100}
+    run = Run(d)
+    d.mkdir(parents=True, exist_ok=True)
+    save_checkpoint(run.mdnrnn, "mdnrnn", m.config, m.state_dict(), extra={"dream": dream})
+    return run
+
+
+def _pretrained_avf(run: Run, window: int) -> AVF:
+    torch.manual_seed(1)
+    avf = AVF(4, 16, window)
+    save_checkpoint(run.avf, "avf", avf.config, avf.state_dict(), dataset={"mdnrnn_sha256": file_sha256(run.mdnrnn)})
+    return avf
+
+
+def _train(run: Run) -> dict:
+    # lr 0: the critic PPO keeps is the one it started from
+    return train_controller(run.ckpt, PPOConfig(num_envs=8, num_steps=8, lr=0.0), DreamConfig(), window=4,
+                            total_steps=128, progress=False, tensorboard=False, fresh=True, threads=1, device="cpu")
+
+
+def test_ppo_says_when_the_pretrained_avf_is_of_another_window(tmp_path, capsys):
+    """A pre-trained AVF of another window than the critic's cannot be its start: PPO trains
+    from an untrained critic, says so on stdout and in its metrics; one of the same window is
+    the start (Algorithm 1 step 5), without a word."""
+    run = _tiny_dream(tmp_path)
+    other = _pretrained_avf(run, window=8)
+    m = _train(run)
+    out = capsys.readouterr().out
+    assert f"controller: {run.avf} was pre-trained with window 8, not 4: the AVF critic starts untrained" in out
+    assert m["critic_init"] == "untrained (avf.pt was pre-trained with window 8, not 4)"
+    assert m["dream_steps"] == 128 and run.controller().exists()
+    kept = load_checkpoint(run.critic("avf"), "avf")
+    assert kept["config"]["window"] == 4
+    assert not torch.equal(kept["state_dict"]["score.weight"], other.state_dict()["score.weight"])
+
+    same = _pretrained_avf(run, window=4)
+    m = _train(run)
+    assert capsys.readouterr().out == "" and m["critic_init"] == "pretrained"
+    kept = load_checkpoint(run.critic("avf"), "avf")["state_dict"]
+    assert all(torch.equal(v, kept[k]) for k, v in same.state_dict().items())
