@@ -27,6 +27,64 @@ def test_interval_estimates_mean_and_iqm_by_hand():
     assert "| PPO in the dream, AVF critic (VMAV-C) | 22.0 [" in md and "1.0 / 2.0 / 3.0 / 4.0 / 100.0" in md
 
 
+def test_the_registry_holds_every_method_in_the_tables_order_with_its_file():
+    """The methods' labels, order, defaults, files and kinds, as the comparison's results name them."""
+    from vmavc.lab import compare
+    from vmavc.lab.methods import REGISTRY, get
+    from vmavc.run import Run
+
+    assert dict(compare.METHODS) == {
+        "vmavc": "PPO in the dream, AVF critic (VMAV-C)", "vmavc_mlp": "PPO in the dream, MLP critic",
+        "vmc_cma": "CMA-ES in the dream (World Models' VM-C)", "pgpe_vob": "PGPE, optimal vector baseline",
+        "pgpe_ob": "PGPE, optimal scalar baseline", "sb3_ppo": "SB3 PPO from pixels, same real steps",
+        "sb3_dqn": "SB3 DQN from pixels, same real steps", "sb3_ppo_10x": "SB3 PPO from pixels, 10x the real steps",
+        "sb3_dqn_10x": "SB3 DQN from pixels, 10x the real steps", "sb3_dream": "SB3 PPO in the dream, MLP on [z, h]",
+        "random": "random actions (floor)", "scripted": "the env's scripted reference (ceiling)"}
+    assert list(compare.METHODS) == list(REGISTRY)
+    assert compare.DEFAULT_METHODS == ("vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo", "sb3_dqn", "random")
+    assert compare.MODEL_FREE == ("sb3_ppo", "sb3_dqn", "sb3_ppo_10x", "sb3_dqn_10x", "random", "scripted")
+    run = Run("ck")
+    files = {m: get(m).artefact(run) for m in REGISTRY}
+    assert {m: p.name for m, p in files.items() if p is not None} == {
+        "vmavc": "controller.pt", "vmavc_mlp": "controller_mlp.pt", "vmc_cma": "controller_cma.pt",
+        "pgpe_vob": "controller_pgpe.pt", "pgpe_ob": "controller_pgpe_ob.pt", "sb3_ppo": "sb3_ppo.zip",
+        "sb3_dqn": "sb3_dqn.zip", "sb3_ppo_10x": "sb3_ppo_10x.zip", "sb3_dqn_10x": "sb3_dqn_10x.zip",
+        "sb3_dream": "sb3_dream_ppo.zip"}
+    assert all(p is None or p.parent == run.ckpt for p in files.values())
+    assert {m: (get(m).algo, get(m).times) for m in ("sb3_ppo", "sb3_dqn", "sb3_ppo_10x", "sb3_dqn_10x")} == {
+        "sb3_ppo": ("ppo", 1), "sb3_dqn": ("dqn", 1), "sb3_ppo_10x": ("ppo", 10), "sb3_dqn_10x": ("dqn", 10)}
+    assert [(m, get(m).critic) for m in REGISTRY if get(m).critic] == [("vmavc", "avf"), ("vmavc_mlp", "mlp")]
+    assert [m for m in REGISTRY if get(m).pgpe] == ["pgpe_vob", "pgpe_ob"]
+    assert [(m, get(m).strategy, get(m).baseline) for m in ("vmc_cma", "pgpe_vob", "pgpe_ob")] == [
+        ("vmc_cma", "cma", None), ("pgpe_vob", "pgpe", "vector"), ("pgpe_ob", "pgpe", "scalar")]
+    # the cost table's rule: a model-based row its world model's real steps, a pixel row its own, the floor none
+    train = {"real_env_steps": 7}
+    assert [get(m).real_env_steps(train, 100) for m in ("vmc_cma", "sb3_dream", "sb3_dqn", "random")] == [100, 100, 7, 0]
+
+
+def test_a_new_method_is_one_class_and_its_decorator(monkeypatch):
+    from vmavc import VmavcError
+    from vmavc.lab import compare, methods
+
+    monkeypatch.setattr(methods, "REGISTRY", dict(methods.REGISTRY))  # the test's method leaves with it
+
+    @methods.register("always_left")
+    class AlwaysLeft(methods.Reference):
+        label = "always the first action"
+
+        def real_env_steps(self, train, world):
+            return 0
+
+    assert compare.METHODS["always_left"] == "always the first action" and list(compare.METHODS)[-1] == "always_left"
+    assert compare.check_methods(("vmavc", "always_left"), "cartpole") == ("vmavc", "always_left")
+    assert compare.costs([{"seed": 1, "methods": {"always_left": {"train": {}}}}], ("always_left",), {1: 50}) == {
+        "always_left": {"seeds": [1], "real_env_steps": [0], "dream_steps": [None], "seconds": [None]}}
+    with pytest.raises(VmavcError, match="registered twice"):
+        methods.register("always_left")(AlwaysLeft)
+    with pytest.raises(VmavcError, match="unknown method 'nope'"):
+        compare.check_methods(("nope",), "cartpole")
+
+
 def test_mean_and_iqm_are_rliables_to_the_bit():
     from rliable import metrics
 
@@ -63,7 +121,7 @@ def compared(smoke_run, tmp_path_factory):
     return runs, args, out
 
 
-def test_compare_trains_and_flies_every_method_on_the_held_out_range(compared):
+def test_compare_trains_and_evaluates_every_method_on_the_held_out_range(compared):
     runs, _, _ = compared
     ck = runs / "cartpole" / "seed0" / "checkpoints" / "cartpole"
     for name in ("controller_mlp.pt", "controller_cma.pt", "controller_pgpe.pt", "critic_mlp.pt", "sb3_ppo.zip", "sb3_dqn.zip",
@@ -311,10 +369,9 @@ def test_model_free_rows_carry_over_to_a_comparison_on_new_world_models(tmp_path
 
 
 def test_report_tables_every_compared_env(compared):
-    from conftest import _load_tool
+    from vmavc.lab import report
 
     runs, _, _ = compared
-    report = _load_tool("report")
     md = report.build(runs)
     agg = json.loads((runs / "cartpole" / "comparison.json").read_text())["aggregate"]["mean_return"]
     assert "## Table 1: classic control" in md and "| method | CartPole-v0 |" in md
@@ -325,8 +382,10 @@ def test_report_tables_every_compared_env(compared):
     assert f"1 seed: {agg['vmc_cma']['per_seed'][0]:.1f}" in row
     means = {m: a["mean"] for m, a in agg.items() if m != "random"}  # the best trained row in bold, unless tied
     top = [m for m, v in means.items() if v == max(means.values())]
-    bold = [line for line in md.splitlines() if line.startswith("| ") and "| **" in line]
-    assert len(bold) == (1 if len(top) == 1 else 0)
+    table1, by_seed = md.split("## Every seed, by seed\n")  # Table 1, and again by seed at the end
+    for part in (table1, by_seed):
+        bold = [line for line in part.splitlines() if line.startswith("| ") and "| **" in line]
+        assert len(bold) == (1 if len(top) == 1 else 0)
     with pytest.raises(Exception, match="no <env>/comparison.json"):
         report.build(runs / "cartpole" / "seed0")
     # what each method spent: a model-based row its world model's real steps, a model-free row its own
@@ -413,9 +472,8 @@ def test_a_ray_task_killed_mid_training_resumes_where_it_stopped(compared, smoke
 
 
 def test_temperature_sweep_trains_one_controller_per_tau_and_the_report_tables_it(compared):
-    from conftest import _load_tool
-
     from vmavc.checkpoint import load_checkpoint
+    from vmavc.lab import report
 
     runs, _, _ = compared
     args = ("--env", "cartpole", "--seeds", "0", "--runs", runs, *SMOKE, "--taus", "0.5", "2.0")
@@ -438,7 +496,7 @@ def test_temperature_sweep_trains_one_controller_per_tau_and_the_report_tables_i
     before = (ck / "temperature.json").stat().st_mtime_ns, (ck / "controller_tau2.pt").stat().st_mtime_ns
     assert run_inproc("temperature.py", *args, folder="tools").returncode == 0
     assert ((ck / "temperature.json").stat().st_mtime_ns, (ck / "controller_tau2.pt").stat().st_mtime_ns) == before
-    md = _load_tool("report").build(runs)
+    md = report.build(runs)
     row = next(line for line in md.splitlines() if line.startswith("| 0.5 |"))
     assert f"| {per_seed['taus']['0.5']['real_return']:.1f} [" in row
     assert (runs / "img" / "cartpole_temperature.png").stat().st_size > 3000
@@ -457,55 +515,3 @@ def test_a_methods_interval_does_not_depend_on_the_other_rows():
     interval_estimates({"vmavc": [1.0, 5.0, 2.0, 9.0, 4.0]}, reps=500)
     assert (np.random.get_state()[1] == state).all()  # numpy's global generator left as it was
     assert a["vmavc"]["mean_ci"] != [3.0, 3.0]  # a real interval, not collapsed
-
-
-def _agg(mean, lo, hi, n):
-    return {"mean": mean, "iqm": mean, "mean_ci": [lo, hi], "iqm_ci": [lo, hi], "per_seed": [], "seeds": n}
-
-
-def test_the_readmes_headline_tables_are_written_from_the_comparisons(tmp_path):
-    from conftest import _load_tool
-
-    report = _load_tool("report")
-    ev = {"name": "test", "episodes": 2, "test": "episode_seed(seed + 1000000, i)"}
-    cartpole = {"env": "cartpole", "seeds": [1, 2, 3], "evaluation": ev,
-                "aggregate": {"mean_return": {"vmavc": _agg(200.0, 200.0, 200.0, 3), "sb3_ppo_10x": _agg(192.49, 190.0, 194.98, 2),
-                                              "sb3_dqn_10x": _agg(150.0, 150.0, 150.0, 1)}},
-                "per_seed": [{"seed": 1, "vmavc": {"mean_return": 200.0}, "sb3_ppo_10x": {"mean_return": 194.98}},
-                             {"seed": 2, "vmavc": {"mean_return": 200.0}, "sb3_ppo_10x": {"mean_return": 190.0},
-                              "sb3_dqn_10x": {"mean_return": 150.0}},
-                             {"seed": 3, "vmavc": {"mean_return": 200.0}}]}
-    rates = {"success_rate": (0.9, 0.8), "shot_down_rate": (0.1, 0.15), "fuel_out_rate": (0.0, 0.05)}
-    pen = {"env": "penetration", "seeds": [3, 4], "evaluation": ev,
-           "aggregate": {"mean_return": {"vmavc": _agg(1.0, 0.9, 1.1, 2), "vmc_cma": _agg(0.1, 0.1, 0.1, 1)},
-                         **{k: {"vmavc": _agg(sum(v) / 2, min(v), max(v), 2), "vmc_cma": _agg(v[1] / 2, v[1] / 2, v[1] / 2, 1)}
-                            for k, v in rates.items()}},
-           "per_seed": [{"seed": 3, "vmavc": {k: v[0] for k, v in rates.items()}},
-                        {"seed": 4, "vmavc": {k: v[1] for k, v in rates.items()}, "vmc_cma": {k: v[1] / 2 for k, v in rates.items()}}]}
-    for c in (cartpole, pen):
-        (tmp_path / c["env"]).mkdir()
-        (tmp_path / c["env"] / "comparison.json").write_text(json.dumps(c))
-    readme = tmp_path / "README.md"
-    readme.write_text("# x\n\n<!-- report:table1 -->\nold\n<!-- /report:table1 -->\n\ntext\n\n"
-                      "<!-- report:table2 -->\n<!-- /report:table2 -->\nend\n")
-    report.main(report.Config(runs=tmp_path, out=tmp_path / "report.md", readme=readme))
-    assert readme.read_text() == (
-        "# x\n\n<!-- report:table1 -->\n| method | CartPole-v0 (seeds 1-3) |\n|---|---|\n"
-        "| PPO in the dream, AVF critic (VMAV-C) | **200.0 [200.0, 200.0], IQM 200.0; 200.0 on every seed** |\n"
-        # 194.98 is under CartPole-v0's 195: never printed as 195.0
-        "| SB3 PPO from pixels, 10x the real steps | 192.5 [190.0, 194.98], IQM 192.5; 194.98 / 190.0 (2 seeds) |\n"
-        "| SB3 DQN from pixels, 10x the real steps | 150.0 [150.0, 150.0], IQM 150.0; 150.0 (seed 2 only) |\n"
-        "<!-- /report:table1 -->\n\ntext\n\n<!-- report:table2 -->\n"
-        "| method | success [95% CI] | per seed (3, 4) | shot down [95% CI] | per seed (3, 4) "
-        "| fuel out [95% CI] | per seed (3, 4) |\n"
-        "|---|---|---|---|---|---|---|\n"
-        "| PPO in the dream, AVF critic (VMAV-C) | **85.0 [80.0, 90.0]** | 90.0 / 80.0 | 12.5 [10.0, 15.0] | 10.0 / 15.0 "
-        "| 2.5 [0.0, 5.0] | 0.0 / 5.0 |\n"
-        "| CMA-ES in the dream (World Models' VM-C) | 40.0 [40.0, 40.0] (seed 4) | - / 40.0 | **7.5 [7.5, 7.5] (seed 4)** | - / 7.5 "
-        "| 2.5 [2.5, 2.5] (seed 4) | - / 2.5 |\n"
-        "<!-- /report:table2 -->\nend\n")
-    assert "| 192.5 [190.0, 194.98]<br>IQM 192.5; 2 seeds: " in (tmp_path / "report.md").read_text()  # the report's too
-    readme.write_text("# a README without the blocks\n")
-    with pytest.raises(Exception, match="one block <!-- report:table1 -->"):
-        report.main(report.Config(runs=tmp_path, out=tmp_path / "again.md", readme=readme))
-    assert not (tmp_path / "again.md").exists()  # nothing written

@@ -138,3 +138,53 @@ def test_stage_writes_its_resolved_config(tiny_cartpole, tmp_path):
     saved = json.loads((root / "checkpoints" / "cartpole" / "config.json").read_text())
     assert saved["command"] == "03_encode" and saved["config"]["seed"] == 4 and saved["config"]["preset"] == "smoke"
     assert {"vmavc", "torch", "python"} <= set(saved["versions"])
+
+
+def test_every_overlay_and_preset_section_is_known_to_the_lab_config():
+    """An env spec's overlay and a preset may name a section the core's config lacks (the lab's
+    ``es``): the core skips it, so a typo there would be skipped silently too. Every section and
+    field they name must be the lab's config's."""
+    import dataclasses
+
+    from vmavc.envs.registry import env_names, get_spec
+    from vmavc.lab.config import LabConfig
+
+    default = LabConfig()
+    sources = {f"env {env}": get_spec(env).config for env in env_names()}
+    sources.update({f"preset {name}": sections for name, sections in LabConfig.presets().items()})
+    for source, sections in sources.items():
+        for section, fields in sections.items():
+            assert section in {f.name for f in dataclasses.fields(LabConfig)}, f"{source}: unknown section {section!r}"
+            if isinstance(fields, dict):
+                known = {f.name for f in dataclasses.fields(getattr(default, section))}
+                assert set(fields) <= known, f"{source}: unknown {section}.{sorted(set(fields) - known)}"
+    for env in env_names():  # and each resolves under every preset, for the core and the lab
+        for preset in LabConfig.presets():
+            resolve(env, preset)
+            resolve(env, preset, cls=LabConfig)
+
+
+def test_the_lab_sections_stay_out_of_the_core_config(tmp_path):
+    """The core's config has no es section: the env's overlay and the smoke preset's es parts are
+    skipped there and applied to the lab's config (the env's, then the preset's, then the
+    command line's), and a stage's command line has no --es options."""
+    from vmavc.lab.config import ESConfig, LabConfig
+
+    assert "es" not in to_dict(resolve("penetration", "smoke"))
+    lab = resolve("penetration", "smoke", cls=LabConfig)
+    assert lab.es.cma_diagonal and lab.es.dream_steps == 2_000_000  # the env's
+    assert lab.es.popsize == 8 and lab.es.generations == 3  # the preset's, over the env's
+    assert resolve("penetration", "smoke", {"es": {"popsize": 4}}, cls=LabConfig).es.popsize == 4  # overrides win
+    assert resolve("cartpole", cls=LabConfig).es == ESConfig()
+    assert to_dict(lab)["es"]["popsize"] == 8
+    with pytest.raises(VmavcError, match="overrides: unknown setting 'es'"):
+        resolve("cartpole", "smoke", {"es": {"popsize": 4}})
+    with pytest.raises(VmavcError, match="overrides: unknown setting es.nope"):
+        resolve("cartpole", "smoke", {"es": {"nope": 4}}, cls=LabConfig)
+    assert "--es.popsize" in one_error_line(run_inproc("02_train_vae.py", "--root", tmp_path, "--es.popsize", "4"))
+    out = run_inproc("run_pipeline.py", "--env", "penetration", "--preset", "smoke", "--print-config")
+    assert out.returncode == 0 and "es" not in json.loads(out.stdout)
+    out = run_inproc("compare.py", "--env", "penetration", "--preset", "smoke", "--es.popsize", "6", "--print-config",
+                     folder="tools")
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout)["es"] == {**to_dict(lab)["es"], "popsize": 6}

@@ -11,8 +11,9 @@ import torch
 from test_dream import MAX_STEPS, Z, action_done_mdn, done_index, save_mdn
 
 from vmavc import VmavcError
-from vmavc.config import DreamConfig, ESConfig, resolve
+from vmavc.config import DreamConfig, resolve
 from vmavc.envs.dream import DreamVecEnv
+from vmavc.lab.config import ESConfig, LabConfig
 from vmavc.lab.es import Population, dream_returns, gradient_variance, train_es
 from vmavc.lab.pgpe import baseline, gradient
 from vmavc.models.controller import Controller
@@ -185,9 +186,9 @@ def test_es_stops_at_the_generation_that_reaches_its_dream_step_budget(tmp_path)
 
     d = _unsafe_zero_dream(tmp_path)
     kw = dict(seed=0, progress=False, tensorboard=False, threads=1, device="cpu")
-    full = train_es(d, "pgpe", _es(lr_mu=0.2), DreamConfig(), out_name="full.pt", **kw)
+    full = train_es(d, "pgpe", _es(lr_mu=0.2), DreamConfig(), out="full.pt", **kw)
     budget = full["curve"][5]["dream_steps"]  # what the same search had spent after 6 generations
-    cut = train_es(d, "pgpe", _es(lr_mu=0.2, dream_steps=budget), DreamConfig(), out_name="cut.pt", **kw)
+    cut = train_es(d, "pgpe", _es(lr_mu=0.2, dream_steps=budget), DreamConfig(), out=d / "cut.pt", **kw)
     assert cut["generations"] == len(cut["curve"]) == 6 < full["generations"] == 12
     assert [r["mean_fitness"] for r in cut["curve"]] == [r["mean_fitness"] for r in full["curve"][:6]]
     assert "centre_return" in cut["curve"][-1]  # the last generation's centre is scored, as at the end
@@ -210,9 +211,13 @@ def test_gradient_variance_reports_every_baseline(tmp_path):
 
 def test_es_config_checks():
     with pytest.raises(VmavcError, match="popsize must be even"):
-        resolve("cartpole", overrides={"es": {"popsize": 15}})
-    resolve("cartpole", overrides={"es": {"popsize": 15, "pgpe_sampling": "plain"}})
+        resolve("cartpole", overrides={"es": {"popsize": 15}}, cls=LabConfig)
+    resolve("cartpole", overrides={"es": {"popsize": 15, "pgpe_sampling": "plain"}}, cls=LabConfig)
     with pytest.raises(VmavcError, match="es.sigma0 must be in"):
-        resolve("cartpole", overrides={"es": {"sigma0": 0.0}})
+        resolve("cartpole", overrides={"es": {"sigma0": 0.0}}, cls=LabConfig)
+    with pytest.raises(VmavcError, match=r"popsize x --es.rollouts is 2097152"):
+        resolve("cartpole", overrides={"es": {"popsize": 2048, "rollouts": 1024}}, cls=LabConfig)
+    with pytest.raises(VmavcError, match="unknown setting 'es'"):  # the core's config has no es section
+        resolve("cartpole", overrides={"es": {"popsize": 16}})
     with pytest.raises(VmavcError, match="unknown evolution strategy"):
         train_es(Path("."), "nes", ESConfig(), DreamConfig())

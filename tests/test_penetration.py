@@ -473,7 +473,21 @@ def test_decision_hazard_by_hand():
                        np.array([0.0, 0.0, 1.0, 1.0]))
     assert [b["decisions"] for b in bins] == [1, 1, 0, 0, 0, 2]
     assert bins[5]["mean_true"] == pytest.approx(0.65) and bins[5]["mean_p_dream"] == pytest.approx(0.75)
-    assert bins[5]["shot_down"] == 2 and bins[2]["mean_true"] is None
+    assert bins[5]["failures"] == 2 and bins[2]["mean_true"] is None
+
+
+def test_hazard_calibration_asks_the_spec_for_its_failure(monkeypatch, tmp_path):
+    """The calibration counts the outcome the env's spec names as its failure; a spec with a true
+    hazard and no failure outcome is a clear error (before any checkpoint is read)."""
+    import dataclasses
+
+    from vmavc.lab import hazard
+
+    spec = hazard.get_spec("penetration")
+    assert spec.failure == "shot_down" and spec.decision_hazard is not None
+    monkeypatch.setattr(hazard, "get_spec", lambda env: dataclasses.replace(spec, failure=None))
+    with pytest.raises(VmavcError, match="names no failure outcome"):
+        hazard.hazard_calibration(tmp_path, "penetration", episodes=1)
 
 
 def test_advance_is_the_env_step_kinematics():

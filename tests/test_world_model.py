@@ -332,9 +332,10 @@ def test_dream_fidelity(world, tmp_path):
     so its expected dream return is sum_{k<L} (1-p)^k = (1 - (1-p)^L) / p, computed here by hand."""
     from vmavc.data.latents import LatentEpisodes
     from vmavc.lab.fidelity import dream_fidelity, replay_in_dream
+    from vmavc.run import Run
 
     ep, lat, ck = paths(world["root"])
-    r = dream_fidelity(ck, ep.parent, repeats=4)
+    r = dream_fidelity(Run(ck, ep.parent), repeats=4)
     row = r["policies"]["random"]
     data = LatentEpisodes(lat, ep)
     test = np.asarray(data.episode_ids("test"))
@@ -514,7 +515,8 @@ def test_penetration_dream_steps_are_decisions(tmp_path):
     for key in ("true_hazard", "p_done_teacher", "p_done_dream"):
         assert len(cal[key]) == cal["decisions"] and all(0.0 <= v <= 1.0 for v in cal[key])
     assert sum(b["decisions"] for b in cal["bins"]) == cal["decisions"] - sum(cal["ended_otherwise"])
-    assert cal["observed_shot_downs"] == cal["outcomes"].get("shot_down", 0)
+    failure = vmavc.envs.get_spec("penetration").failure
+    assert cal["failure"] == failure and cal["observed_failures"] == cal["outcomes"].get(failure, 0)
     with pytest.raises(VmavcError, match="positive"):
         hazard_calibration(ck, "penetration", episodes=0)
     with pytest.raises(VmavcError, match="trained for 'penetration', not 'cartpole'"):

@@ -31,6 +31,7 @@ from vmavc.envs import make_pixel_env
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.models.controller import Controller, ControllerEnsemble, load_controller
 from vmavc.models.mdnrnn import MDNRNN
+from vmavc.run import Run
 
 TARGET = 0.90
 
@@ -58,11 +59,11 @@ class Config:
 
 
 def _model(cfg: Config) -> tuple[MDNRNN, Controller | ControllerEnsemble, str]:
-    d = cfg.checkpoints or Path("checkpoints") / cfg.env
-    if (d / "mdnrnn.pt").exists():
-        mdn = MDNRNN.load(d / "mdnrnn.pt")
-        ctrl = load_controller(d / "controller.pt") if (d / "controller.pt").exists() else None
-        what = str(d)
+    run = Run(cfg.checkpoints) if cfg.checkpoints else Run.of(".", cfg.env)
+    if run.mdnrnn.exists():
+        mdn = MDNRNN.load(run.mdnrnn)
+        ctrl = load_controller(run.controller()) if run.controller().exists() else None
+        what = str(run.ckpt)
     else:
         mdn, ctrl, what = MDNRNN(32, 2, 256, 5), None, "untrained model of the default size"
         mdn.checkpoint = {"extra": {"dream": {"env": cfg.env, "start_mu": torch.zeros(4, 32), "start_logstd": torch.zeros(4, 32),

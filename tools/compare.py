@@ -1,6 +1,6 @@
 """The comparison table of one env: per seed, the pipeline's world model (run first where the
 seed has none, as ``tools/experiment.py`` does, under ``RUNS/<env>/seed<k>``), every method's
-controller trained in its dream and flown on the same held-out real episodes; then the mean
+controller trained in its dream and evaluated on the same held-out real episodes; then the mean
 and IQM over seeds with 95% stratified-bootstrap intervals -> ``RUNS/<env>/comparison.json`` (with
 what each method spent and Fig. 7's curves: everything ``tools/report.py`` needs), ``comparison.md``,
 Fig. 7's ``critics.png`` (AVF against MLP critic) and the first seed's ``attention.png`` and
@@ -27,18 +27,23 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vmavc.cli import run_stage
-from vmavc.config import RunConfig, eval_base_seed
+from vmavc.config import eval_base_seed
 from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, atomic_write_text, require_writable
 from vmavc.lab import compare
+from vmavc.lab.config import LabConfig
+from vmavc.run import Run
 from vmavc.seeding import check_seed
 
-FIGURES = ("attention.png", "dream_compare.png")  # the pipeline's Fig. 8 and its real-against-dream filmstrip
+
+def figures_of(run: Run) -> tuple[Path, ...]:
+    """The pipeline's Fig. 8 and its real-against-dream filmstrip in ``run``, copied beside the results."""
+    return run.attention_png, run.dream_video("compare").with_suffix(".png")
 
 
 @dataclass(frozen=True, kw_only=True)
-class Config(RunConfig):
+class Config(LabConfig):
     seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
     """one world model per seed (--seed is not used)"""
     runs: Path = Path("runs")
@@ -55,14 +60,14 @@ class Config(RunConfig):
     gradient_variance: bool = True
     """measure PGPE's gradient variance with each baseline on every seed that trains PGPE"""
     curve_episodes: int = 20
-    """Fig. 7's real return over training: each PPO run's weight snapshots flown on this many of
+    """Fig. 7's real return over training: each PPO run's weight snapshots evaluated on this many of
     the evaluation episodes (0: not measured)"""
     note: str = ""
     """where the results come from, where the table alone would not say (e.g. rows carried over
     from another comparison): kept in comparison.json, printed under the env's table by
     tools/report.py"""
     into: Path | None = None
-    """train and fly nothing: add the cells of the --seeds' compare.json files under --runs to this
+    """train and evaluate nothing: add the cells of the --seeds' compare.json files under --runs to this
     comparison.json (e.g. a committed one) where it lacks them, its aggregates recomputed; a cell it
     holds with another value, or other evaluation episodes, is refused"""
     cells: tuple[str, ...] = ()
@@ -70,15 +75,15 @@ class Config(RunConfig):
     cell); their other cells that the comparison holds must have measured the same there (the
     same world model, e.g. its pipeline run again for rows it lacked)"""
     new_seeds: bool = False
-    """with --into: the --seeds that the comparison does not hold join it (each flown on the
+    """with --into: the --seeds that the comparison does not hold join it (each evaluated on the
     episodes its rule gives, e.g. episode_seed(seed + 1000000, i); its world model's real env
-    steps read from its eval.json); without it such a seed is refused"""
+    steps read from its real evaluation); without it such a seed is refused"""
     carry: Path | None = None
     """with --into: take the cells from this other comparison.json of the env (e.g. one on the
     world models of an earlier default) instead of the seeds' compare.json files: the --methods
     on --seeds, model-free rows only, as their controllers do not depend on the world models"""
     aggregate_only: bool = False
-    """train and fly nothing: aggregate what each seed's compare.json already holds (every
+    """train and evaluate nothing: aggregate what each seed's compare.json already holds (every
     method measured on any of the seeds; --methods is ignored)"""
 
 
@@ -126,16 +131,17 @@ def seed_reports(cfg: Config, folder: Path) -> list[dict]:
     """Every --seeds' ``compare.json`` under ``folder``; a seed without one is an error."""
     reports = []
     for seed in cfg.seeds:
-        f = folder / f"seed{seed}" / "checkpoints" / cfg.env / "compare.json"
+        f = Run.of_seed(folder, seed, cfg.env).compare_json
         if not f.exists():
             raise VmavcError(f"seed {seed} has no {f}; run the comparison for it first")
         reports.append(json.loads(f.read_text()))
     return reports
 
 
-def world_steps(ck: Path) -> int | None:
-    """The real env steps of the world model in checkpoint folder ``ck`` (its ``eval.json``), None without one."""
-    return json.loads((ck / "eval.json").read_text()).get("real_env_steps") if (ck / "eval.json").exists() else None
+def world_steps(run: Run) -> int | None:
+    """The real env steps of the world model of ``run`` (its real evaluation), None without one."""
+    path = run.eval_json()
+    return json.loads(path.read_text()).get("real_env_steps") if path.exists() else None
 
 
 def read_comparison(path: Path, flag: str, env: str) -> dict:
@@ -161,11 +167,10 @@ def merge_into(cfg: Config, folder: Path) -> dict:
     if cfg.new_seeds:
         if cfg.carry is not None:
             raise VmavcError("--new-seeds adds seeds from their own runs under --runs, not from --carry")
-        new = {s: world_steps(folder / f"seed{s}" / "checkpoints" / cfg.env) for s in cfg.seeds if s not in comparison["seeds"]}
+        new = {s: world_steps(Run.of_seed(folder, s, cfg.env)) for s in cfg.seeds if s not in comparison["seeds"]}
     merged = compare.merge_cells(comparison, reports, compare.check_methods(cfg.cells, cfg.env) if cfg.cells else (), new)
     if new:  # Fig. 7's curves of the new seeds' two PPO runs join the comparison's, in its order of seeds
-        curves = compare.critic_curves([folder / f"seed{s}" / "checkpoints" / cfg.env for s in merged["seeds"]
-                                        if s in new])
+        curves = compare.critic_curves([Run.of_seed(folder, s, cfg.env) for s in merged["seeds"] if s in new])
         old = comparison.get("critic_curves") or {"avf": [], "mlp": [], "real": {"avf": [], "mlp": []}}
         merged["critic_curves"] = {"avf": old["avf"] + curves["avf"], "mlp": old["mlp"] + curves["mlp"],
                                    "real": {k: old["real"].get(k, []) + curves["real"][k] for k in ("avf", "mlp")}}
@@ -202,7 +207,7 @@ def main(cfg: Config) -> dict:
         if not reports:
             raise VmavcError("every seed failed: " + "; ".join(f"seed {s}: {m}" for s, m in failed.items()))
     seeds = [r["seed"] for r in reports]
-    ckpts = [folder / f"seed{seed}" / "checkpoints" / cfg.env for seed in seeds]
+    runs = [Run.of_seed(folder, seed, cfg.env) for seed in seeds]
     keys = ("mean_return", *spec.outcomes)
     agg = compare.aggregate(reports, methods, keys)
     split = {"name": cfg.eval.split, "episodes": cfg.eval.episodes,
@@ -210,14 +215,14 @@ def main(cfg: Config) -> dict:
              "test": "episode_seed(seed + %d, i)" % cfg.eval.test_seed_offset,
              "base_seeds": {s: eval_base_seed(dataclasses.replace(cfg, seed=s)) for s in seeds}}
     variance = {r["seed"]: r["gradient_variance"] for r in reports if r.get("gradient_variance")}
-    world = {seed: world_steps(ck) for seed, ck in zip(seeds, ckpts)}
-    curves = compare.critic_curves(ckpts)
+    world = {seed: world_steps(run) for seed, run in zip(seeds, runs)}
+    curves = compare.critic_curves(runs)
     # the first seed's figures of the real and the dream episode (Figs. 8, 13-15), beside the results
     figures = {}
-    for name in FIGURES:
-        if (ckpts[0] / name).exists():
-            shutil.copyfile(ckpts[0] / name, folder / name)
-            figures[name] = seeds[0]
+    for path in figures_of(runs[0]):
+        if path.exists():
+            shutil.copyfile(path, folder / path.name)
+            figures[path.name] = seeds[0]
     report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
               "seeds": seeds, "failed": failed, "methods": {m: compare.METHODS[m] for m in methods}, "evaluation": split,
               "aggregate": agg, "gradient_variance": variance, "cost": compare.costs(reports, methods, world),

@@ -26,13 +26,13 @@ class Config(RunConfig):
 
 
 def main(cfg: Config) -> dict:
-    r = dream_fidelity(cfg.run.ckpt, cfg.run.data, cfg.split, cfg.repeats, cfg.max_episodes, cfg.dream.temperature,
+    r = dream_fidelity(cfg.run, cfg.split, cfg.repeats, cfg.max_episodes, cfg.dream.temperature,
                        cfg.seed, env=cfg.env)
     print(f"{'policy':<40} {'episodes':>8} {'real return':>12} {'dream return':>13} {'corr':>6} {'ended early':>12}")
     for name, row in r["policies"].items():
         print(f"{name[:40]:<40} {row['episodes']:>8} {row['real_return']:>12.2f} {row['dream_return']:>13.2f} "
               f"{row['correlation']:>6.2f} {row['dream_ended_early']:>12.2f}")
-    out = atomic_write_json(cfg.run.ckpt / "dream_fidelity.json", r)
+    out = atomic_write_json(cfg.run.record("dream_fidelity"), r)
     print(f"report: {out}")
     return r
 

@@ -22,6 +22,7 @@ from vmavc.config import RunConfig
 from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, require_writable
+from vmavc.run import Run
 from vmavc.seeding import check_seed
 
 
@@ -37,13 +38,13 @@ class Config(RunConfig):
 
 def row(seed: int, root: Path, result: dict, outcome_keys) -> dict:
     ev = result["eval"]
-    probe = root / "checkpoints" / ev["env"] / "probe.json"
-    probe = json.loads(probe.read_text()) if probe.exists() else {}
+    run = Run.of(root, ev["env"])
+    probe = json.loads(run.probe().read_text()) if run.probe().exists() else {}
     return {"seed": seed, "obs_preset": result["obs_preset"], "mean_return": ev["mean_return"],
             "std_return": ev["std_return"], "min_return": min(ev["returns"]), "episodes": ev["episodes"],
             "real_env_steps": ev["real_env_steps"], "dream_mean_return": ev["dream_mean_return"],
             "pipeline_seconds": result["total_seconds"], "stage_seconds": result["times"],
-            "eval_json": str(root / "checkpoints" / ev["env"] / "eval.json"), "split": ev.get("split"),
+            "eval_json": str(run.eval_json()), "split": ev.get("split"),
             "probe_r2": {k: probe["r2"][k] for k in probe.get("position_like", []) if k in probe.get("r2", {})},
             "probe_r2_mlp": {k: probe["r2_mlp"][k] for k in probe.get("position_like", []) if k in probe.get("r2_mlp", {})},
             **{k: ev[k] for k in (*outcome_keys, *(f"{k}_ci95" for k in outcome_keys), "references") if k in ev},
@@ -71,7 +72,7 @@ def main(cfg: Config) -> dict:
     require_writable(out.parent, "--runs")
     rows = []
     for seed in cfg.seeds:
-        root = cfg.runs / cfg.env / f"seed{seed}"
+        root = Run.of_seed(cfg.runs / cfg.env, seed, cfg.env).root
         run_cfg = dataclasses.replace(cfg, root=root, seed=seed)
         rows.append(row(seed, root, pipeline.main(run_cfg), keys))
     if cfg.keep_other_seeds and out.exists():

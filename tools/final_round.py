@@ -23,6 +23,7 @@ from vmavc import pipeline
 from vmavc.cli import run_stage
 from vmavc.config import RunConfig
 from vmavc.errors import VmavcError
+from vmavc.run import Run
 from vmavc.seeding import check_seed
 
 
@@ -46,32 +47,32 @@ class Config(RunConfig):
 
 
 def main(cfg: Config) -> dict:
-    src = pipeline.finished_run(cfg, cfg.out)
+    src = Run(pipeline.finished_run(cfg, cfg.out))
     if cfg.ppo_seed is not None:
         check_seed(cfg.ppo_seed, "--ppo-seed")
-    r = pipeline.last_round(src)
+    r = src.last_round()
     if r is None and cfg.members:
-        raise VmavcError(f"--members fine-tunes each dream member from the previous round's MDN-RNN, and {src} "
+        raise VmavcError(f"--members fine-tunes each dream member from the previous round's MDN-RNN, and {src.ckpt} "
                          "holds no rounds (no controller_round<r>.pt)")
-    dst = pipeline.replay_root(cfg.out, cfg.env, cfg.run.data)
-    for p in src.iterdir():  # the run's models; not its final controller, critic or reports
-        if p.suffix == ".pt" and p.name not in ("controller.pt", "controller_last.pt") and \
-                not p.name.startswith(("critic_", "controller_member")):
-            shutil.copy2(p, dst / p.name)
+    dst = Run(pipeline.replay_root(cfg.out, cfg.env, cfg.run.data))
+    final = (src.controller().name, src.last("controller").name)
+    for p in src.ckpt.iterdir():  # the run's models; not its final controller, critic or reports
+        if p.suffix == ".pt" and p.name not in final and not p.name.startswith(("critic_", "controller_member")):
+            shutil.copy2(p, dst.ckpt / p.name)
     members = []
     for k in range(1, cfg.members + 1):
         root = cfg.out / "members" / str(k)
-        mdst = pipeline.replay_root(root, cfg.env, cfg.run.data)
-        shutil.copy2(src / "vae.pt", mdst / "vae.pt")
+        mdst = Run(pipeline.replay_root(root, cfg.env, cfg.run.data))
+        shutil.copy2(src.vae, mdst.vae)
         pipeline.train_m(dataclasses.replace(cfg, root=root, seed=100 * k + cfg.seed), fresh=True,
-                         init_from=src / f"mdnrnn_round{r}.pt", epochs=cfg.member_epochs)
-        members.append(mdst / "mdnrnn.pt")
+                         init_from=src.model("mdnrnn", round=r), epochs=cfg.member_epochs)
+        members.append(mdst.mdnrnn)
     run = dataclasses.replace(cfg, root=cfg.out, seed=cfg.seed if cfg.ppo_seed is None else cfg.ppo_seed,
                               dream=dataclasses.replace(cfg.dream, members=tuple(members) + tuple(cfg.dream.members)))
     # as the pipeline's last controller: from random weights for ppo.total_steps without rounds or
     # with --rounds.final-from-scratch, else on from the last-but-one round's for ppo.round_steps
     scratch = r is None or cfg.rounds.final_from_scratch
-    pipeline.train_c(run, fresh=True, init_from=None if scratch else dst / f"controller_round{r}.pt",
+    pipeline.train_c(run, fresh=True, init_from=None if scratch else dst.model("controller", round=r),
                      total_steps=cfg.ppo.total_steps if scratch else cfg.ppo.round_steps, controllers=cfg.controllers)
     ev = pipeline.evaluate(dataclasses.replace(
         cfg, root=cfg.out, eval=dataclasses.replace(cfg.eval, episodes=cfg.episodes, video_episodes=0)))

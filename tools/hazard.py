@@ -1,5 +1,5 @@
 """Is the dream's failure hazard where the real one is? -> checkpoints/<env>/hazard_calibration.json
-(envs whose spec gives the true hazard of a decision: the penetration mission's shot-downs)
+(envs whose spec gives the true hazard of a decision and the outcome that counts as the failure)
 
 Per decision of the evaluation's own seeded episodes: the true failure probability (from the
 true state) beside the MDN-RNN's p(done), teacher-forced and as the dream draws it, binned by
@@ -21,7 +21,7 @@ from vmavc.lab.hazard import hazard_calibration
 @dataclass(frozen=True, kw_only=True)
 class Config(RunConfig):
     env: str = "penetration"
-    """environment (its spec must give decision_hazard)"""
+    """environment (its spec must give decision_hazard and failure)"""
     episodes: int = 100
     """real episodes (the evaluation's first ones)"""
     draws: int = 16
@@ -33,16 +33,16 @@ class Config(RunConfig):
 def main(cfg: Config) -> dict:
     r = hazard_calibration(cfg.run.ckpt, cfg.env, cfg.episodes, seed=eval_base_seed(cfg), draws=cfg.draws,
                            temperature=cfg.dream.temperature)  # the evaluation's seeds
-    path = atomic_write_json(cfg.out or cfg.run.ckpt / "hazard_calibration.json", r, indent=1)
+    path = atomic_write_json(cfg.out or cfg.run.record("hazard_calibration"), r, indent=1)
     print(f"{r['decisions']} decisions in {r['episodes']} episodes ({', '.join(f'{k} {v}' for k, v in r['outcomes'].items())}); "
-          f"failures {r['observed_shot_downs']}, expected under the true hazard {r['expected_shot_downs']:.1f}")
+          f"failures ({r['failure']}) {r['observed_failures']}, expected under the true hazard {r['expected_failures']:.1f}")
     print(f"  {'true hazard':<14} {'decisions':>9} {'mean true':>9} {'p teacher':>9} {'p dream':>9} {'fail':>5}")
     for b in r["bins"]:
         left, right = "(" if b["low"] == 0.0 else "[", "]" if b["high"] == 1.0 else ")"
         name = "0" if b["high"] == 0.0 else f"{left}{b['low']:g}, {b['high']:g}{right}"
         cells = "".join(f" {b[k]:>9.3f}" if b[k] is not None else f" {'-':>9}"
                         for k in ("mean_true", "mean_p_teacher", "mean_p_dream"))
-        print(f"  {name:<14} {b['decisions']:>9}{cells} {b['shot_down']:>5}")
+        print(f"  {name:<14} {b['decisions']:>9}{cells} {b['failures']:>5}")
     print(f"report: {path}")
     return r
 

@@ -23,6 +23,7 @@ from vmavc.data.latents import LatentEpisodes
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json
 from vmavc.models.mdnrnn import MDNRNN
+from vmavc.run import Run
 from vmavc.train.common import setup_torch
 from vmavc.train.mdnrnn import baseline_sigma, evaluate
 
@@ -36,25 +37,26 @@ class Config(RunConfig):
 
 
 def main(cfg: Config) -> dict:
-    src = pipeline.finished_run(cfg, cfg.out)
-    r = pipeline.last_round(src)
-    if r is None or not (src / f"mdnrnn_round{r}.pt").exists():
-        raise VmavcError(f"{src} holds no rounds (no controller_round<r>.pt and mdnrnn_round<r>.pt): "
+    src = Run(pipeline.finished_run(cfg, cfg.out))
+    r = src.last_round()
+    if r is None or not src.model("mdnrnn", round=r).exists():
+        raise VmavcError(f"{src.ckpt} holds no rounds (no controller_round<r>.pt and mdnrnn_round<r>.pt): "
                          "the refit starts from the last-but-one round's MDN-RNN")
-    dst = pipeline.replay_root(cfg.out, cfg.env, cfg.run.data)
+    init = src.model("mdnrnn", round=r)
+    dst = Run(pipeline.replay_root(cfg.out, cfg.env, cfg.run.data))
     run = dataclasses.replace(cfg, root=cfg.out)
-    pipeline.train_m(run, fresh=True, init_from=src / f"mdnrnn_round{r}.pt", epochs=cfg.mdn.round_epochs)
+    pipeline.train_m(run, fresh=True, init_from=init, epochs=cfg.mdn.round_epochs)
     device = setup_torch(cfg.threads, cfg.device, cfg.seed)
     data = LatentEpisodes(cfg.run.latents, cfg.run.episodes, cfg.mdn.reward)
     split = "test" if len(data.episode_ids("test")) else "train"
     sigma = baseline_sigma(data)
     scores = {}
-    for name, path in (("run", src / "mdnrnn.pt"), ("refit", dst / "mdnrnn.pt")):
+    for name, path in (("run", src.mdnrnn), ("refit", dst.mdnrnn)):
         model = MDNRNN.load(path, device)
         scores[name] = evaluate(model, data, split, cfg.mdn.seq_len, device, sigma, model.predict_reward)
-    report = {"root": str(cfg.root), "from": str(src / f"mdnrnn_round{r}.pt"), "split": split,
+    report = {"root": str(cfg.root), "from": str(init), "split": split,
               "epochs": cfg.mdn.round_epochs, "mdn": dataclasses.asdict(cfg.mdn), **scores}
-    path = atomic_write_json(dst / "refit.json", report, indent=1)
+    path = atomic_write_json(dst.record("refit"), report, indent=1)
     for name, s in scores.items():
         danger = (f"; {s['danger_steps']} steps of danger: p(done) {s['danger_done_p']:.3f} against "
                   f"{s['danger_done_rate']:.3f} done, bce {s['danger_done_bce']:.4f}") if s.get("danger_steps") else ""

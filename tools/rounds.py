@@ -1,6 +1,6 @@
 """Did the last rounds help? Every controller a finished pipeline kept (``controller_round<k>.pt``
-and the last one, ``controller.pt``), each flown with the MDN-RNN it was trained in and that M's
-V, on the same real episodes: by default the run's validation range, where choosing a round is
+and the last one, ``controller.pt``), each evaluated with the MDN-RNN it was trained in and that
+M's V, on the same real episodes: by default the run's validation range, where choosing a round is
 allowed
 -> <ckpt>/rounds_<split>.json
     python tools/rounds.py --env penetration --root runs/penetration/seed3 --seed 3 --eval.episodes 300
@@ -12,7 +12,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Literal
 
-from vmavc import pipeline
 from vmavc.agents.agent import Agent
 from vmavc.agents.evaluate import evaluate_real, returns_summary
 from vmavc.checkpoint import load_checkpoint
@@ -21,25 +20,29 @@ from vmavc.config import RunConfig, eval_base_seed
 from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, file_sha256
+from vmavc.run import Run
 from vmavc.train.common import set_threads
 
 
 @dataclass(frozen=True, kw_only=True)
 class Config(RunConfig):
     split: Literal["validation", "test"] = "validation"
-    """the evaluation range flown (--eval.split is not used)"""
+    """the evaluation range (--eval.split is not used)"""
 
 
-def round_controllers(ckpt: Path) -> list[tuple[str, Path, Path, Path]]:
+def round_controllers(run: Run | Path) -> list[tuple[str, Path, Path, Path]]:
     """(round, controller, the MDN-RNN whose dream trained it, the VAE whose latents that M
-    learnt) for every kept controller of the run, in round order, the last controller last; an
-    error where a controller's M or that M's V is gone."""
-    if not (ckpt / "controller.pt").exists():
-        raise VmavcError(f"no controller.pt in {ckpt}: run the pipeline first")
-    models = {file_sha256(p): p for p in ckpt.glob("mdnrnn*.pt")}
-    vaes = {file_sha256(p): p for p in ckpt.glob("vae*.pt")}
+    learnt) for every kept controller of the run (or of the checkpoint folder ``run``), in round
+    order, the last controller last; an error where a controller's M or that M's V is gone."""
+    run = run if isinstance(run, Run) else Run(run)
+    ckpt, last = run.ckpt, run.controller()
+    if not last.exists():
+        raise VmavcError(f"no {last.name} in {ckpt}: run the pipeline first")
+    # every kept copy of M and of V (<name>.pt, <name>_round<r>.pt, <name>_last*.pt)
+    models = {file_sha256(p): p for p in ckpt.glob(f"{run.mdnrnn.stem}*{run.mdnrnn.suffix}")}
+    vaes = {file_sha256(p): p for p in ckpt.glob(f"{run.vae.stem}*{run.vae.suffix}")}
     out = []
-    for name, path in [*((str(k), p) for k, p in pipeline.round_controllers(ckpt)), ("last", ckpt / "controller.pt")]:
+    for name, path in [*((str(k), p) for k, p in run.round_controllers()), ("last", last)]:
         want = load_checkpoint(path)["dataset"].get("mdnrnn_sha256")
         if want not in models:
             raise VmavcError(f"{path} was trained in the dream of an MDN-RNN that {ckpt} no longer holds")
@@ -52,10 +55,10 @@ def round_controllers(ckpt: Path) -> list[tuple[str, Path, Path, Path]]:
 
 def main(cfg: Config) -> dict:
     set_threads(cfg.threads)
-    ckpt, spec = cfg.run.ckpt, get_spec(cfg.env)
-    seed = eval_base_seed(cfg, cfg.split)
+    run, spec = cfg.run, get_spec(cfg.env)
+    ckpt, seed = run.ckpt, eval_base_seed(cfg, cfg.split)
     rows = []
-    for name, controller, mdn, vae in round_controllers(ckpt):
+    for name, controller, mdn, vae in round_controllers(run):
         agent = Agent(ckpt, batch=10, env=cfg.env, controller=controller.name, mdnrnn=mdn.name, vae=vae.name)
         real = evaluate_real(agent, cfg.eval.episodes, seed=seed, progress=False, workers=cfg.eval.workers)
         s = returns_summary(spec, real["returns"], real["lengths"], real["infos"])
@@ -65,7 +68,7 @@ def main(cfg: Config) -> dict:
               + "".join(f", {k} {s[k]:.3f}" for k in spec.outcomes if k in s), flush=True)
     report = {"env": cfg.env, "seed": cfg.seed, "split": cfg.split, "episodes": cfg.eval.episodes,
               "reset_seeds": f"episode_seed({seed}, i) for i in 0..{cfg.eval.episodes - 1}", "rounds": rows}
-    out = atomic_write_json(ckpt / f"rounds_{cfg.split}.json", report)
+    out = atomic_write_json(run.record(f"rounds_{cfg.split}"), report)
     print(f"rounds: {out}")
     return report
 

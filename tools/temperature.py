@@ -17,17 +17,18 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from vmavc.cli import run_stage
-from vmavc.config import RunConfig, eval_base_seed
+from vmavc.config import eval_base_seed
 from vmavc.envs import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, atomic_write_text, require_writable
 from vmavc.lab import temperature
 from vmavc.lab.compare import seed_configs, world_model
+from vmavc.lab.config import LabConfig
 from vmavc.seeding import check_seed
 
 
 @dataclass(frozen=True, kw_only=True)
-class Config(RunConfig):
+class Config(LabConfig):
     seeds: tuple[int, ...] = (1, 2, 3, 4, 5)
     """one world model per seed (--seed is not used)"""
     runs: Path = Path("runs")

@@ -6,6 +6,12 @@ spec's ``config``, e.g. the penetration mission's world-model sizes), then a nam
 line). Every field is settable from the command line the same way, ``--section.field``
 (``--vae.epochs 3``, ``--ppo.critic mlp``); ``--print-config`` shows the resolved config, and
 each stage writes it to ``checkpoints/<env>/config.json``. Stages read it and never change it.
+
+A subclass may add sections of its own (the lab's :class:`vmavc.lab.config.LabConfig`: ``es``)
+with its part of each preset, its bounds and its checks (:meth:`RunConfig.presets`,
+:meth:`RunConfig.bounds`, :meth:`RunConfig.check`). The env's overlay and a preset may name such
+a section: a class that does not define it skips it; the command line and ``overrides`` may name
+only the class's own sections.
 """
 
 from __future__ import annotations
@@ -211,46 +217,6 @@ class DreamConfig:
 
 
 @dataclass(frozen=True, kw_only=True)
-class ESConfig:
-    """Evolution strategies in the dream (the comparison's VM-C and PGPE rows): the same
-    controller as PPO's (``ppo.controller_width``), its parameters searched directly."""
-
-    popsize: int = 64
-    """candidates per generation (World Models: 64)"""
-    rollouts: int = 4
-    """dream episodes per candidate; its fitness is their mean greedy return (World Models used
-    16; 4 keeps a CartPole generation near one second on one core)"""
-    generations: int = 100
-    """generations of the search (at most, where ``dream_steps`` ends it first)"""
-    dream_steps: int = 0
-    """stop the search at the end of the generation that brings its dream steps (centre checks
-    included) to this many (0: ``generations`` alone): a budget in the dream's own unit, as
-    PPO's ``total_steps``, where failing candidates' episodes are short"""
-    sigma0: float = 0.1
-    """initial search standard deviation around the zero controller"""
-    eval_every: int = 10
-    """score the search distribution's centre every this many generations (and at the end);
-    the best-scored centre is the controller kept"""
-    eval_rollouts: int = 256
-    """dream episodes of each centre check"""
-    cma_diagonal: bool = False
-    """CMA-ES: adapt a diagonal covariance (sep-CMA-ES, Ros & Hansen 2008; pycma's
-    ``CMA_diagonal``) instead of the full one, whose cost grows with the square of the dimension
-    (a 20,739-parameter controller: 3.4 GB and about 30 s of pycma per generation on one core,
-    against 0.1 s diagonal)"""
-    pgpe_sampling: Literal["symmetric", "plain"] = "symmetric"
-    """PGPE: pairs mu +- eps (symmetric) or single samples mu + eps (plain)"""
-    pgpe_baseline: Literal["vector", "scalar", "none"] = "vector"
-    """PGPE: the optimal vector baseline (one per dimension), the optimal scalar one, or none"""
-    lr_mu: float = 0.02
-    """PGPE: Adam learning rate of the mean"""
-    lr_sigma: float = 0.01
-    """PGPE: Adam learning rate of the standard deviations"""
-    sigma_min: float = 1e-3
-    """PGPE: floor of every standard deviation"""
-
-
-@dataclass(frozen=True, kw_only=True)
 class RoundsConfig:
     rounds: int = 0
     """iterative rounds after the first controller: collect real episodes with it, fine-tune
@@ -265,7 +231,7 @@ class RoundsConfig:
     """train the last round's controller from scratch (ppo.total_steps dream steps in the last
     world model) instead of going on from the previous round's (ppo.round_steps)"""
     shield: bool = False
-    """a round's collecting controller flies with the evaluation's shield (--eval.shield-*), as
+    """a round's collecting controller acts through the evaluation's shield (--eval.shield-*), as
     it is evaluated: its data shows M the episodes of the agent it reports, not of the bare
     controller (the collector's ``shielded:DIR:EPSILON`` policy); slower to collect"""
 
@@ -299,7 +265,7 @@ class EvalConfig:
     """the shield overrides the controller's action when another action's look-ahead is better
     by more than this"""
     members: bool = False
-    """where the controller is an ensemble (``ppo.final_controllers`` > 1), its members also fly
+    """where the controller is an ensemble (``ppo.final_controllers`` > 1), its members are also evaluated on
     the same real episodes, each alone (``eval.json``'s ``members``): one more real evaluation per
     member, a diagnostic that leaves the ensemble's own figures as they are"""
 
@@ -318,7 +284,7 @@ def shield_settings(cfg: "RunConfig | dict") -> dict | None:
 def saved_shield_settings(ckpt_dir: str | Path) -> dict:
     """The shield the run whose checkpoints are in ``ckpt_dir`` evaluates with, read from the
     resolved config saved there (``config.json``); a clear error where there is none."""
-    path = Path(ckpt_dir) / "config.json"
+    path = Run(ckpt_dir).config
     try:
         settings = shield_settings(json.loads(path.read_text())["config"])
     except FileNotFoundError:
@@ -363,7 +329,6 @@ class RunConfig:
     avf: AVFConfig = field(default_factory=AVFConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     dream: DreamConfig = field(default_factory=DreamConfig)
-    es: ESConfig = field(default_factory=ESConfig)
     rounds: RoundsConfig = field(default_factory=RoundsConfig)
     eval: EvalConfig = field(default_factory=EvalConfig)
 
@@ -372,8 +337,23 @@ class RunConfig:
         """The run's files (:class:`vmavc.run.Run`): ``<root>/data/<env>`` and ``<root>/checkpoints/<env>``."""
         return Run.of(self.root, self.env)
 
+    # ---- what a subclass with sections of its own adds (the lab's LabConfig) ---------------------
+    @classmethod
+    def presets(cls) -> dict[str, dict[str, dict[str, Any]]]:
+        """The named presets of this class (:data:`PRESETS`); a subclass with sections of its
+        own adds its part of each."""
+        return PRESETS
 
-SECTIONS = ("data", "vae", "mdn", "avf", "ppo", "dream", "es", "rounds", "eval")
+    @classmethod
+    def bounds(cls) -> dict[str, dict[str, tuple]]:
+        """The bounds :func:`validate` checks, by section (``""``: the top-level fields)."""
+        return _BOUNDS
+
+    def check(self) -> None:
+        """A subclass's checks of its own sections, run last by :func:`validate` (the core has none)."""
+
+
+SECTIONS = ("data", "vae", "mdn", "avf", "ppo", "dream", "rounds", "eval")
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {},
@@ -383,19 +363,22 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "mdn": {"epochs": 2, "round_epochs": 2, "hidden": 32, "max_batches_per_epoch": 4},
         "avf": {"epochs": 1, "max_batches_per_epoch": 3},
         "ppo": {"num_envs": 32, "num_steps": 16, "total_steps": 1024, "round_steps": 1024},
-        "es": {"popsize": 8, "rollouts": 2, "generations": 3, "eval_every": 2, "eval_rollouts": 8},
         "rounds": {"episodes": 2},
         "eval": {"episodes": 3, "dream_episodes": 16},
     },
 }
 
 
-def overlay(cfg, changes: dict[str, Any], source: str):
+def overlay(cfg, changes: dict[str, Any], source: str, *, own_sections_only: bool = False):
     """``cfg`` with ``changes`` applied: ``{"section": {"field": v}}`` or ``{"field": v}`` for a
-    top-level field; an unknown name is an error naming ``source``."""
+    top-level field; an unknown name is an error naming ``source``. ``own_sections_only``: a
+    section (a dict) that ``cfg``'s class does not define is skipped instead (an env spec's
+    overlay and a preset may set a subclass's sections, e.g. the lab's ``es``)."""
     names = {f.name for f in dataclasses.fields(cfg)}
     top: dict[str, Any] = {}
     for key, value in changes.items():
+        if key not in names and own_sections_only and isinstance(value, dict):
+            continue
         if key not in names:
             raise VmavcError(f"{source}: unknown setting {key!r}")
         current = getattr(cfg, key)
@@ -415,13 +398,14 @@ def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str,
     """Defaults, then env ``env``'s overlay, then ``preset``, then ``overrides`` (nested dict);
     validated. ``cls`` may be a subclass of :class:`RunConfig` (a stage's extra options);
     ``top`` sets top-level fields (root, seed, ...)."""
-    spec = get_spec(env)
-    if preset not in PRESETS:
-        raise VmavcError(f"unknown --preset {preset!r}; choose one of: {', '.join(PRESETS)}")
+    spec, presets = get_spec(env), cls.presets()
+    if preset not in presets:
+        raise VmavcError(f"unknown --preset {preset!r}; choose one of: {', '.join(presets)}")
     cfg = cls(env=env, preset=preset, **top)
     cfg = overlay(cfg, {"data": {"obs": spec.default_obs}}, f"env {env}")
-    cfg = overlay(cfg, spec.config, f"env {env}'s config overlay")
-    cfg = overlay(cfg, PRESETS[preset], f"preset {preset}")
+    # the env's overlay and the preset may set sections of a subclass (the lab's): skipped here where cls has none
+    cfg = overlay(cfg, spec.config, f"env {env}'s config overlay", own_sections_only=True)
+    cfg = overlay(cfg, presets[preset], f"preset {preset}", own_sections_only=True)
     if overrides:
         cfg = overlay(cfg, overrides, "overrides")
     validate(cfg)
@@ -512,12 +496,6 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
             "ent_coef": (_FLOAT, 0, 1e3, True, True), "vf_coef": (_FLOAT, 0, 1e3, True, True),
             "max_grad_norm": (_FLOAT, 0, 1e9, False, True), "checkpoint_seconds": (_FLOAT, 0, 1e7, True, True)},
     "dream": {"temperature": (_FLOAT, 0, 100, False, True), "failure_hazard": (_FLOAT, 1, 1e4, True, True)},
-    "es": {"popsize": (_INT, 2, 2**16, True, True), "rollouts": (_INT, 1, 2**16, True, True),
-           "generations": (_INT, 1, 10**7, True, True), "dream_steps": (_INT, 0, 10**13, True, True),
-           "sigma0": (_FLOAT, 0, 100, False, True),
-           "eval_every": (_INT, 1, 10**7, True, True), "eval_rollouts": (_INT, 1, 2**20, True, True),
-           "lr_mu": (_FLOAT, 0, 10, False, True), "lr_sigma": (_FLOAT, 0, 10, True, True),
-           "sigma_min": (_FLOAT, 0, 100, False, True)},
     "rounds": {"rounds": (_INT, 0, 10**4, True, True), "episodes": (_INT, 0, 10**7, True, True),
                "epsilon": (_FLOAT, 0, 1, True, True)},
     "eval": {"episodes": (_INT, 1, 10**7, True, True), "seed_offset": (_INT, 0, 2**30, True, True),
@@ -546,7 +524,7 @@ def validate(cfg: RunConfig) -> None:
     inconsistent); nothing is written before this passes."""
     spec = get_spec(cfg.env)
     check_seed(cfg.seed)
-    for section, bounds in _BOUNDS.items():
+    for section, bounds in cfg.bounds().items():
         obj = cfg if section == "" else getattr(cfg, section)
         for name, b in bounds.items():
             _check_number(f"--{section + '.' if section else ''}{name.replace('_', '-')}", getattr(obj, name), *b)
@@ -585,11 +563,6 @@ def validate(cfg: RunConfig) -> None:
     if cfg.ppo.minibatches > cfg.ppo.num_envs * cfg.ppo.num_steps:
         raise VmavcError(f"--ppo.minibatches {cfg.ppo.minibatches} is more than the {cfg.ppo.num_envs * cfg.ppo.num_steps} "
                          "dream steps of one update")
-    if cfg.es.pgpe_sampling == "symmetric" and cfg.es.popsize % 2:
-        raise VmavcError(f"--es.pgpe-sampling symmetric samples pairs: --es.popsize must be even, got {cfg.es.popsize}")
-    if cfg.es.popsize * cfg.es.rollouts > 2**20:
-        raise VmavcError(f"--es.popsize x --es.rollouts is {cfg.es.popsize * cfg.es.rollouts} dream environments; "
-                         f"at most {2**20}")
     r = cfg.rounds
     if r.rounds > 0:
         if r.episodes < 1:
@@ -607,6 +580,7 @@ def validate(cfg: RunConfig) -> None:
                          "the held-out range must not be the validation range")
     if cfg.device not in ("auto", "cpu") and not cfg.device.startswith("cuda"):
         raise VmavcError(f"unknown --device {cfg.device!r}: use auto, cpu or cuda")
+    cfg.check()
 
 
 # ---- (de)serialisation ---------------------------------------------------------------------------

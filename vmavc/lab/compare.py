@@ -1,9 +1,11 @@
 """The comparison (the paper's Tables 1-2 and Fig. 7): controllers trained in different ways in
-the same dream, flown on the same held-out real episodes, aggregated over seeds.
+the same dream, evaluated on the same held-out real episodes, aggregated over seeds.
 
 Per seed, the run's world model (``<root>/checkpoints/<env>``: V, M and the pipeline's own
 controller) is shared by every model-based method, so the rows differ only in how the
-controller is trained:
+controller is trained. Each method is a class of the registry :mod:`vmavc.lab.methods` (its
+label, its file asked of the run, how it trains and is evaluated, whether it is model-free,
+its real-steps rule for the cost table), in this order:
 
 ===============  ==============================================================  ======================
 method           controller                                                      file
@@ -41,38 +43,25 @@ from pathlib import Path
 import numpy as np
 
 from vmavc.agents.agent import Agent
-from vmavc.agents.evaluate import evaluate_policy, evaluate_real, returns_summary
-from vmavc.agents.ppo import run_record, snapshot_controllers, train_controller
+from vmavc.agents.evaluate import evaluate_real
+from vmavc.agents.ppo import run_record, snapshot_controllers
 from vmavc.checkpoint import load_checkpoint
-from vmavc.config import RunConfig, eval_base_seed
-from vmavc.data.store import EpisodeStore, read_header
-from vmavc.envs.registry import get_spec
+from vmavc.config import eval_base_seed
+from vmavc.data.store import read_header
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, file_sha256
-from vmavc.lab.es import gradient_variance, train_es
+from vmavc.lab.config import LabConfig
+from vmavc.lab.es import gradient_variance
+from vmavc.lab.methods import REGISTRY, Labels, get, is_model_free, train_sb3_in_dream  # noqa: F401 - names of this module
+from vmavc.run import Run
 
-METHODS = {
-    "vmavc": "PPO in the dream, AVF critic (VMAV-C)",
-    "vmavc_mlp": "PPO in the dream, MLP critic",
-    "vmc_cma": "CMA-ES in the dream (World Models' VM-C)",
-    "pgpe_vob": "PGPE, optimal vector baseline",
-    "pgpe_ob": "PGPE, optimal scalar baseline",
-    "sb3_ppo": "SB3 PPO from pixels, same real steps",
-    "sb3_dqn": "SB3 DQN from pixels, same real steps",
-    "sb3_ppo_10x": "SB3 PPO from pixels, 10x the real steps",
-    "sb3_dqn_10x": "SB3 DQN from pixels, 10x the real steps",
-    "sb3_dream": "SB3 PPO in the dream, MLP on [z, h]",
-    "random": "random actions (floor)",
-    "scripted": "the env's scripted reference (ceiling)",
-}
-DEFAULT_METHODS = ("vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo", "sb3_dqn", "random")
-FILES = {"vmavc": "controller.pt", "vmavc_mlp": "controller_mlp.pt", "vmc_cma": "controller_cma.pt",
-         "pgpe_vob": "controller_pgpe.pt", "pgpe_ob": "controller_pgpe_ob.pt", "sb3_ppo": "sb3_ppo.zip",
-         "sb3_dqn": "sb3_dqn.zip", "sb3_ppo_10x": "sb3_ppo_10x.zip", "sb3_dqn_10x": "sb3_dqn_10x.zip",
-         "sb3_dream": "sb3_dream_ppo.zip"}
+METHODS = Labels()
+"""every method's label by name, in the table's order (a view of :data:`vmavc.lab.methods.REGISTRY`)"""
+DEFAULT_METHODS = tuple(name for name, m in REGISTRY.items() if m.default)
+"""the comparison's rows by default"""
+MODEL_FREE = tuple(name for name, m in REGISTRY.items() if m.model_free)
+"""rows that read the real data's budget, no model"""
 VARIANCE_ROW = "pgpe_vob"  # the row whose search distributions PGPE's gradient variance is measured at
-# the model-free rows from pixels: SB3's algorithm and its budget, in multiples of the world model's real data
-PIXEL_AGENTS = {"sb3_ppo": ("ppo", 1), "sb3_dqn": ("dqn", 1), "sb3_ppo_10x": ("ppo", 10), "sb3_dqn_10x": ("dqn", 10)}
 
 
 def check_methods(methods, env: str) -> tuple[str, ...]:
@@ -80,107 +69,34 @@ def check_methods(methods, env: str) -> tuple[str, ...]:
     if not methods:
         raise VmavcError("--methods needs at least one method")
     for m in methods:
-        if m not in METHODS:
-            raise VmavcError(f"unknown method {m!r}; choose from: {', '.join(METHODS)}")
-    if "scripted" in methods and "scripted" not in get_spec(env).references:
-        raise VmavcError(f"{env} has no scripted reference: drop 'scripted' from --methods")
+        get(m)
+    for m in methods:
+        get(m).check(env)
     return methods
 
 
-def train_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
+def train_method(cfg: LabConfig, method: str, *, progress: bool = True) -> dict:
     """Train ``method``'s controller in the run's dream (``vmavc``: the pipeline's, already
     trained). Returns its training metrics (skipped when complete)."""
-    ckpt = cfg.run.ckpt
-    common = dict(seed=cfg.seed, env=cfg.env, progress=progress, threads=cfg.threads, device=cfg.device)
-    if method == "vmavc":
-        if not (ckpt / "controller.pt").exists():
-            raise VmavcError(f"no controller.pt in {ckpt}: run the pipeline for seed {cfg.seed} first")
-        return {"skipped": True, **load_checkpoint(ckpt / "controller.pt")["metrics"]}
-    if method == "vmavc_mlp":
-        ppo = dataclasses.replace(cfg.ppo, critic="mlp")
-        return train_controller(ckpt, ppo, cfg.dream, window=cfg.avf.window, total_steps=ppo.total_steps,
-                                controllers=ppo.final_controllers, out_name=FILES[method], **common)
-    if method in ("vmc_cma", "pgpe_vob", "pgpe_ob"):
-        es = cfg.es if method != "pgpe_ob" else dataclasses.replace(cfg.es, pgpe_baseline="scalar")
-        if method == "pgpe_vob":
-            es = dataclasses.replace(es, pgpe_baseline="vector")
-        return train_es(ckpt, "cma" if method == "vmc_cma" else "pgpe", es, cfg.dream, width=cfg.ppo.controller_width,
-                        out_name=FILES[method], **common)
-    if method == "sb3_dream":
-        return train_sb3_in_dream(cfg, ckpt / FILES[method], progress=progress)
-    if method in PIXEL_AGENTS:  # model-free: as many real env steps as the world model was trained on (or k times)
-        from vmavc.lab import model_free
-        from vmavc.train.common import setup_torch
-
-        dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
-        with EpisodeStore(cfg.run.episodes) as store:
-            steps, obs = store.n_env_steps or store.n_steps, str(store.attrs["obs_preset"])
-        algo, times = PIXEL_AGENTS[method]
-        return model_free.train(algo, cfg.env, obs, times * steps, ckpt / FILES[method], seed=cfg.seed, device=str(dev),
-                                progress=progress)
-    raise VmavcError(f"{method} has no controller to train")
+    return get(method).train(cfg, progress=progress)
 
 
-def train_sb3_in_dream(cfg: RunConfig, out: Path, *, progress: bool = True) -> dict:
-    """SB3 PPO with its ``MlpPolicy`` trained in the run's dream through the SB3 adapter, for
-    ``ppo.total_steps`` dream steps at our PPO's discount and entropy bonus -> ``out`` (+ ``.json``);
-    skipped when complete for the same settings and M."""
-    from stable_baselines3 import PPO
-
-    from vmavc.envs.sb3 import dream_sb3
-    from vmavc.lab.model_free import save_model, silence, trained
-    from vmavc.train.common import setup_torch
-
-    kwargs = dict(n_steps=256, batch_size=1024, n_epochs=4, learning_rate=3e-4, gamma=cfg.ppo.gamma,
-                  ent_coef=cfg.ppo.ent_coef)
-    identity = {"mdnrnn_sha256": file_sha256(cfg.run.ckpt / "mdnrnn.pt"), "num_envs": 64, "kwargs": kwargs,
-                "steps": cfg.ppo.total_steps, "seed": cfg.seed, "temperature": cfg.dream.temperature}
-    if (done := trained(out, identity)) is not None:
-        return {"skipped": True, **done}
-    dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
-    env = dream_sb3(cfg.run.ckpt, num_envs=64, seed=cfg.seed, temperature=cfg.dream.temperature, device=str(dev))
-    model = silence(PPO("MlpPolicy", env, seed=cfg.seed, device=str(dev), verbose=0, **kwargs))
-    t0 = time.perf_counter()
-    model.learn(cfg.ppo.total_steps)
-    seconds = time.perf_counter() - t0
-    return {"skipped": False, **save_model(model, out, {"identity": identity, "dream_steps": int(model.num_timesteps),
-                                                        "seconds": seconds})}
-
-
-def evaluate_method(cfg: RunConfig, method: str, *, progress: bool = True) -> dict:
+def evaluate_method(cfg: LabConfig, method: str, *, progress: bool = True) -> dict:
     """``method`` on the run's evaluation episodes (``eval.split``): its real return (and the
     env's outcome rates) per episode."""
     from vmavc.train.common import set_threads
 
     set_threads(cfg.threads)
-    spec, e, seed = get_spec(cfg.env), cfg.eval, eval_base_seed(cfg)
     obs = str(read_header(cfg.run.episodes)["obs_preset"])
-    if method in ("random", "scripted"):
-        r = evaluate_policy(cfg.env, obs, method, e.episodes, seed)
-        r.pop("outcomes", None)
-        return r
-    if method in PIXEL_AGENTS:
-        from vmavc.lab import model_free
-
-        return model_free.evaluate(PIXEL_AGENTS[method][0], cfg.run.ckpt / FILES[method], cfg.env, obs, e.episodes, seed)
-    controller = FILES[method]
-    if method == "sb3_dream":  # the SB3 policy on [z, h], through the same agent loop
-        from stable_baselines3 import PPO
-
-        from vmavc.envs.sb3 import SB3Controller
-
-        controller = SB3Controller(PPO.load(cfg.run.ckpt / FILES[method], device="cpu"))
-    agent = Agent(cfg.run.ckpt, batch=10, env=cfg.env, controller=controller)
-    real = evaluate_real(agent, e.episodes, seed=seed, progress=progress, workers=e.workers)
-    return returns_summary(spec, real["returns"], real["lengths"], real["infos"])
+    return get(method).evaluate(cfg, obs, progress=progress)
 
 
-def real_curve(cfg: RunConfig, method: str, episodes: int, *, progress: bool = True) -> list[dict]:
+def real_curve(cfg: LabConfig, method: str, episodes: int, *, progress: bool = True) -> list[dict]:
     """Fig. 7's real return over training: each weight snapshot a PPO method's run kept
-    (:func:`vmavc.agents.ppo.snapshot_controllers`) flown on the first ``episodes`` episodes of
-    the run's evaluation range. Empty when its checkpoint has no snapshots."""
+    (:func:`vmavc.agents.ppo.snapshot_controllers`) evaluated on the first ``episodes`` episodes
+    of the run's evaluation range. Empty when its checkpoint has no snapshots."""
     seed, out = eval_base_seed(cfg), []
-    snaps = snapshot_controllers(cfg.run.ckpt / FILES[method])
+    snaps = snapshot_controllers(get(method).artefact(cfg.run))
     for step, controller in snaps:
         agent = Agent(cfg.run.ckpt, batch=10, env=cfg.env, controller=controller)
         real = evaluate_real(agent, episodes, seed=seed, progress=False, workers=cfg.eval.workers)
@@ -191,13 +107,13 @@ def real_curve(cfg: RunConfig, method: str, episodes: int, *, progress: bool = T
     return out
 
 
-def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
+def run_seed(cfg: LabConfig, methods, *, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
     """Train (or find trained) and evaluate every method on one seed's world model ->
     ``<ckpt>/compare.json``; a method whose controller and evaluation range are unchanged is
     not evaluated again. ``curve_episodes`` > 0: the PPO methods' real return over training
     (:func:`real_curve`) as well, on that many of the evaluation episodes."""
     methods = check_methods(methods, cfg.env)
-    out = cfg.run.ckpt / "compare.json"
+    out = cfg.run.compare_json
     old = json.loads(out.read_text()) if out.exists() else {}
     base = eval_base_seed(cfg)
     where = {"split": cfg.eval.split, "base_seed": base, "episodes": cfg.eval.episodes,
@@ -209,9 +125,9 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
         atomic_write_json(out, {"env": cfg.env, "seed": cfg.seed, "evaluation": where, "methods": results, **kept})
 
     for m in methods:
-        t0 = time.perf_counter()
-        train = train_method(cfg, m, progress=progress) if m in FILES else {}
-        sha = file_sha256(cfg.run.ckpt / FILES[m]) if m in FILES else None
+        t0, artefact = time.perf_counter(), get(m).artefact(cfg.run)
+        train = train_method(cfg, m, progress=progress) if artefact is not None else {}
+        sha = file_sha256(artefact) if artefact is not None else None
         if not (m in results and results[m].get("controller_sha256") == sha):
             train = {k: v for k, v in train.items() if k != "curve"}
             ev = evaluate_method(cfg, m, progress=progress)
@@ -223,37 +139,34 @@ def run_seed(cfg: RunConfig, methods, *, progress: bool = True, variance: bool =
                                                  "dream steps)" if train.get("dream_return") is not None else ""))
             save()
         have = results[m].get("real_curve")
-        if m in ("vmavc", "vmavc_mlp") and curve_episodes > 0 and not (have and have[0]["episodes"] == curve_episodes):
+        if get(m).critic is not None and curve_episodes > 0 and not (have and have[0]["episodes"] == curve_episodes):
             if curve := real_curve(cfg, m, curve_episodes, progress=progress):
                 results[m]["real_curve"] = curve
                 save()
     report = json.loads(out.read_text())
-    if variance and any(m.startswith("pgpe") for m in methods) and "gradient_variance" not in report:
+    if variance and any(get(m).pgpe for m in methods) and "gradient_variance" not in report:
         report["gradient_variance"] = pgpe_variance(cfg)
         atomic_write_json(out, report)
     return report
 
 
-def seed_configs(cfg: RunConfig, folder: Path, seeds) -> list[RunConfig]:
-    """One plain run config per seed, its root ``folder/seed<k>`` (``tools/experiment.py``'s
-    layout); the rest of ``cfg``'s settings shared. Plain ``RunConfig``s: a tool's subclass is
+def seed_configs(cfg: LabConfig, folder: Path, seeds) -> list[LabConfig]:
+    """One lab run config per seed, its root ``folder/seed<k>`` (``tools/experiment.py``'s
+    layout); the rest of ``cfg``'s settings shared. Plain ``LabConfig``s: a tool's subclass is
     not importable where Ray runs a task."""
-    base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(RunConfig)}
-    return [RunConfig(**{**base, "root": folder / f"seed{seed}", "seed": seed}) for seed in seeds]
+    base = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(LabConfig)}
+    return [LabConfig(**{**base, "root": Run.of_seed(folder, seed, cfg.env).root, "seed": seed}) for seed in seeds]
 
 
-MODEL_FREE = (*PIXEL_AGENTS, "random", "scripted")  # rows that read the real data's budget, no model
-
-
-def world_model(cfg: RunConfig, methods=None) -> None:
-    """Run the whole pipeline where ``cfg.root`` has no finished run (its ``eval.json``). Where
+def world_model(cfg: LabConfig, methods=None) -> None:
+    """Run the whole pipeline where ``cfg.root`` has no finished run (its real evaluation). Where
     every one of ``methods`` is model-free and the run has no rounds (whose episodes the
     controller collects), the real data alone fix their budget: only the collection runs."""
-    if (cfg.run.ckpt / "eval.json").exists():
+    if cfg.run.eval_json().exists():
         return
     from vmavc import pipeline
 
-    if methods is not None and all(m in MODEL_FREE for m in methods) and cfg.rounds.rounds == 0:
+    if methods is not None and all(is_model_free(m) for m in methods) and cfg.rounds.rounds == 0:
         print(f"seed {cfg.seed}: model-free rows only, collecting the world model's real data under {cfg.root}")
         pipeline.prepare(cfg, "compare: collect")
         pipeline.collect(cfg)  # the whole data budget: without rounds it is the first collection's
@@ -262,7 +175,7 @@ def world_model(cfg: RunConfig, methods=None) -> None:
     pipeline.main(cfg)
 
 
-def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
+def one_seed(cfg: LabConfig, methods, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
     """One seed's world model (the whole pipeline first, where ``cfg.root`` has no finished
     run; its real data alone for model-free rows, :func:`world_model`) and every method on it:
     :func:`run_seed`'s report. A Ray task of the comparison."""
@@ -270,12 +183,12 @@ def one_seed(cfg: RunConfig, methods, progress: bool = True, variance: bool = Tr
     return run_seed(cfg, methods, progress=progress, variance=variance, curve_episodes=curve_episodes)
 
 
-def pgpe_variance(cfg: RunConfig) -> dict:
+def pgpe_variance(cfg: LabConfig) -> dict:
     """The vector-baseline paper's claim on this dream (:func:`vmavc.lab.es.gradient_variance`)
     at PGPE's first search distribution (mu = 0, sigma = sigma0) and at its last one."""
     import torch
 
-    path = cfg.run.ckpt / FILES[VARIANCE_ROW]
+    path = get(VARIANCE_ROW).artefact(cfg.run)
     ck = load_checkpoint(path) if path.exists() else None
     out = {}
     if ck is None:
@@ -347,12 +260,7 @@ def costs(reports: list[dict], methods, world_steps: dict[int, int | None]) -> d
     out = {}
     for m in methods:
         rows = [(r["seed"], r["methods"][m].get("train", {})) for r in reports if m in r["methods"]]
-        if m in PIXEL_AGENTS:
-            real = [t.get("real_env_steps") for _, t in rows]
-        elif m in ("random", "scripted"):
-            real = [0 for _ in rows]
-        else:
-            real = [world_steps.get(seed) for seed, _ in rows]
+        real = [get(m).real_env_steps(t, world_steps.get(seed)) for seed, t in rows]
         out[m] = {"seeds": [seed for seed, _ in rows], "real_env_steps": real,
                   "dream_steps": [t.get("dream_steps") for _, t in rows], "seconds": [t.get("seconds") for _, t in rows]}
     return out
@@ -362,7 +270,7 @@ def world_steps_of(comparison: dict) -> dict[int, int | None]:
     """A comparison's world-model data per seed (the real env steps of its model-based rows)."""
     out: dict[int, int | None] = {}
     for m, c in comparison.get("cost", {}).items():
-        if m not in MODEL_FREE:
+        if not is_model_free(m):
             out.update(zip(c["seeds"], c["real_env_steps"]))
     return out
 
@@ -373,9 +281,10 @@ def carried_reports(comparison: dict, methods, seeds) -> list[dict]:
     depend on them. Only model-free rows carry over (a model-based row's controller was trained
     in that comparison's dream); the source must give its own stored aggregates."""
     methods = tuple(methods)
-    bad = [m for m in methods if m not in MODEL_FREE]
+    bad = [m for m in methods if not is_model_free(m)]
     if bad:
-        raise VmavcError(f"only the model-free rows {sorted(MODEL_FREE)} carry over from another comparison "
+        free = sorted(n for n in REGISTRY if is_model_free(n))
+        raise VmavcError(f"only the model-free rows {free} carry over from another comparison "
                          f"(their controllers do not depend on its world models), not {bad}")
     check_aggregates(comparison)
     by_seed = {p["seed"]: p for p in comparison["per_seed"]}
@@ -416,7 +325,7 @@ def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = (
     variance. ``only``: merge these rows' cells alone; a report's other cells that the comparison
     also holds must have measured the same (its aggregated keys: the same world model, run
     again). ``new_seeds``: seeds the comparison does not hold that join it, by seed the real env
-    steps of their world model's data (None: no world model), each flown on the episodes the
+    steps of their world model's data (None: no world model), each evaluated on the episodes the
     comparison's rule gives it (the same offset from the seed). Refused: a cell it already holds
     with another value, a report of another env or on other episodes, a seed it lacks that
     ``new_seeds`` does not name, and a comparison whose stored aggregates its own per-seed
@@ -446,7 +355,7 @@ def merge_cells(comparison: dict, reports: list[dict], only: tuple[str, ...] = (
             world[seed] = new_seeds[seed]
         want = {**episodes_of(comparison, seed), "base_seed": base_seeds.get(str(seed))}
         if {k: where.get(k) for k in want} != want:
-            raise VmavcError(f"seed {seed} was flown on {where}, not the comparison's episodes {want}")
+            raise VmavcError(f"seed {seed} was evaluated on {where}, not the comparison's episodes {want}")
         row = by_seed[seed]
         for m, cell in rep["methods"].items():
             cell = {k: v for k, v in cell.items() if k != "returns"}
@@ -488,16 +397,20 @@ def table(agg: dict, key: str = "mean_return", scale: float = 1.0, digits: int =
     return "\n".join(lines)
 
 
-def critic_curves(ckpt_dirs: list[Path]) -> dict:
-    """Fig. 7's data from the PPO runs of each seed: per critic, the dream return and the
-    critic's value loss at each update (from the controllers' training records) and, where the
-    seed's ``compare.json`` has it, the real return over training (:func:`real_curve`)."""
-    out: dict[str, list] = {"avf": [], "mlp": []}
-    real: dict[str, list] = {"avf": [], "mlp": []}
-    for d in ckpt_dirs:
-        compared = json.loads((d / "compare.json").read_text()).get("methods", {}) if (d / "compare.json").exists() else {}
-        for critic, method in (("avf", "vmavc"), ("mlp", "vmavc_mlp")):
-            p = d / FILES[method]
+def critic_curves(runs: list[Run | Path]) -> dict:
+    """Fig. 7's data from the PPO runs of each seed (its run, or its checkpoint folder): per
+    critic, the dream return and the critic's value loss at each update (from the controllers'
+    training records) and, where the seed's ``compare.json`` has it, the real return over
+    training (:func:`real_curve`)."""
+    rows = [(m.critic, name) for name, m in REGISTRY.items() if m.critic is not None]  # avf, mlp
+    out: dict[str, list] = {critic: [] for critic, _ in rows}
+    real: dict[str, list] = {critic: [] for critic, _ in rows}
+    for run in runs:
+        run = run if isinstance(run, Run) else Run(run)
+        path = run.compare_json
+        compared = json.loads(path.read_text()).get("methods", {}) if path.exists() else {}
+        for critic, method in rows:
+            p = get(method).artefact(run)
             if not p.exists():
                 continue
             record = run_record(p)

@@ -3,8 +3,8 @@
 
 Both search over the flat parameter vector of the same controller that PPO trains (the
 paper's linear layer on [z, h], or the ``width`` hidden-layer one), so the trained result is
-an ordinary ``controller`` checkpoint that :class:`vmavc.agents.agent.Agent` flies in the real
-env exactly as it flies PPO's. A candidate's fitness is its mean return over ``rollouts``
+an ordinary ``controller`` checkpoint that :class:`vmavc.agents.agent.Agent` evaluates in the
+real env exactly as it evaluates PPO's. A candidate's fitness is its mean return over ``rollouts``
 dream episodes, acting greedily (the real evaluation's rule); the whole population x rollouts
 steps as one batched dream, each candidate's parameters applied to its own rows with
 ``torch.func.vmap``. Every ``eval_every`` generations (and at the end) the search
@@ -25,13 +25,15 @@ from torch.func import functional_call, vmap
 from tqdm import tqdm
 
 from vmavc.checkpoint import check_env, load_checkpoint, save_checkpoint
-from vmavc.config import DreamConfig, ESConfig
+from vmavc.config import DreamConfig
 from vmavc.envs.dream import DreamVecEnv
 from vmavc.errors import VmavcError
 from vmavc.io import file_sha256
+from vmavc.lab.config import ESConfig
 from vmavc.lab.pgpe import BASELINES, gradient
 from vmavc.models.controller import Controller
 from vmavc.models.mdnrnn import MDNRNN
+from vmavc.run import Run
 from vmavc.train.common import TBLogger, setup_torch
 
 METHODS = ("cma", "pgpe")
@@ -77,7 +79,7 @@ def dream_returns(env: DreamVecEnv, pop: Population, theta: torch.Tensor, seed: 
     obs, _ = env.reset(seed=seed)
     ret = torch.zeros(N, device=env.device)
     alive = torch.ones(N, dtype=torch.bool, device=env.device)
-    weight = torch.ones(N, device=env.device)  # the chance of still flying (expected failures)
+    weight = torch.ones(N, device=env.device)  # the chance of still running (expected failures)
     steps = 0
     for _ in range(env.max_episode_steps):
         x = obs.view(P, K, -1)
@@ -116,17 +118,18 @@ def es_identity(method: str, es: ESConfig, dream: DreamConfig, width: int) -> di
 
 def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, width: int = 0, seed: int = 0,
              env: str | None = None, progress: bool = True, tensorboard: bool = True, fresh: bool = False,
-             threads: int = 0, device: str = "auto", out_name: str | None = None) -> dict:
+             threads: int = 0, device: str = "auto", out: str | Path | None = None) -> dict:
     """Train a controller for ``es.generations`` generations (fewer where ``es.dream_steps`` is
-    reached first) with ``method`` (``cma`` or ``pgpe``) in the dream of ``ckpt_dir/mdnrnn.pt``
-    -> ``out_name`` (default
+    reached first) with ``method`` (``cma`` or ``pgpe``) in the dream of the run's M in
+    ``ckpt_dir`` -> ``out`` (a bare file name: one of ``ckpt_dir``; default the run's
     ``controller_<method>.pt``; skipped when complete for this M, settings and seed). Returns
     its metrics and per-generation ``curve``."""
     if method not in METHODS:
         raise VmavcError(f"unknown evolution strategy {method!r}; choose one of: {', '.join(METHODS)}")
-    mdn_path, out = ckpt_dir / "mdnrnn.pt", ckpt_dir / (out_name or f"controller_{method}.pt")
+    run = Run(ckpt_dir)
+    mdn_path, out = run.mdnrnn, run.controller(method) if out is None else ckpt_dir / out
     if not mdn_path.exists():
-        raise VmavcError(f"no mdnrnn.pt in {ckpt_dir}: train the world model first (stages 1-4)")
+        raise VmavcError(f"no {mdn_path.name} in {ckpt_dir}: train the world model first (stages 1-4)")
     mdn_sha = file_sha256(mdn_path)
     identity = es_identity(method, es, dream, width)
     if not fresh and out.exists():
@@ -160,7 +163,7 @@ def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, w
         sigma = torch.full((D,), es.sigma0, requires_grad=True)
         opt = torch.optim.Adam([{"params": [mu], "lr": es.lr_mu}, {"params": [sigma], "lr": es.lr_sigma}])
         centre = lambda: mu.detach().clone()  # noqa: E731
-    tb = TBLogger(ckpt_dir / "tb" / f"es_{method}", tensorboard)
+    tb = TBLogger(run.tb(f"es_{method}"), tensorboard)
     curve: list[dict] = []
     best_score, best_theta, steps, t0 = -math.inf, centre(), 0, time.perf_counter()
     bar = tqdm(range(es.generations), desc=f"{method} in the dream", disable=not progress, dynamic_ncols=True)
@@ -226,7 +229,7 @@ def gradient_variance(ckpt_dir: Path, mu: torch.Tensor, sigma: torch.Tensor, dre
     part and the sigma part, and the share of dimensions where the vector baseline's variance
     is below the scalar one's."""
     dev = torch.device(device)
-    mdn = MDNRNN.load(ckpt_dir / "mdnrnn.pt", map_location=dev)
+    mdn = MDNRNN.load(Run(ckpt_dir).mdnrnn, map_location=dev)
     pop = Population(mdn.z_dim, mdn.hidden, mdn.n_actions, width)
     if mu.shape != (pop.dim,) or sigma.shape != (pop.dim,):
         raise VmavcError(f"mu and sigma must have the controller's {pop.dim} parameters, got {tuple(mu.shape)}, "

@@ -7,12 +7,10 @@ ending where M has one. The replay stops when the dream ends the episode or the 
 run out. Per collecting policy, the real and the dream mean return of the same action
 sequences are compared, with their correlation over episodes. A controller trained in the
 dream can only be as good as this agreement: a dream that pays a policy's real successes
-less than flying straight will teach flying straight.
+less than a simpler behaviour will teach that behaviour.
 """
 
 from __future__ import annotations
-
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -21,6 +19,7 @@ from vmavc.agents.agent import load_world_model
 from vmavc.data.latents import LatentEpisodes
 from vmavc.data.store import EpisodeStore
 from vmavc.models.mdnrnn import MDNRNN, learnt_reward
+from vmavc.run import Run
 
 
 @torch.no_grad()
@@ -59,13 +58,13 @@ def replay_in_dream(mdn: MDNRNN, data: LatentEpisodes, episodes: np.ndarray, rep
     return {"dream_return": ret.view(E, R).mean(1).numpy(), "ended_early": ended.view(E, R).float().mean(1).numpy()}
 
 
-def dream_fidelity(ckpt_dir: Path, data_dir: Path, split: str = "test", repeats: int = 8, max_episodes: int = 200,
+def dream_fidelity(run: Run, split: str = "test", repeats: int = 8, max_episodes: int = 200,
                    temperature: float = 1.0, seed: int = 0, env: str | None = None) -> dict:
-    """Real vs dream return of the held-out episodes' own actions, per collecting policy."""
-    _, mdn = load_world_model(ckpt_dir, env)
-    data = LatentEpisodes(Path(data_dir) / "latents.h5", Path(data_dir) / "episodes.h5",
-                          learnt_reward(mdn.checkpoint))
-    with EpisodeStore(Path(data_dir) / "episodes.h5") as store:
+    """Real vs dream return of the held-out episodes' own actions, per collecting policy, in
+    ``run`` (its world model and its data)."""
+    _, mdn = load_world_model(run.ckpt, env)
+    data = LatentEpisodes(run.latents, run.episodes, learnt_reward(mdn.checkpoint))
+    with EpisodeStore(run.episodes) as store:
         policy_ids, policies = store.policy, store.policies
     # the real return in the reward the dream pays (the env's own, or the shaped one M learnt)
     real = np.add.reduceat(data.rewards.astype(np.float64), data.step_start) if len(data.rewards) else np.zeros(0)

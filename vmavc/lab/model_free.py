@@ -1,5 +1,5 @@
 """Model-free agents from the same pixels: Stable-Baselines3's PPO and DQN (``CnnPolicy``,
-4 stacked frames), trained in the real env for a given number of real steps, then flown on
+4 stacked frames), trained in the real env for a given number of real steps, then evaluated on
 the comparison's evaluation episodes through the one real-env loop.
 
 The observation is the env's pixel preset (the frame the VAE sees, e.g. CartPole's 48x80

@@ -24,11 +24,13 @@ from pathlib import Path
 from vmavc.agents.agent import Agent
 from vmavc.agents.evaluate import evaluate_dream, evaluate_real, returns_summary
 from vmavc.agents.ppo import train_controller
-from vmavc.config import RunConfig, eval_base_seed
+from vmavc.config import eval_base_seed
 from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_path, atomic_write_json, file_sha256
 from vmavc.lab.compare import interval_estimates
+from vmavc.lab.config import LabConfig
+from vmavc.run import Run
 
 TAUS = (0.1, 0.5, 1.0, 1.15, 1.3)  # World Models' Doom table
 DREAM_EPISODES = 256
@@ -47,19 +49,22 @@ def check_taus(taus) -> tuple[float, ...]:
 
 
 def controller_name(tau: float) -> str:
-    return f"controller_tau{tau:g}.pt"
+    """The file name of the controller trained at ``tau`` (``controller_tau<tau>.pt``), as the
+    run names a variant's controller."""
+    return Run(Path(".")).controller(f"tau{tau:g}").name
 
 
-def run_seed(cfg: RunConfig, taus=TAUS, *, progress: bool = True) -> dict:
+def run_seed(cfg: LabConfig, taus=TAUS, *, progress: bool = True) -> dict:
     """Train (or find trained) one controller per ``tau`` in the run's dream and score it in the
     dream at that tau and on the run's evaluation episodes -> ``<ckpt>/temperature.json``; a tau
     whose controller and evaluation range are unchanged is not evaluated again."""
-    taus, ckpt = check_taus(taus), cfg.run.ckpt
-    for name in ("vae.pt", "mdnrnn.pt"):
-        if not (ckpt / name).exists():
-            raise VmavcError(f"no {name} in {ckpt}: run the pipeline for seed {cfg.seed} first")
+    taus, run = check_taus(taus), cfg.run
+    ckpt = run.ckpt
+    for path in (run.vae, run.mdnrnn):
+        if not path.exists():
+            raise VmavcError(f"no {path.name} in {ckpt}: run the pipeline for seed {cfg.seed} first")
     spec, e, base = get_spec(cfg.env), cfg.eval, eval_base_seed(cfg)
-    out = ckpt / "temperature.json"
+    out = run.record("temperature")
     where = {"split": e.split, "base_seed": base, "episodes": e.episodes, "dream_episodes": DREAM_EPISODES,
              "reset_seeds": f"episode_seed({base}, i) for i in 0..{e.episodes - 1}"}
     old = json.loads(out.read_text()) if out.exists() else {}
