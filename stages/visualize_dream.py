@@ -1,7 +1,8 @@
 """Write the dream visualisation: real frames | VAE reconstructions | open-loop dream (same
 start frame, same actions), with the dream's done probability; or a free dream in which a
-policy acts inside the dream only.
-    python stages/visualize_dream.py --env cartpole                    # -> checkpoints/cartpole/dream_compare.gif
+policy acts inside the dream only. A GIF, and beside it a PNG filmstrip (the rows of frames at
+evenly spaced steps over a strip of the dream's p(done): the report's Figs. 13-15).
+    python stages/visualize_dream.py --env cartpole   # -> checkpoints/cartpole/dream_compare.gif and .png
     python stages/visualize_dream.py --env cartpole --mode free --policy controller
 """
 
@@ -29,13 +30,13 @@ class Config(RunConfig):
     temperature: float = 1.0
     """dream temperature tau"""
     out: Path | None = None
-    """output GIF (default: checkpoints/ENV/dream_MODE.gif; a PNG plot goes beside it)"""
+    """output GIF (default: checkpoints/ENV/dream_MODE.gif; the PNG filmstrip goes beside it)"""
 
 
 def main(cfg: Config):
     pipeline.prepare(cfg, "visualize_dream")
     return pipeline.dream_video(cfg, mode=cfg.mode, episode=cfg.episode, policy=cfg.policy, steps=cfg.steps,
-                                temperature=cfg.temperature, out=cfg.out)
+                                temperature=cfg.temperature, out=cfg.out or cfg.run.dream_video(cfg.mode))
 
 
 if __name__ == "__main__":

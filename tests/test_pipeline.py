@@ -90,6 +90,9 @@ def test_free_dream_visualizer(smoke_root, tmp_path):
                          "--policy", policy, "--steps", "20", "--out", gif)
         assert res.returncode == 0, res.stderr[-2000:]
         assert 1 <= len(iio.imread(gif)) <= 21 and gif.with_suffix(".png").exists()
+        assert str(gif.with_suffix(".png")) in res.stdout  # the filmstrip's path, printed
+        strip = iio.imread(gif.with_suffix(".png"))  # the dream's row alone: shorter than compare's three rows
+        assert strip.shape[0] < iio.imread(smoke_root / "checkpoints" / "cartpole" / "dream_compare.png").shape[0]
     assert "--policy" in one_error_line(run_script("visualize_dream.py", "--root", smoke_root, "--mode", "free",
                                                    "--policy", "greedy"))
 

@@ -14,6 +14,7 @@ import torch
 from conftest import one_error_line, run_inproc
 
 from vmavc import VmavcError
+from vmavc.run import Run
 from vmavc.views.play import DreamPlay, run
 
 
@@ -80,9 +81,9 @@ def test_play_needs_a_world_model(tmp_path):
 def test_handing_over_needs_a_controller(smoke_run, tmp_path):
     ck = tmp_path / "ck"
     shutil.copytree(smoke_run / "checkpoints" / "cartpole", ck)
-    (ck / "controller.pt").unlink()
+    Run(ck).controller().unlink()
     s = DreamPlay(ck, "cartpole")
-    with pytest.raises(VmavcError, match="no controller.pt"):
+    with pytest.raises(VmavcError, match=f"no {Run(ck).controller().name}"):
         s.control("controller")
     with pytest.raises(VmavcError, match="outside"):
         s.step(2)

@@ -28,6 +28,7 @@ from vmavc.envs.pixels import DUMMY_SET_BY_VMAVC
 from vmavc.envs.registry import get_spec, make_pixel_env
 from vmavc.errors import VmavcError
 from vmavc.models.controller import load_controller
+from vmavc.run import Run
 from vmavc.seeding import episode_seed
 
 CONTROL_KEYS = {"tab": "switch", "c": "controller", "+": "hotter", "=": "hotter", "-": "colder", "r": "reset",
@@ -59,14 +60,15 @@ class DreamPlay:
 
     def __post_init__(self):
         self.ckpt_dir = Path(self.ckpt_dir)
-        for name in ("vae.pt", "mdnrnn.pt"):
-            if not (self.ckpt_dir / name).exists():
-                raise VmavcError(f"no trained world model for {self.env} in {self.ckpt_dir} ({name} is missing): run "
-                                 f"`make pipeline ENV={self.env}` (or stages 1-4) first")
+        run = Run(self.ckpt_dir)
+        for path in (run.vae, run.mdnrnn):
+            if not path.exists():
+                raise VmavcError(f"no trained world model for {self.env} in {self.ckpt_dir} ({path.name} is missing): "
+                                 f"run `make pipeline ENV={self.env}` (or stages 1-4) first")
         self.spec = get_spec(self.env)
         self.vae, self.mdn = load_world_model(self.ckpt_dir, self.env)
-        c = self.ckpt_dir / "controller.pt"
-        self.controller = load_controller(c) if c.exists() else None
+        self.controller_file = run.controller()
+        self.controller = load_controller(self.controller_file) if self.controller_file.exists() else None
         self.obs_preset = self.vae.checkpoint["dataset"]["obs_preset"]
         self.real = make_pixel_env(self.env, self.obs_preset)
         self.n_actions = int(self.real.action_space.n)
@@ -93,7 +95,8 @@ class DreamPlay:
     @torch.no_grad()
     def controller_action(self) -> int:
         if self.controller is None:
-            raise VmavcError(f"no controller.pt in {self.ckpt_dir}: train one (stage 6) to hand it control")
+            raise VmavcError(f"no {self.controller_file.name} in {self.ckpt_dir}: train one (stage 6) to hand it "
+                             "control")
         z, state = (self.z_dream, self.state_dream) if self.view == "dream" else (self.z_real, self.state_real)
         return int(self.controller.act(z, state[0])[0])
 
@@ -155,7 +158,8 @@ class DreamPlay:
             self.view = "real" if self.view == "dream" else "dream"
         elif name == "controller":
             if self.controller is None and self.driver == "person":
-                raise VmavcError(f"no controller.pt in {self.ckpt_dir}: train one (stage 6) to hand it control")
+                raise VmavcError(f"no {self.controller_file.name} in {self.ckpt_dir}: train one (stage 6) to hand it "
+                             "control")
             self.driver = "controller" if self.driver == "person" else "person"
         elif name == "hotter":
             self.temperature = round(min(self.temperature + 0.1, 3.0), 2)

@@ -24,6 +24,7 @@ from PIL import Image
 from vmavc.envs.registry import env_names, get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_text
+from vmavc.run import Run
 from vmavc.views.figures import attention_weights, compare
 
 
@@ -42,7 +43,7 @@ def episode_view(ckpt_dir: Path, episodes_path: Path, env: str, *, seed: int = 0
             "labels": r["labels"], "frames": [[_png(p[t]) for t in range(n)] for p in r["panels"]],
             "p_done": [round(float(x), 4) for x in r["p_done"][:n]],
             "reward": [None if np.isnan(x) else round(float(x), 4) for x in r["reward"][:n]]}
-    if (Path(ckpt_dir) / "critic_avf.pt").exists() or (Path(ckpt_dir) / "avf.pt").exists():
+    if Run(ckpt_dir).attention_critic.exists():  # the run has an AVF
         a = attention_weights(Path(ckpt_dir), Path(episodes_path), r["episode"], env)
         view["attention"] = [[round(float(x), 4) for x in row] for row in a["alpha"][:n].tolist()]
     return view
@@ -50,13 +51,13 @@ def episode_view(ckpt_dir: Path, episodes_path: Path, env: str, *, seed: int = 0
 
 def trained_runs(roots) -> list[tuple[Path, Path, str]]:
     """(checkpoint folder, episode file, env) of every env with a trained world model under the
-    run ``roots`` (each holding ``checkpoints/<env>/`` and ``data/<env>/``)."""
+    run ``roots`` (each holding ``checkpoints/<env>/`` and ``data/<env>/``: :meth:`Run.of`)."""
     found = []
     for root in roots:
         for env in env_names():
-            ck, ep = Path(root) / "checkpoints" / env, Path(root) / "data" / env / "episodes.h5"
-            if (ck / "vae.pt").exists() and (ck / "mdnrnn.pt").exists() and ep.exists():
-                found.append((ck, ep, env))
+            run = Run.of(root, env)
+            if run.vae.exists() and run.mdnrnn.exists() and run.episodes.exists():
+                found.append((run.ckpt, run.episodes, env))
     return found
 
 
@@ -64,8 +65,8 @@ def views_of(roots, seed: int = 0) -> list[dict]:
     """:func:`episode_view` of every trained env under ``roots``; an error where there is none."""
     found = trained_runs(roots)
     if not found:
-        raise VmavcError(f"no trained world model under {', '.join(map(str, roots))} (checkpoints/<env>/vae.pt and "
-                         "mdnrnn.pt): run `make pipeline` first")
+        raise VmavcError(f"no trained world model under {', '.join(map(str, roots))} (no checkpoints/<env>/ with a "
+                         "trained V and M beside data/<env>/ episodes): run `make pipeline` first")
     return [episode_view(ck, ep, env, seed=seed) for ck, ep, env in found]
 
 
