@@ -81,7 +81,7 @@ bench: bench-collect bench-dream
 lint: venv
 	$(PY) -m ruff check vmavc stages tools tests
 
-# Every seed of the whole pipeline, each under runs/ENV/seedK: the README's results table.
+# Every seed of the whole pipeline, each under runs/ENV/seedK -> runs/ENV/experiment.json.
 experiment: venv
 	$(PY) tools/experiment.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
 
@@ -93,18 +93,17 @@ clean-venv:
 compare: venv
 	$(PY) tools/compare.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
 
-# Tables 1-2, the costs and Fig. 7 from every env's comparison under RUNS -> REPORT (its figures in
-# img/ beside it), and the page RUNS/report.html; trains nothing. From the committed results (the
-# default RUNS) it also rewrites README's headline tables; from other runs only with README=FILE.
+# Tables 1-2 (again by seed at the end), the costs and Fig. 7 from every env's comparison under RUNS
+# -> REPORT (its figures in img/ beside it), and the page RUNS/report.html; trains nothing and writes
+# no other document. The default rebuilds the committed docs/report.md from docs/results/.
 RUNS    ?= docs/results
 REPORT  ?= docs/report.md
-README  ?= $(if $(filter docs/results,$(RUNS)),README.md,)
 # World Models' temperature table: one controller per dream tau, dream against real return
 temperature: venv
 	$(PY) tools/temperature.py --env $(ENV) $(ARGS)
 
 report: venv
-	$(PY) tools/report.py --runs $(RUNS) --out $(REPORT) $(if $(README),--readme $(README),) $(ARGS)
+	$(PY) tools/report.py --runs $(RUNS) --out $(REPORT) $(ARGS)
 
 # The page (no server): every env trained under ROOT, frame by frame -> ROOT/viewer.html
 viewer: venv

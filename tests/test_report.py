@@ -1,0 +1,114 @@
+"""The report (vmavc.lab.report, tools/report.py): its tables by seed, the committed report
+rebuilt from the committed results, and the documents it does not write (the README, kept a
+user's document of at most 200 lines)."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import pytest
+from conftest import REPO, run_script
+
+from vmavc.lab import report
+
+README_LINES = 200
+
+
+def _agg(mean, lo, hi, n):
+    return {"mean": mean, "iqm": mean, "mean_ci": [lo, hi], "iqm_ci": [lo, hi], "per_seed": [], "seeds": n}
+
+
+@pytest.fixture()
+def runs(tmp_path):
+    """Two comparisons by hand: CartPole-v0 (seeds 1-3, rows on some seeds only) and the
+    penetration mission (seeds 3-4, CMA-ES on seed 4 alone)."""
+    ev = {"name": "test", "episodes": 2, "test": "episode_seed(seed + 1000000, i)"}
+    cartpole = {"env": "cartpole", "seeds": [1, 2, 3], "evaluation": ev,
+                "aggregate": {"mean_return": {"vmavc": _agg(200.0, 200.0, 200.0, 3), "sb3_ppo_10x": _agg(192.49, 190.0, 194.98, 2),
+                                              "sb3_dqn_10x": _agg(150.0, 150.0, 150.0, 1)}},
+                "per_seed": [{"seed": 1, "vmavc": {"mean_return": 200.0}, "sb3_ppo_10x": {"mean_return": 194.98}},
+                             {"seed": 2, "vmavc": {"mean_return": 200.0}, "sb3_ppo_10x": {"mean_return": 190.0},
+                              "sb3_dqn_10x": {"mean_return": 150.0}},
+                             {"seed": 3, "vmavc": {"mean_return": 200.0}}]}
+    rates = {"success_rate": (0.9, 0.8), "shot_down_rate": (0.1, 0.15), "fuel_out_rate": (0.0, 0.05)}
+    pen = {"env": "penetration", "seeds": [3, 4], "evaluation": ev,
+           "aggregate": {"mean_return": {"vmavc": _agg(1.0, 0.9, 1.1, 2), "vmc_cma": _agg(0.1, 0.1, 0.1, 1)},
+                         **{k: {"vmavc": _agg(sum(v) / 2, min(v), max(v), 2), "vmc_cma": _agg(v[1] / 2, v[1] / 2, v[1] / 2, 1)}
+                            for k, v in rates.items()}},
+           "per_seed": [{"seed": 3, "vmavc": {k: v[0] for k, v in rates.items()}},
+                        {"seed": 4, "vmavc": {k: v[1] for k, v in rates.items()}, "vmc_cma": {k: v[1] / 2 for k, v in rates.items()}}]}
+    for c in (cartpole, pen):
+        (tmp_path / c["env"]).mkdir()
+        (tmp_path / c["env"] / "comparison.json").write_text(json.dumps(c))
+    return tmp_path
+
+
+def test_the_report_ends_with_both_tables_by_seed(runs):
+    report.main(report.Config(runs=runs, out=runs / "report.md"))
+    md = (runs / "report.md").read_text()
+    by_seed = md[md.index("## Every seed, by seed\n"):]
+    assert (
+        "| method | CartPole-v0 (seeds 1-3) |\n|---|---|\n"
+        "| PPO in the dream, AVF critic (VMAV-C) | **200.0 [200.0, 200.0], IQM 200.0; 200.0 on every seed** |\n"
+        # 194.98 is under CartPole-v0's solved bar of 195 (its spec's): never printed as 195.0
+        "| SB3 PPO from pixels, 10x the real steps | 192.5 [190.0, 194.98], IQM 192.5; 194.98 / 190.0 (2 seeds) |\n"
+        "| SB3 DQN from pixels, 10x the real steps | 150.0 [150.0, 150.0], IQM 150.0; 150.0 (seed 2 only) |\n") in by_seed
+    assert (
+        "| method | success [95% CI] | per seed (3, 4) | shot down [95% CI] | per seed (3, 4) "
+        "| fuel out [95% CI] | per seed (3, 4) |\n"
+        "|---|---|---|---|---|---|---|\n"
+        "| PPO in the dream, AVF critic (VMAV-C) | **85.0 [80.0, 90.0]** | 90.0 / 80.0 | 12.5 [10.0, 15.0] | 10.0 / 15.0 "
+        "| 2.5 [0.0, 5.0] | 0.0 / 5.0 |\n"
+        "| CMA-ES in the dream (World Models' VM-C) | 40.0 [40.0, 40.0] (seed 4) | - / 40.0 | **7.5 [7.5, 7.5] (seed 4)** | - / 7.5 "
+        "| 2.5 [2.5, 2.5] (seed 4) | - / 2.5 |\n") in by_seed
+    assert "| 192.5 [190.0, 194.98]<br>IQM 192.5; 2 seeds: " in md[:md.index("## Every seed, by seed")]  # Table 1's cell too
+
+
+def test_the_solved_bar_comes_from_the_envs_spec():
+    import gymnasium as gym
+
+    from vmavc.envs import env_names, get_spec
+
+    for env in env_names():
+        spec = get_spec(env)
+        if spec.solved is not None and spec.solved[0] == "mean_return":  # a gymnasium env's reward_threshold
+            assert report._threshold(env) == spec.solved[1] == gym.spec(spec.gym_id).reward_threshold
+        else:
+            assert report._threshold(env) is None
+    assert report._number(194.98, 195.0) == "194.98" and report._number(194.98, None) == "195.0"
+
+
+def test_the_report_writes_no_readme(runs, tmp_path, monkeypatch):
+    """The report writes the report, its figures and the page, never a README: not the repo's,
+    not one beside the runs or in the current folder, and it has no option for one."""
+    old = "# x\n\n<!-- report:table1 -->\nold\n<!-- /report:table1 -->\n\n<!-- report:table2 -->\n<!-- /report:table2 -->\n"
+    for folder in (runs, runs.parent):
+        (folder / "README.md").write_text(old)
+    repo_readme = (REPO / "README.md").read_bytes()
+    monkeypatch.chdir(runs.parent)
+    report.main(report.Config(runs=runs, out=runs / "report.md"))
+    assert (runs / "README.md").read_text() == (runs.parent / "README.md").read_text() == old
+    assert (REPO / "README.md").read_bytes() == repo_readme
+    assert "readme" not in {f.lower() for f in report.Config.__dataclass_fields__}
+    out = run_script("report.py", "--runs", runs, "--out", runs / "again.md", "--readme", runs / "README.md", folder="tools")
+    assert out.returncode != 0 and not (runs / "again.md").exists()  # an unknown option: nothing written
+    assert (runs / "README.md").read_text() == old
+    recipe = re.search(r"^report:.*\n((?:\t.*\n)+)", (REPO / "Makefile").read_text(), re.M)
+    assert recipe and "tools/report.py" in recipe.group(1) and "readme" not in recipe.group(1).lower()
+
+
+def test_the_readme_is_a_users_document_within_200_lines():
+    text = (REPO / "README.md").read_text()
+    n = len(text.splitlines())
+    assert n <= README_LINES, f"README.md has {n} lines, over {README_LINES}: results and history go to docs/results.md"
+    assert "<!-- report:" not in text  # no tables written into it
+    assert "docs/report.md" in text and "docs/results.md" in text
+
+
+def test_make_report_rebuilds_the_committed_report(tmp_path):
+    """The committed docs/report.md is what the committed results in docs/results/ give (the
+    figures drawn into a temporary folder, the committed ones left alone)."""
+    committed = (REPO / "docs" / "report.md").read_text()
+    assert report.build(REPO / "docs" / "results", out_dir=tmp_path) == committed, \
+        "docs/report.md is not what `make report` writes from docs/results/: run `make report`"
