@@ -28,7 +28,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import time
 from pathlib import Path
 
@@ -52,6 +51,7 @@ from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_copy, atomic_write_json, clean_stale_temps, require_writable
 from vmavc.models.vae import VAE
+from vmavc.run import Run
 from vmavc.train.avf import avf_complete, pretrain_avf
 from vmavc.train.common import check_same_data, dataset_identity, set_threads, setup_torch
 from vmavc.train.mdnrnn import train_mdnrnn
@@ -68,7 +68,7 @@ def prepare(cfg: RunConfig, command: str) -> None:
     require_writable(cfg.run.ckpt)
     clean_stale_temps(cfg.run.data)
     clean_stale_temps(cfg.run.ckpt)
-    atomic_write_json(cfg.run.ckpt / "config.json", {"command": command, "config": to_dict(cfg), "versions": versions()})
+    atomic_write_json(cfg.run.config, {"command": command, "config": to_dict(cfg), "versions": versions()})
 
 
 def check_data(cfg: RunConfig) -> dict:
@@ -115,7 +115,7 @@ def train_v(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
 def encode(cfg: RunConfig, *, fresh: bool = False, batch: int = 512) -> dict:
     """Stage 3: encode every frame with the VAE (skipped when the latents are up to date)."""
     check_data(cfg)
-    episodes, vae_path, out = cfg.run.episodes, cfg.run.ckpt / "vae.pt", cfg.run.latents
+    episodes, vae_path, out = cfg.run.episodes, cfg.run.vae, cfg.run.latents
     device = setup_torch(cfg.threads, cfg.device, cfg.seed)
     dataset = dataset_identity(episodes)
     if not fresh and vae_path.exists() and latents_valid(out, episodes, vae_path):
@@ -134,9 +134,9 @@ def probe(cfg: RunConfig) -> dict:
     held-out reconstruction error beside the mean training frame's -> ``probe.json``, ``probe.png``."""
     check_data(cfg)
     set_threads(cfg.threads)
-    r = state_probe(cfg.run.episodes, cfg.run.latents, cfg.run.ckpt / "vae.pt", seed=cfg.seed)
-    atomic_write_json(cfg.run.ckpt / "probe.json", r)
-    probe_figure(r, cfg.run.ckpt / "probe.png")
+    r = state_probe(cfg.run.episodes, cfg.run.latents, cfg.run.vae, seed=cfg.seed)
+    atomic_write_json(cfg.run.probe(), r)
+    probe_figure(r, cfg.run.probe(suffix=".png"))
     print("probe: held-out R^2 " + ", ".join(f"{k} {v:.3f}" for k, v in r["r2"].items())
           + f"; recon mse/pixel {r['recon_mse_per_pixel']:.5f} (mean frame {r['mean_frame_mse_per_pixel']:.5f})")
     for k in r["position_like"]:
@@ -165,13 +165,13 @@ def train_m(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
 def train_avf(cfg: RunConfig, *, fresh: bool = False) -> dict:
     """Stage 5: pre-train the AVF on the real encoded sequences (skipped when complete for this M)."""
     check_data(cfg)
-    mdn_path = cfg.run.ckpt / "mdnrnn.pt"
+    mdn_path = cfg.run.mdnrnn
     check_env(load_checkpoint(mdn_path, "mdnrnn"), cfg.env, mdn_path)
     if not fresh and avf_complete(cfg.run.ckpt, cfg.avf, cfg.ppo.gamma):
-        print(f"avf: {cfg.run.ckpt / 'avf.pt'} is up to date (use --fresh to retrain)")
+        print(f"avf: {cfg.run.avf} is up to date (use --fresh to retrain)")
         return {"skipped": True}
     if fresh:
-        (cfg.run.ckpt / "avf_last.pt").unlink(missing_ok=True)
+        cfg.run.last("avf").unlink(missing_ok=True)
     m = pretrain_avf(cfg.run.episodes, cfg.run.latents, cfg.run.ckpt, cfg.avf, gamma=cfg.ppo.gamma, seed=cfg.seed,
                      threads=cfg.threads, device=cfg.device)
     print(f"avf: n-step TD loss {m['losses'][0]:.3f} -> {m['loss']:.3f} over {len(m['losses'])} epochs; {m['seconds']:.0f} s")
@@ -208,8 +208,8 @@ def evaluate(cfg: RunConfig) -> dict:
                        split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
                               "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"}, shield=shield_settings(cfg),
                        members=e.members)
-    if (cfg.run.ckpt / "critic_avf.pt").exists() or (cfg.run.ckpt / "avf.pt").exists():
-        attention_figure(cfg.run.ckpt, cfg.run.episodes, cfg.run.ckpt / "attention.png", env=cfg.env)
+    if cfg.run.attention_critic.exists():
+        attention_figure(cfg.run.ckpt, cfg.run.episodes, cfg.run.attention_png, env=cfg.env)
     spec = get_spec(cfg.env)
     extra = "".join(f", {k} {r[k]:.3f}" + " [{:.3f}, {:.3f}]".format(*r[f"{k}_ci95"]) for k in spec.outcomes)
     if r.get("real_decisions") not in (None, r["real_env_steps"]):
@@ -241,7 +241,7 @@ def dream_video(cfg: RunConfig, *, mode: str = "compare", episode: int | None = 
         r = free(cfg.run.ckpt, cfg.run.episodes, policy, steps, temperature, cfg.seed, env=cfg.env)
     else:
         raise VmavcError(f"--mode must be 'compare' or 'free', got {mode!r}")
-    gif, png = write_outputs(r, out or cfg.run.ckpt / f"dream_{mode}.gif")
+    gif, png = write_outputs(r, out or cfg.run.dream_video(mode))
     print(f"dream: {gif} and {png}")
     return gif, png
 
@@ -260,26 +260,12 @@ def episode_figure(cfg: RunConfig, *, episodes: int = 12, out: Path | None = Non
 
 
 # ---- the whole pipeline ------------------------------------------------------------------------------
-def round_controllers(ckpt: Path) -> list[tuple[int, Path]]:
-    """(round, path) of every ``controller_round<r>.pt`` :func:`main` kept in ``ckpt``, in round
-    order (the controller each round went on from)."""
-    return sorted((int(m.group(1)), p) for p in ckpt.glob("controller_round*.pt")
-                  if (m := re.fullmatch(r"controller_round(\d+)\.pt", p.name)))
-
-
-def last_round(ckpt_dir: Path) -> int | None:
-    """The round the last controller went on from (its ``controller_round<r>.pt``; its M was
-    fine-tuned from ``mdnrnn_round<r>.pt``); None for a run without iterative rounds."""
-    rounds = round_controllers(ckpt_dir)
-    return rounds[-1][0] if rounds else None
-
-
 def finished_run(cfg: RunConfig, out: Path) -> Path:
     """The checkpoint folder of the finished run under ``cfg.root``, for work replayed on it into
     ``out``, which must not exist yet."""
     src = cfg.run.ckpt
-    if not (src / "mdnrnn.pt").exists():
-        raise VmavcError(f"no finished run under {cfg.root} (no {src / 'mdnrnn.pt'})")
+    if not cfg.run.mdnrnn.exists():
+        raise VmavcError(f"no finished run under {cfg.root} (no {cfg.run.mdnrnn})")
     if out.exists():
         raise VmavcError(f"--out {out} exists: choose a new folder")
     return src
@@ -288,10 +274,11 @@ def finished_run(cfg: RunConfig, out: Path) -> Path:
 def replay_root(out: Path, env: str, src_data: Path) -> Path:
     """A new root for work replayed on a finished run's data: out/checkpoints/<env> (empty) and
     out/data/<env> -> the run's data (read only there). Returns the checkpoint folder."""
-    (out / "checkpoints" / env).mkdir(parents=True)
-    (out / "data").mkdir()
-    os.symlink(Path(src_data).resolve(), out / "data" / env)
-    return out / "checkpoints" / env
+    run = Run.of(out, env)
+    run.ckpt.mkdir(parents=True)
+    run.data.parent.mkdir()
+    os.symlink(Path(src_data).resolve(), run.data)
+    return run.ckpt
 
 
 def main(cfg: RunConfig) -> dict:
@@ -300,79 +287,80 @@ def main(cfg: RunConfig) -> dict:
     times: dict[str, float] = {}
     t_all = time.perf_counter()
     rounds, k, eps = cfg.rounds.rounds, cfg.rounds.episodes, cfg.rounds.epsilon
-    ckpt = cfg.run.ckpt
-    round_policy = f"{'shielded' if cfg.rounds.shield else 'controller'}:{ckpt}:{eps}"
+    run = cfg.run
+    round_policy = f"{'shielded' if cfg.rounds.shield else 'controller'}:{run.ckpt}:{eps}"
 
-    def run(name: str, fn, *args, **kwargs):
+    def timed(name: str, fn, *args, **kwargs):
         t0 = time.perf_counter()
         out = fn(*args, **kwargs)
         times[name] = times.get(name, 0.0) + time.perf_counter() - t0
         return out
 
-    def keep(src: str, dst: str) -> Path:
+    def keep(src: Path, dst: Path) -> Path:
         """Keep a copy of ``src`` (a round's model or evaluation) as ``dst``, atomically."""
-        return atomic_copy(ckpt / src, ckpt / dst)
+        return atomic_copy(src, dst)
 
-    def trained_before(last: str, kind: str, updated) -> bool:
-        """Whether the resume point ``last`` is not of the episode file as ``updated``: absent (a
-        round's fine-tuning killed in its first epoch, whose fresh start unlinks it) or older."""
-        path = ckpt / last
+    def trained_before(kind: str, updated) -> bool:
+        """Whether the resume point of ``kind``'s training is not of the episode file as
+        ``updated``: absent (a round's fine-tuning killed in its first epoch, whose fresh start
+        unlinks it) or older."""
+        path = run.last(kind)
         return not path.exists() or load_checkpoint(path, kind)["dataset"].get("updated") != updated
 
-    run("collect", collect, cfg, **first_collection_budget(cfg))
+    timed("collect", collect, cfg, **first_collection_budget(cfg))
     with EpisodeStore(cfg.run.episodes) as store:
         first = first_collection_episodes(cfg, store.lengths if store.env_steps is None else store.env_steps)
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
     result = None
     v_rounds = rounds and cfg.vae.round_epochs > 0
     if not (rounds_begun and v_rounds):  # once a round has fine-tuned V, V is that round's
-        run("vae", train_v, cfg)
-    run("encode", encode, cfg)
-    run("probe", probe, cfg)
+        timed("vae", train_v, cfg)
+    timed("encode", encode, cfg)
+    timed("probe", probe, cfg)
     if not rounds_begun:
-        run("mdnrnn", train_m, cfg)
-        run("avf", train_avf, cfg)
-        run("controller", train_c, cfg, controllers=1 if rounds else None)
-        result = run("evaluate", evaluate, cfg)
+        timed("mdnrnn", train_m, cfg)
+        timed("avf", train_avf, cfg)
+        timed("controller", train_c, cfg, controllers=1 if rounds else None)
+        result = timed("evaluate", evaluate, cfg)
     if rounds and not rounds_begun:
-        keep("eval.json", "eval_round0.json")
+        keep(run.eval_json(), run.eval_json(round=0))
     for r in range(1, rounds + 1):
         print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps}"
               f"{', with the shield' if cfg.rounds.shield else ''})")
-        run("collect", collect, cfg, episodes=first + r * k, policy=round_policy)
+        timed("collect", collect, cfg, episodes=first + r * k, policy=round_policy)
         updated = read_header(cfg.run.episodes)["updated"]
         if v_rounds:  # V goes on, weights and optimizer, on the grown file; the previous round's V is kept
-            prev_v, prev_last = ckpt / f"vae_round{r - 1}.pt", ckpt / f"vae_last_round{r - 1}.pt"
-            v_stale = trained_before("vae_last.pt", "vae", updated)
+            prev_v, prev_last = run.model("vae", round=r - 1), run.model("vae", last=True, round=r - 1)
+            v_stale = trained_before("vae", updated)
             if v_stale and not prev_last.exists():
-                keep("vae.pt", prev_v.name)
-                keep("vae_last.pt", prev_last.name)
-            run("vae", train_v, cfg, fresh=v_stale, init_from=prev_last, epochs=cfg.vae.round_epochs)
-        run("encode", encode, cfg)
+                keep(run.vae, prev_v)
+                keep(run.last("vae"), prev_last)
+            timed("vae", train_v, cfg, fresh=v_stale, init_from=prev_last, epochs=cfg.vae.round_epochs)
+        timed("encode", encode, cfg)
         if v_rounds:  # probe.json describes the V beside it
-            if not (ckpt / f"probe_round{r - 1}.json").exists():
-                keep("probe.json", f"probe_round{r - 1}.json")
-            run("probe", probe, cfg)
-        stale = trained_before("mdnrnn_last.pt", "mdnrnn", updated)
-        prev = ckpt / f"mdnrnn_round{r - 1}.pt"
+            if not run.probe(round=r - 1).exists():
+                keep(run.probe(), run.probe(round=r - 1))
+            timed("probe", probe, cfg)
+        stale = trained_before("mdnrnn", updated)
+        prev = run.model("mdnrnn", round=r - 1)
         if stale and not prev.exists():  # keep the previous round's model once; fine-tune it on the grown file
-            keep("mdnrnn.pt", prev.name)
-        run("mdnrnn", train_m, cfg, fresh=stale, init_from=prev if prev.exists() else None, epochs=cfg.mdn.round_epochs)
-        run("avf", train_avf, cfg)
-        prev_c = ckpt / f"controller_round{r - 1}.pt"
+            keep(run.mdnrnn, prev)
+        timed("mdnrnn", train_m, cfg, fresh=stale, init_from=prev if prev.exists() else None, epochs=cfg.mdn.round_epochs)
+        timed("avf", train_avf, cfg)
+        prev_c = run.model("controller", round=r - 1)
         if not prev_c.exists():  # keep the previous round's controller; this round's goes on from it
-            keep("controller.pt", prev_c.name)
+            keep(run.controller(), prev_c)
         scratch = r == rounds and cfg.rounds.final_from_scratch
-        run("controller", train_c, cfg, init_from=None if scratch else prev_c,
+        timed("controller", train_c, cfg, init_from=None if scratch else prev_c,
             total_steps=cfg.ppo.total_steps if scratch else cfg.ppo.round_steps,
             controllers=cfg.ppo.final_controllers if r == rounds else 1)
-        result = run("evaluate", evaluate, cfg)
-        keep("eval.json", f"eval_round{r}.json")
-    run("dream video", dream_video, cfg)
-    run("episode figure", episode_figure, cfg)
-    evals = [json.loads((ckpt / f"eval_round{r}.json").read_text()) for r in range(rounds + 1)] if rounds else []
+        result = timed("evaluate", evaluate, cfg)
+        keep(run.eval_json(), run.eval_json(round=r))
+    timed("dream video", dream_video, cfg)
+    timed("episode figure", episode_figure, cfg)
+    evals = [json.loads(run.eval_json(round=r).read_text()) for r in range(rounds + 1)] if rounds else []
     if result is None:
-        result = json.loads((ckpt / "eval.json").read_text())
+        result = json.loads(run.eval_json().read_text())
     total = time.perf_counter() - t_all
     print("pipeline times: " + ", ".join(f"{key} {v:.0f}s" for key, v in times.items()) + f"; total {total:.0f}s")
     if evals:

@@ -26,6 +26,7 @@ from vmavc.errors import VmavcError
 
 MODELS = ("vae", "mdnrnn", "avf", "controller")
 """the trained models of a run, in pipeline order (``<name>.pt``)"""
+_NAME = re.compile(r"[a-z][a-z0-9_.]*")  # a file's stem: never a path, never hidden (the temperature sweep's controller_tau0.5)
 
 
 @dataclass(frozen=True)
@@ -80,7 +81,7 @@ class Run:
     def model(self, name: str, *, last: bool = False, round: int | None = None) -> Path:
         """``<name>.pt``; ``last``: its resume point ``<name>_last.pt``; ``round``: the copy kept
         of it as round ``round`` left it (``<name>_round<r>.pt``, ``<name>_last_round<r>.pt``)."""
-        if not re.fullmatch(r"[a-z][a-z0-9_]*", name):
+        if not _NAME.fullmatch(name) or ".." in name:
             raise VmavcError(f"bad model name {name!r}")
         stem = name + ("_last" if last else "") + ("" if round is None else f"_round{int(round)}")
         return self.ckpt / f"{stem}.pt"
@@ -120,7 +121,7 @@ class Run:
 
     def agent_file(self, name: str) -> Path:
         """A policy saved by another library (``<name>.zip``: the comparison's SB3 rows)."""
-        if not re.fullmatch(r"[a-z][a-z0-9_]*", name):
+        if not _NAME.fullmatch(name) or ".." in name:
             raise VmavcError(f"bad agent name {name!r}")
         return self.ckpt / f"{name}.zip"
 
@@ -154,7 +155,7 @@ class Run:
     def record(self, name: str, suffix: str = ".json") -> Path:
         """Another named record or figure of the run (``compare.json``, ``hazard_calibration.json``,
         ``routes.png``, ...): the name with its suffix."""
-        if not re.fullmatch(r"[a-z][a-z0-9_]*", name) or not re.fullmatch(r"\.[a-z0-9]+", suffix):
+        if not _NAME.fullmatch(name) or ".." in name or not re.fullmatch(r"\.[a-z0-9]+", suffix):
             raise VmavcError(f"bad record name {name + suffix!r}")
         return self.ckpt / f"{name}{suffix}"
 

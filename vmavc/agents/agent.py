@@ -26,32 +26,45 @@ from vmavc.io import file_sha256
 from vmavc.models.controller import load_controller
 from vmavc.models.mdnrnn import MDNRNN
 from vmavc.models.vae import VAE
+from vmavc.run import Run
+
+
+def _file(ckpt_dir: Path, f: str | Path | None, default: Path) -> Path:
+    """``f`` as a file of the run in ``ckpt_dir``: a bare file name is one of its folder, a path
+    is taken as it is, None is the run's own (``default``)."""
+    if f is None:
+        return default
+    f = Path(f)
+    return ckpt_dir / f if f.parent == Path(".") else f
 
 
 def load_world_model(ckpt_dir: str | Path, env: str | None = None, device: str | torch.device = "cpu",
-                     mdnrnn: str = "mdnrnn.pt", vae: str = "vae.pt") -> tuple[VAE, MDNRNN]:
-    """V and M (``vae`` and ``mdnrnn``, files of ``ckpt_dir``) of ``ckpt_dir``, checked to be
-    of ``env`` (when given) and to belong together."""
+                     mdnrnn: str | Path | None = None, vae: str | Path | None = None) -> tuple[VAE, MDNRNN]:
+    """V and M of the run in ``ckpt_dir`` (its own, or the files ``vae`` and ``mdnrnn``: names in
+    its folder or paths), checked to be of ``env`` (when given) and to belong together."""
     ckpt_dir = Path(ckpt_dir)
-    v = VAE.load(ckpt_dir / vae, device)
-    mdn = MDNRNN.load(ckpt_dir / mdnrnn, device)
+    run = Run(ckpt_dir)
+    vae_path, mdn_path = _file(ckpt_dir, vae, run.vae), _file(ckpt_dir, mdnrnn, run.mdnrnn)
+    v = VAE.load(vae_path, device)
+    mdn = MDNRNN.load(mdn_path, device)
     env = env or v.checkpoint["dataset"].get("env")
-    check_env(v.checkpoint, env, ckpt_dir / vae)
-    check_env(mdn.checkpoint, env, ckpt_dir / mdnrnn)
+    check_env(v.checkpoint, env, vae_path)
+    check_env(mdn.checkpoint, env, mdn_path)
     want = mdn.checkpoint["dataset"].get("vae_sha256")
-    if want is not None and want != file_sha256(ckpt_dir / vae):
-        raise VmavcError(f"{ckpt_dir / mdnrnn} was trained on the latents of another VAE than {ckpt_dir / vae}: "
-                         f"rerun stages 3-4 (encode, train M) or restore the matching {vae}")
+    if want is not None and want != file_sha256(vae_path):
+        raise VmavcError(f"{mdn_path} was trained on the latents of another VAE than {vae_path}: "
+                         f"rerun stages 3-4 (encode, train M) or restore the matching {vae_path.name}")
     return v, mdn
 
 
 class Agent:
     def __init__(self, ckpt_dir: str | Path, device: str | torch.device = "cpu", batch: int = 1, env: str | None = None,
-                 controller="controller.pt", mdnrnn: str = "mdnrnn.pt", vae: str = "vae.pt",
+                 controller=None, mdnrnn: str | Path | None = None, vae: str | Path | None = None,
                  shield: dict | None = None):
-        """``controller``: a controller checkpoint in ``ckpt_dir`` (checked to be trained in
-        the dream of M, the checkpoint ``mdnrnn`` of ``ckpt_dir``, whose latents are those of
-        V, the checkpoint ``vae``), or any object with ``act(z, h, greedy) -> actions``.
+        """``controller``: the run's own controller (None), another controller checkpoint (a
+        file name in ``ckpt_dir`` or a path; checked to be trained in the dream of M, the run's
+        own or the checkpoint ``mdnrnn``, whose latents are those of V, the run's own or the
+        checkpoint ``vae``), or any object with ``act(z, h, greedy) -> actions``.
         ``shield``: :class:`~vmavc.agents.shield.Shield`'s settings (``horizon``, ``draws``,
         ``margin``, ``failure_hazard``): M looks ahead before each decision and overrides the
         controller's action where it is riskier than another by more than the margin."""
@@ -60,13 +73,13 @@ class Agent:
         self.vae, self.mdn = load_world_model(ckpt_dir, env, self.device, mdnrnn, vae)
         self.vae, self.mdn = self.vae.to(self.device), self.mdn.to(self.device)
         self.env = self.vae.checkpoint["dataset"]["env"]
-        if isinstance(controller, (str, Path)):
-            path = ckpt_dir / controller
+        if controller is None or isinstance(controller, (str, Path)):
+            path, mdn_path = _file(ckpt_dir, controller, Run(ckpt_dir).controller()), _file(ckpt_dir, mdnrnn, Run(ckpt_dir).mdnrnn)
             self.controller = load_controller(path, self.device).to(self.device)
             check_env(self.controller.checkpoint, self.env, path)
-            if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(ckpt_dir / mdnrnn):
-                raise VmavcError(f"{path} was trained in the dream of another MDN-RNN than {ckpt_dir / mdnrnn}: "
-                                 f"retrain the controller (stage 6) or restore the matching {mdnrnn}")
+            if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(mdn_path):
+                raise VmavcError(f"{path} was trained in the dream of another MDN-RNN than {mdn_path}: "
+                                 f"retrain the controller (stage 6) or restore the matching {mdn_path.name}")
         elif callable(getattr(controller, "act", None)):  # e.g. an SB3 policy (vmavc.envs.sb3.SB3Controller)
             self.controller = controller
         else:

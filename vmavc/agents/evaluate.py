@@ -4,7 +4,7 @@ Real episodes run B at a time in lockstep through the one real-env loop
 (:func:`vmavc.envs.episodes.run_episodes`; one batched VAE/MDN-RNN/controller call per
 step); episode i is reset with ``episode_seed(seed, i)``, so a run is reproducible. The
 env's reference policies (its spec's ``references``: the random floor, a scripted ceiling)
-fly the same episodes at the agent's decision rate.
+run the same episodes at the agent's decision rate.
 """
 
 from __future__ import annotations
@@ -30,6 +30,7 @@ from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, write_gif
 from vmavc.models.controller import ControllerEnsemble
 from vmavc.models.mdnrnn import learnt_reward
+from vmavc.run import Run
 from vmavc.seeding import episode_seed
 from vmavc.workers import context, start_worker
 
@@ -220,16 +221,18 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
              shield: dict | None = None, members: bool = False) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
     ``eval_real.gif``) there and returns the report. ``members``: an ensemble controller's
-    members also fly the same real episodes, each alone, after the ensemble (the report's
+    members are also evaluated on the same real episodes, each alone, after the ensemble (the report's
     ``members``: each one's summary; nothing for a single controller). ``workers``:
     processes playing the real episodes (:func:`evaluate_real`). ``shield``: the agent's
     look-ahead in M (:class:`~vmavc.agents.shield.Shield`'s settings) in every real episode
     (the members' too); the report gives the settings and how often it overrode the controller."""
     if episodes <= 0:
         raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
-    for name in ("vae.pt", "mdnrnn.pt", "controller.pt"):
-        if not (ckpt_dir / name).exists():
-            raise VmavcError(f"no {name} in {ckpt_dir}: run the training stages first")
+    run = Run(ckpt_dir)
+    models = (run.vae, run.mdnrnn, run.controller())
+    for path in models:
+        if not path.exists():
+            raise VmavcError(f"no {path.name} in {ckpt_dir}: run the training stages first")
     spec = get_spec(env)
     t0 = time.perf_counter()
     agent = Agent(ckpt_dir, batch=10, env=env, shield=shield)  # 10 real episodes in lockstep
@@ -260,7 +263,7 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
         "real_env_steps": env_steps, "real_decisions": decisions, "seed": seed,
         "reset_seeds": f"episode_seed({seed}, i) for i in 0..{episodes - 1}", "action_repeat": real["action_repeat"],
         **({"split": split} if split else {}),
-        "checkpoints": {n: str((ckpt_dir / n).resolve()) for n in ("vae.pt", "mdnrnn.pt", "controller.pt")},
+        "checkpoints": {p.name: str(p.resolve()) for p in models},
         "dataset": {"path": str(Path(episodes_path).resolve()), "updated": header["updated"],
                     "policies": json.loads(header["policies"])},
         "dream_mean_return": dream["dream_mean_return"], "dream_episodes": dream_episodes,
@@ -277,9 +280,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
                             "override_rate": real["shield_overrides"] / max(real["shield_decisions"], 1)}
     if spec.references:  # on the same episodes, deciding as often as the agent
         report["references"] = {p: evaluate_policy(env, agent.obs_preset, p, episodes, seed) for p in spec.references}
-    atomic_write_json(ckpt_dir / "eval.json", report)
+    atomic_write_json(run.eval_json(), report)
     if video_episodes:
-        write_video(real["videos"], ckpt_dir / "eval_real.gif")
+        write_video(real["videos"], run.eval_gif)
     return report
 
 

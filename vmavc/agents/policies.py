@@ -6,7 +6,7 @@
 ``mix:P``                          per episode, ``scripted`` with probability P, else ``random``
 ``controller:DIR[:EPSILON]``       the trained agent in DIR (a checkpoint folder), with
                                    probability EPSILON of a uniform random action
-``shielded:DIR[:EPSILON]``         the same agent flying with the shield DIR's run evaluates
+``shielded:DIR[:EPSILON]``         the same agent acting through the shield DIR's run evaluates
                                    with (its saved config.json's --eval.shield-*)
 """
 

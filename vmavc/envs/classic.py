@@ -153,8 +153,7 @@ CARTPOLE = EnvSpec(
     },
     default_obs="strip", constant_reward=1.0, solved=("mean_return", 195.0),
     state_features=_cartpole_features, position_like=("x", "cos_theta", "sin_theta"),
-    # M 25 epochs with PPO's 1,000,000 dream steps: solved on seeds 1-5 held out within 5 minutes
-    # (with 600,000 dream steps a seed in five missed 195; docs/experiments.md, the 5-minute pipeline)
+    # M for 25 epochs, PPO for 1,000,000 dream steps (how these were chosen: docs/experiments.md)
     config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25}, "ppo": {"gamma": 0.95},
             "mdn": {"predict_reward": False, "epochs": 25}},
     description="CartPole-v0: balance the pole (+1 per step, 200 steps)",
@@ -169,18 +168,14 @@ MOUNTAINCAR = EnvSpec(
     solved=("mean_return", -110.0),
     extras=_mountaincar_dis, state_features=_mountaincar_features, position_like=("position",),
     shaped_rewards={"shaped": _mountaincar_shaped, "shaped_timed": _mountaincar_shaped_timed},
-    # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): a decision every 4
-    # env steps (the car moves 4 times as far between two frames, so M sees its velocity; -102.8
-    # against -156.7 acting every step), 100 episodes of sticky random actions (each held for 2
-    # decisions on average, 8 env steps: the car reaches both slopes and now and then the flag),
-    # V with the colour-rarity weighting (30 epochs over the 4x fewer frames), M learns the
-    # paper's shaped reward with the env's -1 per step added (`shaped_timed`: the paper's alone
-    # pays an extra swing about as much as an early arrival, and half the controllers took it;
-    # its terminal head the flag's bonus), then 2 rounds of 50 episodes by the controller, the
-    # last round's controller trained from scratch. PPO: 2,000,000 dream steps from scratch and
-    # Monte Carlo advantages (GAE lambda 1): the AVF is linear in [z, c], and MountainCar's value
-    # is not; its bias held PPO at -140 on one world model where the MLP critic reached -102
-    # (chosen on the last world models of seeds 1, 2 and 5, their validation reset seeds).
+    # A decision every 4 env steps (the car moves far enough between two frames for M to see its
+    # velocity); sticky random actions (held for 2 decisions on average: the car reaches both
+    # slopes and now and then the flag); V with the colour-rarity weighting; M learns the paper's
+    # shaped reward with the env's -1 per step added (`shaped_timed`) and the flag's bonus in its
+    # terminal head; 2 rounds of 50 episodes by the controller, the last round's controller
+    # trained from scratch; PPO with Monte Carlo advantages (GAE lambda 1), since the AVF is
+    # linear in [z, c] and MountainCar's value is not. The measurements behind each choice, all
+    # on validation episodes: docs/experiments.md.
     config={"data": {"episodes": 200, "steps": None, "test_fraction": 0.2, "policy": "sticky:2"},
             "vae": {"colour_weight": 0.5, "epochs": 30},
             "ppo": {"gamma": 0.99, "gae_lambda": 1.0, "total_steps": 2_000_000, "round_steps": 500_000},
@@ -195,13 +190,10 @@ ACROBOT = EnvSpec(
     action_keys=("left", "down", "right"),  # torque -1, 0, +1
     solved=("mean_return", -100.0),
     constant_reward=-1.0, state_features=_acrobot_features, position_like=("cos_1", "sin_1", "cos_12", "sin_12"),
-    # Chosen on pipeline seed 0, validation reset seeds (docs/experiments.md): sticky random
-    # actions swing the links up (26 of 67 episodes reach the line, against about 3 in 100 for
-    # independent draws), the colour-rarity weighting makes V draw the thin links, a 128-dim
-    # latent places both links on straight lines (the linear state probe: R^2 0.955-0.983 on
-    # seed 0's cos/sin of the angles, against 0.800-0.948 with 32 dims; -94.6 on its validation
-    # episodes, M about 4x the time); the budget stops before 30,000 steps with the last episode
-    # (at most 500 steps) included.
+    # Sticky random actions swing the links up (independent draws seldom reach the line), the
+    # colour-rarity weighting makes V draw the thin links, a 128-dim latent places both links on
+    # straight lines for the linear state probe; the budget stops before 30,000 steps with the
+    # last episode (at most 500 steps) included. The measurements: docs/experiments.md.
     config={"data": {"episodes": None, "steps": 29_500, "test_fraction": 1 / 6, "policy": "sticky:8"},
             "vae": {"colour_weight": 0.5, "z_dim": 128}, "ppo": {"gamma": 0.99}, "mdn": {"predict_reward": False}},
     description="Acrobot-v1: swing the tip above the line (-1 per step, 500 steps)",

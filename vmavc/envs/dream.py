@@ -55,6 +55,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from vmavc.checkpoint import resolve_device
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, MDNOutput, sample_next
+from vmavc.run import Run
 
 
 class DreamVecEnv(VectorEnv):
@@ -77,8 +78,8 @@ class DreamVecEnv(VectorEnv):
     ):
         if model is None:
             if checkpoint_dir is None:
-                raise VmavcError("the dream needs checkpoint_dir (holding mdnrnn.pt) or a model")
-            model = MDNRNN.load(Path(checkpoint_dir) / "mdnrnn.pt")
+                raise VmavcError("the dream needs checkpoint_dir (a run's checkpoint folder, holding its M) or a model")
+            model = MDNRNN.load(Run(checkpoint_dir).mdnrnn)
         if not isinstance(model, MDNRNN):
             raise VmavcError(f"model must be an MDNRNN, got {type(model).__name__}")
         _number("temperature", temperature, 0, 100, low_open=True)

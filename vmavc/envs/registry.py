@@ -103,7 +103,8 @@ class EnvSpec:
         if self.max_episode_steps < 1:
             raise ValueError(f"env {self.name!r}: max_episode_steps must be positive")
         if self.failure is not None and self.failure not in self.outcomes.values():
-            raise ValueError(f"env {self.name!r}: failure {self.failure!r} is not one of its outcomes {sorted(self.outcomes.values())}")
+            raise ValueError(f"env {self.name!r}: failure {self.failure!r} is not one of its outcomes "
+                             f"{sorted(self.outcomes.values())}")
 
     def is_solved(self, report: dict) -> bool | None:
         """Whether a real evaluation's ``report`` (``eval.json``) reaches :attr:`solved`; None

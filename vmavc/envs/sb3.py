@@ -11,7 +11,7 @@ episode was cut by the step limit rather than ended). :class:`DreamSB3VecEnv` pr
 
     model = PPO("MlpPolicy", vmavc.envs.dream_sb3("checkpoints/cartpole", num_envs=64)).learn(200_000)
 
-The observation is the dream's ``[z, h]``; the trained policy flies the real env through the
+The observation is the dream's ``[z, h]``; the trained policy acts in the real env through the
 agent loop (encode the frame, act on [z, h], advance M) with :class:`SB3Controller`::
 
     agent = Agent("checkpoints/cartpole", controller=SB3Controller(model))

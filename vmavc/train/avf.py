@@ -26,6 +26,7 @@ from vmavc.data.latents import LatentEpisodes
 from vmavc.io import fault_point, file_sha256
 from vmavc.models.avf import AVF
 from vmavc.models.mdnrnn import MDNRNN, learnt_reward
+from vmavc.run import Run
 from vmavc.train.common import TBLogger, check_finite, setup_torch
 
 
@@ -68,7 +69,8 @@ def nstep_targets(rewards, done, mask, values, gamma: float, n: int) -> torch.Te
 
 def avf_complete(ckpt_dir: Path, cfg: AVFConfig, gamma: float) -> bool:
     """Is ``avf.pt`` a finished pre-training of this config on the current ``mdnrnn.pt``?"""
-    out, mdn_path = ckpt_dir / "avf.pt", ckpt_dir / "mdnrnn.pt"
+    run = Run(ckpt_dir)
+    out, mdn_path = run.avf, run.mdnrnn
     if not (out.exists() and mdn_path.exists()):
         return False
     done = load_checkpoint(out, "avf")
@@ -81,7 +83,8 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
     """Pre-train the AVF on the MDN-RNN in ``ckpt_dir`` -> ``avf.pt``. ``avf_last.pt`` after every
     epoch is the resume point (a killed run goes on from its last epoch, as if uninterrupted)."""
     device = setup_torch(threads, device, seed)
-    mdn_path = ckpt_dir / "mdnrnn.pt"
+    run = Run(ckpt_dir)
+    mdn_path = run.mdnrnn
     mdn = MDNRNN.load(mdn_path, map_location=device).to(device)
     mdn_sha = file_sha256(mdn_path)
     data = LatentEpisodes(latents_path, episodes_path, learnt_reward(mdn.checkpoint))
@@ -89,7 +92,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
     opt = torch.optim.Adam(avf.parameters(), lr=cfg.lr)
     identity = {**asdict(cfg), "gamma": gamma}
     dataset = {**mdn.checkpoint["dataset"], "mdnrnn_sha256": mdn_sha}
-    last = ckpt_dir / "avf_last.pt"
+    last = run.last("avf")
     start, losses = 0, []
     if last.exists():
         ck = load_checkpoint(last, "avf")
@@ -98,7 +101,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
             opt.load_state_dict(ck["train_state"]["optimizer"])
             set_rng_state(ck["train_state"]["rng"])
             start, losses = ck["train_state"]["epoch"] + 1, list(ck["train_state"]["losses"])
-    tb = TBLogger(ckpt_dir / "tb" / "avf_pretrain", tensorboard)
+    tb = TBLogger(run.tb("avf_pretrain"), tensorboard)
     seq_len, t0 = 32, time.perf_counter()
     step = 0
     for epoch in range(start, cfg.epochs):
@@ -138,7 +141,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
         fault_point("avf_last")
     tb.close()
     metrics = {"loss": losses[-1], "losses": losses, "gamma": gamma, "seconds": time.perf_counter() - t0}
-    save_checkpoint(ckpt_dir / "avf.pt", "avf", avf.config, avf.state_dict(), dataset=dataset, metrics=metrics,
+    save_checkpoint(run.avf, "avf", avf.config, avf.state_dict(), dataset=dataset, metrics=metrics,
                     train_state={"complete": True, "avf_config": identity})
     last.unlink(missing_ok=True)
     return metrics

@@ -15,6 +15,7 @@ from vmavc.checkpoint import load_checkpoint, resolve_device, rng_state, save_ch
 from vmavc.data.store import read_header
 from vmavc.errors import VmavcError
 from vmavc.io import fault_point
+from vmavc.run import Run
 
 
 def set_threads(threads: int) -> None:
@@ -139,8 +140,8 @@ class EpochCheckpointer:
 
     def __init__(self, ckpt_dir: Path, name: str, kind: str, dataset: dict, fresh: bool, extra: dict | None = None):
         self.extra = extra or {}
-        self.last = ckpt_dir / f"{name}_last.pt"
-        self.best = ckpt_dir / f"{name}.pt"
+        self.last = Run(ckpt_dir).last(name)
+        self.best = Run(ckpt_dir).model(name)
         self.kind, self.dataset = kind, dataset
         self.start_epoch, self.best_metric, self.history = 0, math.inf, []
         self.resumed: dict | None = None

@@ -19,6 +19,7 @@ from vmavc.data.latents import LatentEpisodes
 from vmavc.envs.registry import agent_steps, get_spec
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, learnt_reward, mdn_loss
+from vmavc.run import Run
 from vmavc.train.common import (
     EpochCheckpointer,
     TBLogger,
@@ -164,7 +165,7 @@ def train_mdnrnn(
     sigma0 = baseline_sigma(data)
     val_split = "test" if len(data.episode_ids("test")) else "train"
     scales = {"gmm": cfg.beta_gmm, "done": cfg.beta_done, **({"reward": cfg.beta_reward} if predict_reward else {})}
-    tb = TBLogger(ckpt_dir / "tb" / "mdnrnn", tensorboard)
+    tb = TBLogger(Run(ckpt_dir).tb("mdnrnn"), tensorboard)
     t0, seqs, metrics = time.perf_counter(), 0, {}
     step = 0
     for epoch in range(ck.start_epoch, epochs):

@@ -16,6 +16,7 @@ from vmavc.data.store import EpisodeStore
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_path
 from vmavc.models.vae import VAE, colour_bins, colour_weights, vae_loss
+from vmavc.run import Run
 from vmavc.train.common import EpochCheckpointer, TBLogger, autocast, check_finite, dataset_identity, resolve_precision, setup_torch
 
 
@@ -103,7 +104,7 @@ def train_vae(
         weights = colour_weights(store.read("frames", idx), cfg.colour_weight).to(device)
     ck.extra["colour_weights"] = None if weights is None else weights.cpu()
     val = _val_frames(store, cfg.val_frames, seed)
-    tb = TBLogger(ckpt_dir / "tb" / "vae", tensorboard)
+    tb = TBLogger(Run(ckpt_dir).tb("vae"), tensorboard)
     n_train = int(store.frame_mask("train").sum())
     per_epoch = min(n_train, cfg.max_frames_per_epoch or n_train)
     step = ck.start_epoch * (-(-per_epoch // cfg.batch_size))
@@ -141,7 +142,7 @@ def train_vae(
         tb.scalars(step, **{f"val/{k}": v for k, v in metrics.items()})
         metrics["precision"] = precision
         ck.end_epoch(epoch, model, opt, model.config, metrics["loss"], metrics,
-                     on_best=lambda: save_recon_grid(model, val, ckpt_dir / "vae_recon.png", device))
+                     on_best=lambda: save_recon_grid(model, val, Run(ckpt_dir).recon_png, device))
     tb.close()
     store.close()
     return {"skipped": False, "epochs": epochs, **metrics, "seconds": time.perf_counter() - t_start,

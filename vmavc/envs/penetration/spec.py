@@ -112,9 +112,8 @@ PENETRATION = EnvSpec(
         "es": {"cma_diagonal": True, "generations": 10_000, "dream_steps": 2_000_000},
         # a success rate from 200 episodes: a 95% interval about +-4 points wide at 90%. The shield
         # looks 8 decisions ahead in M before each real decision and takes another action when the
-        # controller's is 30 points riskier (horizon chosen on the validation episodes of seeds
-        # 11-13, the margin on those of seeds 14-18: at 10 points it steered round circles so
-        # often that the aircraft ran out of fuel)
+        # controller's is 30 points riskier (both chosen on validation episodes: docs/experiments.md;
+        # a smaller margin steers round the circles so often that the aircraft runs out of fuel)
         "eval": {"episodes": 200, "shield_horizon": 8, "shield_margin": 0.3},
     },
     description="the penetration mission: fly through an air-defence area to a target (success, shot down, fuel out)",
