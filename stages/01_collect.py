@@ -22,7 +22,7 @@ class Config(RunConfig):
 
 
 def main(cfg: Config) -> dict:
-    pipeline.prepare(cfg, "01_collect")
+    pipeline.prepare(cfg, "01_collect", episodes=cfg.out)
     return pipeline.collect(cfg, out=cfg.out)
 
 

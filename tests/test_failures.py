@@ -208,3 +208,75 @@ def test_gif_writer_keeps_frames_and_colours(tmp_path):
     for bad in (frames[0], frames.astype(np.float32), frames[:0]):
         with pytest.raises(ValueError, match="uint8 frames"):
             write_gif(tmp_path / "b.gif", bad, fps=10)
+
+
+# ---- a failing command writes nothing, config.json included ------------------------------------------
+@pytest.fixture
+def collected(tmp_path):
+    """A root with the smoke collection of CartPole and its config.json."""
+    root = tmp_path / "run"
+    out = run_script("01_collect.py", "--root", root, *SMOKE)
+    assert out.returncode == 0, out.stderr[-2000:]
+    return root
+
+
+def _state(path):
+    return (path.read_bytes(), path.stat().st_mtime_ns) if path.exists() else None
+
+
+def _controller_of(folder, env: str):
+    from vmavc.checkpoint import save_checkpoint
+
+    folder.mkdir()
+    save_checkpoint(folder / "controller.pt", "controller", {}, {}, dataset={"env": env})
+    return folder
+
+
+@pytest.mark.parametrize("case", ["foreign episodes", "damaged episodes", "policy of another env", "cuda"])
+def test_a_late_failure_leaves_config_json_as_it_was(collected, case):
+    ck, ep = collected / "checkpoints" / "cartpole", collected / "data" / "cartpole" / "episodes.h5"
+    before = _state(ck / "config.json")
+    assert before is not None
+    if case == "foreign episodes":
+        with h5py.File(ep, "r+") as f:
+            f.attrs["env"] = "acrobot"
+        args, want = ("02_train_vae.py",), "holds episodes of 'acrobot', not 'cartpole'"
+    elif case == "damaged episodes":
+        ep.write_bytes(ep.read_bytes()[:1000])
+        args, want = ("06_train_controller.py", "--seed", "3"), "not a readable HDF5"
+    elif case == "policy of another env":
+        other = _controller_of(collected.parent / "other", "acrobot")
+        args, want = ("01_collect.py", "--data.policy", f"controller:{other}"), "trained for 'acrobot', not 'cartpole'"
+    else:
+        if torch.cuda.is_available():
+            pytest.skip("this machine has CUDA")
+        args, want = ("02_train_vae.py", "--device", "cuda"), "no CUDA device"
+    assert want in one_error_line(run_script(args[0], "--root", collected, *SMOKE, *args[1:]))
+    assert _state(ck / "config.json") == before  # bytes and mtime: not rewritten
+
+
+def test_a_shielded_policy_reads_the_runs_own_shield(collected):
+    """A failing command with other --eval.shield-* settings (here: a bad device) leaves the
+    shield that shielded:DIR reads from the run's config.json as it was."""
+    from vmavc.config import saved_shield_settings
+
+    ck = collected / "checkpoints" / "cartpole"
+    shielded = ("--mdn.predict-reward", "--mdn.terminal-reward")
+    assert run_script("01_collect.py", "--root", collected, *SMOKE, *shielded, "--eval.shield-horizon", "3").returncode == 0
+    shield = saved_shield_settings(ck)
+    out = run_script("07_evaluate.py", "--root", collected, *SMOKE, *shielded, "--eval.shield-horizon", "7",
+                     "--device", "nope")
+    assert "unknown --device" in one_error_line(out)
+    assert saved_shield_settings(ck) == shield and shield["horizon"] == 3
+
+
+def test_config_json_is_the_runs(collected):
+    """A command of the same run config leaves config.json, the command that made it included
+    (a stage's own options, --fresh, are not the run's config); another run config replaces it."""
+    path = collected / "checkpoints" / "cartpole" / "config.json"
+    before = _state(path)
+    assert run_script("02_train_vae.py", "--root", collected, *SMOKE, "--fresh").returncode == 0
+    assert _state(path) == before and json.loads(path.read_text())["command"] == "01_collect"
+    assert run_script("02_train_vae.py", "--root", collected, *SMOKE, "--vae.lr", "0.002").returncode == 0
+    saved = json.loads(path.read_text())
+    assert saved["command"] == "02_train_vae" and saved["config"]["vae"]["lr"] == 0.002

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from vmavc.errors import VmavcError
-from vmavc.io import atomic_path
+from vmavc.io import atomic_path, no_space_point
 
 
 def versions() -> dict[str, str]:
@@ -34,7 +34,11 @@ def versions() -> dict[str, str]:
 
 
 def atomic_torch_save(obj: Any, path: str | Path) -> None:
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:  # on failure the old checkpoint stays as it was
+    """``torch.save`` through :func:`vmavc.io.atomic_path`: on failure the old checkpoint stays as
+    it was; a full disk is :func:`vmavc.io.no_space_error` naming ``path`` (test hook:
+    ``VMAVC_NOSPACE_AT=checkpoint:<n>``)."""
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        no_space_point("checkpoint", path)
         torch.save(obj, fh)
 
 

@@ -9,17 +9,28 @@ stage before it writes) removes those whose process is gone.
 :func:`require_writable` checks a folder before long work starts, so that no run ends by
 losing its work at the save. :func:`fault_point` is a test hook (fault injection): with
 ``VMAVC_KILL_AT=<tag>:<n>`` in the environment the process SIGKILLs itself at the n-th
-checkpoint of that tag, so tests can kill a training at a known point and resume it.
+checkpoint of that tag, so tests can kill a training at a known point and resume it;
+:func:`no_space_point` is its twin for a full disk (``VMAVC_NOSPACE_AT=<tag>:<n>``: the n-th
+write of that tag fails with ENOSPC, as a full disk would).
+
+A full disk (ENOSPC, or EDQUOT: a quota) is one error wherever it strikes: a write through
+:func:`atomic_path` that runs out of space raises :func:`no_space_error` (an ``OSError``
+naming the target), whatever the writer raised (torch's zip writer and HDF5 wrap it in a
+``RuntimeError``); HDF5 cannot recover from it (the objects it left open crash the process
+when freed), so the command line ends such a process with ``os._exit``
+(:func:`hdf5_left_broken`), and :func:`require_space` checks before an HDF5 append.
 """
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import os
 import re
 import shutil
 import signal
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterator
@@ -49,10 +60,80 @@ def _fsync_file(path: Path) -> None:
         os.fsync(fh.fileno())
 
 
+NO_SPACE = (errno.ENOSPC, errno.EDQUOT)
+"""the errnos of a full disk (a full file system, an exhausted quota)"""
+_HDF5_NO_SPACE = re.compile(r"errno = (\d+)")
+
+
+def is_no_space(e: BaseException | None) -> bool:
+    """Whether ``e``, or an exception it was raised from or during, is a full disk: an
+    ``OSError`` with ENOSPC/EDQUOT, or HDF5's ``file write failed ... errno = 28`` (h5py raises it
+    as a ``RuntimeError``)."""
+    seen = set()
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        if isinstance(e, OSError) and e.errno in NO_SPACE:
+            return True
+        if not isinstance(e, OSError) and any(int(n) in NO_SPACE for n in _HDF5_NO_SPACE.findall(str(e))):
+            return True
+        e = e.__cause__ or e.__context__
+    return False
+
+
+def no_space_error(path: str | Path, code: int = errno.ENOSPC) -> OSError:
+    """The error of a write of ``path`` that ran out of space (``filename`` is ``path``)."""
+    return OSError(code, os.strerror(code), str(path))
+
+
+def _no_space_code(e: BaseException | None) -> int:
+    while e is not None:
+        if isinstance(e, OSError) and e.errno in NO_SPACE:
+            return e.errno
+        e = e.__cause__ or e.__context__
+    return errno.ENOSPC
+
+
+def require_space(folder: str | Path, nbytes: int, *, writing: str | Path | None = None,
+                  margin: int = 1 << 20) -> None:
+    """Raise :func:`no_space_error` (naming ``writing``, default ``folder``) unless the file system
+    of ``folder`` has ``nbytes`` plus ``margin`` bytes free: checked before a write that would
+    otherwise fail half way (HDF5 must never be asked to write into a full disk)."""
+    folder = Path(folder)
+    probe = folder
+    while not probe.exists() and probe != probe.parent:
+        probe = probe.parent
+    try:
+        free = shutil.disk_usage(probe).free
+    except OSError:  # no answer: let the write itself find out
+        return
+    if free < int(nbytes) + margin:
+        raise no_space_error(writing or folder)
+
+
+_HDF5_LEFT: list[BaseException] = []
+"""the failures of HDF5 writes that ran out of space, kept with the objects they left open"""
+
+
+def _keep_hdf5_failure(e: BaseException) -> None:
+    """Keep what an HDF5 write that ran out of space left open. h5py cannot close a file whose
+    data it could not flush, and HDF5's state for that file is then broken: freeing the dataset
+    objects the traceback holds, or the library's own cleanup at exit, crashes the process
+    (SIGSEGV). So the objects are kept alive (the exception and its frames), and the command
+    line ends the process without that cleanup (:func:`hdf5_left_broken`, ``os._exit``)."""
+    if "h5py" in sys.modules:
+        _HDF5_LEFT.append(e)
+
+
+def hdf5_left_broken() -> bool:
+    """Whether an HDF5 write ran out of space in this process: it must end by ``os._exit``."""
+    return bool(_HDF5_LEFT)
+
+
 @contextmanager
 def atomic_path(path: str | Path) -> Iterator[Path]:
     """``with atomic_path(out) as tmp: write(tmp)``: on success ``tmp`` is fsynced and renamed
-    over ``out`` (then the folder is fsynced); on any error it is removed and ``out`` is untouched."""
+    over ``out`` (then the folder is fsynced); on any error it is removed and ``out`` is untouched.
+    A write that ran out of space raises :func:`no_space_error` naming ``out``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = temp_path(path)
@@ -61,8 +142,13 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         _fsync_file(tmp)
         os.replace(tmp, path)
         fsync_dir(path.parent)
-    except BaseException:
+    except BaseException as e:
+        full = is_no_space(e)
+        if full and not (isinstance(e, OSError) and e.errno in NO_SPACE):  # HDF5's or torch's wrapped ENOSPC
+            _keep_hdf5_failure(e)
         tmp.unlink(missing_ok=True)
+        if full and not (isinstance(e, OSError) and e.errno in NO_SPACE and e.filename == str(path)):
+            raise no_space_error(path, _no_space_code(e)) from e
         raise
 
 
@@ -121,6 +207,8 @@ def require_writable(folder: str | Path, option: str = "--root") -> Path:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as e:
+        if e.errno in NO_SPACE:
+            raise no_space_error(folder, e.errno) from e
         raise VmavcError(f"cannot write to {folder} ({e.strerror or e}): choose another {option} or fix its permissions") from e
     clean_stale_temps(folder)
     return folder
@@ -167,3 +255,20 @@ def fault_point(tag: str) -> None:
     _fault_counts[tag] = _fault_counts.get(tag, 0) + 1
     if _fault_counts[tag] >= int(n):
         os.kill(os.getpid(), signal.SIGKILL)
+
+
+_nospace_counts: dict[str, int] = {}
+
+
+def no_space_point(tag: str, path: str | Path) -> None:
+    """Test hook: ``VMAVC_NOSPACE_AT=<tag>:<n>`` fails the n-th write of ``tag`` (and every later
+    one) with ENOSPC for ``path``, as a full disk would."""
+    spec = os.environ.get("VMAVC_NOSPACE_AT")
+    if not spec:
+        return
+    want, _, n = spec.rpartition(":")
+    if want != tag:
+        return
+    _nospace_counts[tag] = _nospace_counts.get(tag, 0) + 1
+    if _nospace_counts[tag] >= int(n):
+        raise no_space_error(path)

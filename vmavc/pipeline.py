@@ -60,15 +60,75 @@ from vmavc.train.vae import train_vae
 from vmavc.views.figures import attention_figure, compare, write_outputs
 
 
-def prepare(cfg: RunConfig, command: str) -> None:
-    """Before any work: the run's folders must be writable (checked by a real write), stale
-    temporary files of killed writers are removed, and the resolved config is saved as
-    ``checkpoints/<env>/config.json``."""
+def prepare(cfg: RunConfig, command: str, *, episodes: Path | None = None) -> None:
+    """Before any work: what can be known is checked before anything is written
+    (:func:`preflight`); the run's lock is taken for the life of the command (a second writer
+    of the same run is refused: :meth:`vmavc.run.Run.lock`); the run's folders must be writable
+    (checked by a real write), stale temporary files of killed writers are removed, and the
+    resolved config is saved as ``checkpoints/<env>/config.json`` where it is absent or the
+    run's config changed (:func:`save_config`). ``episodes``: the episode file the command
+    works on, where not the run's (``01_collect.py --out``)."""
+    preflight(cfg, episodes=episodes)
+    cfg.run.lock(command)
     require_writable(cfg.run.data)
     require_writable(cfg.run.ckpt)
     clean_stale_temps(cfg.run.data)
     clean_stale_temps(cfg.run.ckpt)
-    atomic_write_json(cfg.run.config, {"command": command, "config": to_dict(cfg), "versions": versions()})
+    save_config(cfg, command)
+
+
+def preflight(cfg: RunConfig, *, episodes: Path | None = None) -> None:
+    """The checks that need no work done, made before a command writes anything (a failing
+    command writes nothing, its config included): the device resolves, an existing episode
+    file is readable and of this env, and a ``controller:DIR``/``shielded:DIR`` policy's DIR
+    holds a controller of this env (and, shielded, the config its shield is read from)."""
+    from vmavc.config import CONTROLLER_POLICIES, parse_policy, saved_shield_settings
+
+    if cfg.device != "auto":  # auto always resolves (and asking CUDA early would change nothing)
+        resolve_device(cfg.device)
+    path = cfg.run.episodes if episodes is None else Path(episodes)
+    if path.exists():
+        header = read_header(path)
+        if header["env"] != cfg.env:
+            raise VmavcError(f"{path} holds episodes of {header['env']!r}, not {cfg.env!r}: move it away "
+                             "or point --root/--env at the matching run")
+    kind, folder, _ = parse_policy(cfg.data.policy, cfg.env)
+    if kind in CONTROLLER_POLICIES:  # in the order the policy is built (vmavc.agents.policies.make_policy)
+        if kind == "shielded":
+            saved_shield_settings(folder)
+        controller = Run(folder).controller()
+        check_env(load_checkpoint(controller), cfg.env, controller)
+
+
+def run_config(cfg: RunConfig) -> dict:
+    """The run's part of ``cfg`` as saved (:func:`vmavc.config.to_dict`): the fields of the
+    package's config classes (the core's, the lab's), not a command's own options (a stage's
+    ``--fresh``, ``visualize_dream.py --mode``)."""
+    import dataclasses
+
+    names: set[str] = set()
+    for klass in type(cfg).__mro__:
+        if dataclasses.is_dataclass(klass) and klass.__module__.split(".")[0] == "vmavc":
+            names.update(klass.__dict__.get("__annotations__", {}))
+    return json.loads(json.dumps({k: v for k, v in to_dict(cfg).items() if k in names}))
+
+
+def save_config(cfg: RunConfig, command: str) -> bool:
+    """Save the resolved config as ``config.json`` (``command``, ``config``, ``versions``) where
+    there is none, or where the run's config (:func:`run_config`) differs from the saved one;
+    otherwise the file stays as it is, the command that made the run included (a figure drawn
+    later, ``visualize_dream.py``, does not make it its own). Returns whether it was written."""
+    path = cfg.run.config
+    if path.exists():
+        try:
+            saved = json.loads(path.read_text())["config"]
+            mine = run_config(cfg)
+            if isinstance(saved, dict) and {k: saved.get(k) for k in mine} == mine:
+                return False
+        except (OSError, ValueError, KeyError, TypeError):  # unreadable: written anew
+            pass
+    atomic_write_json(path, {"command": command, "config": to_dict(cfg), "versions": versions()})
+    return True
 
 
 def check_data(cfg: RunConfig) -> dict:

@@ -14,11 +14,21 @@ the data, the latents, the evaluations, the figures), so no other module spells 
 
 A checkpoint folder alone (``Run(ckpt)``) is a run too where no data is asked for: a folder of
 models that a tool copied or a test wrote.
+
+One command at a time writes a run: :meth:`Run.lock` takes the run's lock (``flock`` on
+``checkpoints/.<env>.lock``, beside the checkpoint folder: one lock for the data and the
+checkpoints of the run) and holds it for the life of the command; a second writer is refused
+with the holder's pid and command. The kernel drops the lock of a process that died, so a
+killed run's lock is taken over without a word.
 """
 
 from __future__ import annotations
 
+import fcntl
+import os
 import re
+import shlex
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -137,6 +147,48 @@ class Run:
         rounds = self.round_controllers()
         return rounds[-1][0] if rounds else None
 
+    # ---- the lock -----------------------------------------------------------------------------
+    @property
+    def lock_path(self) -> Path:
+        """The lock of the run's folders (``checkpoints/.<env>.lock``: beside the checkpoint
+        folder, so that copying that folder copies no lock)."""
+        return self.ckpt.parent / f".{self.ckpt.name}.lock"
+
+    def lock(self, command: str = "") -> Path:
+        """Take the run's lock for this process, until :func:`release_locks` (the command line's
+        end: :func:`vmavc.cli.run_stage`) or the process's exit; re-entrant within the process.
+        Another live process holding it is a :class:`VmavcError` naming its pid and command."""
+        path = self.lock_path
+        key = os.path.realpath(path)
+        if key in _LOCKS:
+            return path
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as e:
+            from vmavc.io import NO_SPACE, no_space_error
+
+            if e.errno in NO_SPACE:
+                raise no_space_error(path, e.errno) from e
+            raise VmavcError(f"cannot write to {path.parent} ({e.strerror or e}): choose another --root or fix its "
+                             "permissions") from e
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = _holder(fd)
+            os.close(fd)
+            raise VmavcError(f"{self._name()} is in use by {holder}; wait for it or stop it") from None
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n{_command(command)}\n".encode(), 0)
+        except OSError:  # a full disk: the lock holds all the same, the message will lack the command
+            pass
+        _LOCKS[key] = fd
+        return path
+
+    def _name(self) -> str:
+        return f"the {self.ckpt.name} run in {self.root}" if self.data is not None else str(self.ckpt)
+
     # ---- records and figures ------------------------------------------------------------------
     @property
     def config(self) -> Path:
@@ -186,7 +238,68 @@ class Run:
         """The TensorBoard log folder of one training (``tb/<name>``)."""
         return self.ckpt / "tb" / name
 
+    def folder(self, name: str) -> Path:
+        """A folder of the run's for a library that keeps its own files (``<name>/``: sheeprl's
+        DreamerV3 logs, checkpoints and replay buffer)."""
+        if not _NAME.fullmatch(name) or ".." in name:
+            raise VmavcError(f"bad folder name {name!r}")
+        return self.ckpt / name
+
 
 def seed_root(folder: str | Path, seed: int) -> Path:
     """An experiment's root of seed ``seed`` (``folder/seed<k>``)."""
     return Path(folder) / f"seed{int(seed)}"
+
+
+# ---- the locks this process holds -------------------------------------------------------------------
+_LOCKS: dict[str, int] = {}
+"""the real path of each run lock this process holds -> its file descriptor"""
+
+
+def held_locks() -> frozenset[str]:
+    """The locks this process holds now (for :func:`release_locks`'s ``keep``)."""
+    return frozenset(_LOCKS)
+
+
+def release_locks(keep: frozenset[str] | set[str] = frozenset()) -> None:
+    """Release every run lock this process holds but those in ``keep``."""
+    for key in [k for k in _LOCKS if k not in keep]:
+        fd = _LOCKS.pop(key)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+        finally:
+            os.close(fd)
+
+
+def _forget_locks_in_child() -> None:
+    """In a forked child (a collection or evaluation worker): close the inherited lock files
+    without unlocking them (the lock belongs to the open file, which the parent keeps), so that
+    the lock ends with the parent and a child cannot release it."""
+    for fd in _LOCKS.values():
+        try:
+            os.close(fd)
+        except OSError:
+            pass
+    _LOCKS.clear()
+
+
+os.register_at_fork(after_in_child=_forget_locks_in_child)
+
+
+def _command(command: str) -> str:
+    line = shlex.join(sys.argv) if sys.argv and sys.argv[0] else ""
+    text = f"{command}: {line}" if command and line else (command or line)
+    return text if len(text) <= 300 else text[:297] + "..."
+
+
+def _holder(fd: int) -> str:
+    """Who holds the lock: "process PID (COMMAND)", from what it wrote into the lock file."""
+    try:
+        text = os.pread(fd, 4096, 0).decode(errors="replace")
+    except OSError:
+        text = ""
+    pid, _, command = text.partition("\n")
+    command = command.strip()
+    if not pid.strip().isdigit():
+        return "another process"
+    return f"process {pid.strip()}" + (f" ({command})" if command else "")

@@ -68,7 +68,7 @@ import h5py
 import numpy as np
 
 from vmavc.errors import VmavcError
-from vmavc.io import atomic_path, require_writable
+from vmavc.io import atomic_path, is_no_space, no_space_point, require_space, require_writable
 
 FORMAT = "vmavc-episodes"
 SCHEMA_VERSION = 1
@@ -212,6 +212,7 @@ class EpisodeWriter:
         self._pending: list[tuple[Episode, int]] = []
         self._last_commit = time.monotonic()
         self._last_cost = 0.0
+        self._full = False
         identity = dict(env=env, env_id=env_id, obs_preset=obs_preset, obs_shape=self.obs_shape)
         if self.path.exists():
             attrs = read_header(self.path)
@@ -292,9 +293,17 @@ class EpisodeWriter:
             return
         t0 = time.monotonic()
         eps = [e for e, _ in self._pending]
-        with atomic_path(self.path) as tmp:
-            shutil.copyfile(self.path, tmp)
-            self._append_episodes(tmp, eps)
+        # HDF5 must not run out of space half way through an append (it cannot recover): the copy
+        # and the episodes' bytes must fit first, else the same error a full disk gives
+        try:
+            require_space(self.path.parent, self.path.stat().st_size + _append_bytes(eps), writing=self.path)
+            with atomic_path(self.path) as tmp:
+                no_space_point("episodes", self.path)
+                shutil.copyfile(self.path, tmp)
+                self._append_episodes(tmp, eps)
+        except OSError as e:
+            self._full = is_no_space(e)  # close() then leaves the buffer: it would only fail again
+            raise
         lengths = np.array([e.length for e in eps], np.int64)
         self.n_episodes += len(eps)
         self.n_steps += int(lengths.sum())
@@ -334,7 +343,9 @@ class EpisodeWriter:
             f.flush()
 
     def close(self) -> None:
-        self.commit()
+        """Commit the rest; not after a commit that found the disk full (it would only fail again)."""
+        if not self._full:
+            self.commit()
 
     def __enter__(self):
         return self
@@ -342,6 +353,20 @@ class EpisodeWriter:
     def __exit__(self, exc_type, *_):
         # Commit what is complete even on KeyboardInterrupt: those episodes are finished.
         self.close()
+
+
+def _append_bytes(eps: list[Episode]) -> int:
+    """About what appending ``eps`` adds to the file, with room to spare: the frames at their
+    gzip size (level 1, as stored; measured on a sample of them, times 1.5), everything else raw,
+    and the chunks' and the index's overhead."""
+    import zlib
+
+    frames = sum(e.frames.nbytes for e in eps)
+    sample = np.ascontiguousarray(eps[0].frames[:32])
+    ratio = min(1.0, 1.5 * len(zlib.compress(sample.tobytes(), 1)) / max(1, sample.nbytes))
+    other = sum(e.state.nbytes + e.actions.size * 8 + e.rewards.size * 4 + 2 * e.terminated.size
+                + sum(x.size * 4 for x in e.extras.values()) for e in eps)
+    return int(frames * ratio) + 2 * other + 128 * len(eps) + 64 * 1024
 
 
 def _append(ds: h5py.Dataset, data: np.ndarray) -> None:
