@@ -22,9 +22,10 @@ def _tool(name: str):
     return sys.modules[key]
 
 
-def test_bench_dream_compares_the_full_step_with_the_bare_cell(tmp_path, capsys):
+def test_bench_dream_compares_the_full_step_with_the_bare_cell(tmp_path, capsys, monkeypatch):
     bench = _tool("bench_dream")
-    out = bench.main(bench.Config(env="cartpole", checkpoints=tmp_path, batch=16, rounds=2, steps=2, batches=(4,),
+    monkeypatch.chdir(tmp_path)  # no checkpoints/cartpole here and none given: an untrained model of the default size
+    out = bench.main(bench.Config(env="cartpole", batch=16, rounds=2, steps=2, batches=(4,),
                                   seconds=0.05, real_steps=5))
     for key in ("bare_LSTM_cell", "the_dreams_cell", "full_dream_step", "real", "dream_4"):
         assert out[key] > 0

@@ -29,6 +29,7 @@ import torch
 from vmavc.cli import run_tool
 from vmavc.envs import make_pixel_env
 from vmavc.envs.dream import DreamVecEnv
+from vmavc.errors import VmavcError
 from vmavc.models.controller import Controller, ControllerEnsemble, load_controller
 from vmavc.models.mdnrnn import MDNRNN
 from vmavc.run import Run
@@ -41,7 +42,8 @@ class Config:
     env: str = "cartpole"
     """environment (its checkpoints/ENV/mdnrnn.pt and controller.pt are used when present)"""
     checkpoints: Path | None = None
-    """folder with mdnrnn.pt (default: ./checkpoints/ENV); an untrained model of the default size otherwise"""
+    """folder with a trained mdnrnn.pt (an error if it has none; default: ./checkpoints/ENV, or an untrained
+    model of the default size where that has none)"""
     batch: int = 1024
     """the batch of the comparison against the bare cell"""
     rounds: int = 15
@@ -59,13 +61,17 @@ class Config:
 
 
 def _model(cfg: Config) -> tuple[MDNRNN, Controller | ControllerEnsemble, str]:
-    run = Run(cfg.checkpoints) if cfg.checkpoints else Run.of(".", cfg.env)
+    run = Run(cfg.checkpoints) if cfg.checkpoints is not None else Run.of(".", cfg.env)
     if run.mdnrnn.exists():
         mdn = MDNRNN.load(run.mdnrnn)
         ctrl = load_controller(run.controller()) if run.controller().exists() else None
         what = str(run.ckpt)
+    elif cfg.checkpoints is not None:  # a folder was named: benchmark its M or nothing
+        raise VmavcError(f"--checkpoints {cfg.checkpoints} holds no trained M ({run.mdnrnn.name}): "
+                         "give a run's checkpoint folder, or leave --checkpoints out for an untrained model")
     else:
-        mdn, ctrl, what = MDNRNN(32, 2, 256, 5), None, "untrained model of the default size"
+        mdn, ctrl = MDNRNN(32, 2, 256, 5), None
+        what = f"untrained model of the default size (no {run.mdnrnn} and no --checkpoints given)"
         mdn.checkpoint = {"extra": {"dream": {"env": cfg.env, "start_mu": torch.zeros(4, 32), "start_logstd": torch.zeros(4, 32),
                                               "constant_reward": 1.0, "max_episode_steps": 200}}}
     return mdn, ctrl or Controller(mdn.z_dim, mdn.hidden, mdn.n_actions), what

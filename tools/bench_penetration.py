@@ -13,14 +13,18 @@ reset seeds ``episode_seed(seed, i)``)::
 
 from __future__ import annotations
 
-import sys
 import time
+from dataclasses import dataclass
 
 import numpy as np
+import tyro
 
 from vmavc.agents.evaluate import evaluate_policy
+from vmavc.cli import run_tool
 from vmavc.envs import get_spec, make_pixel_env
 from vmavc.envs.penetration import PenetrationEnv
+from vmavc.errors import VmavcError
+from vmavc.seeding import check_seed
 
 
 def frames_per_second(steps: int, seed: int = 0) -> dict[str, float]:
@@ -87,5 +91,22 @@ def main(steps: int = 2000, episodes: int = 100, seed: int = 0) -> None:
         print(f"  {policy:<9}" + "".join(f" {c}" for c in cells) + f" {secs:>8.1f}")
 
 
+@dataclass(frozen=True)
+class Config:
+    steps: tyro.conf.Positional[int] = 2000
+    """env steps of the frames/s measurements"""
+    episodes: tyro.conf.Positional[int] = 100
+    """seeded real episodes per reference policy"""
+    seed: int = 0
+    """the base seed of the episodes (episode_seed(seed, i))"""
+
+
+def _main(cfg: Config) -> None:
+    for name in ("steps", "episodes"):
+        if not 1 <= getattr(cfg, name) <= 10**9:
+            raise VmavcError(f"{name} must be an integer in [1, 1e9], got {getattr(cfg, name)}")
+    main(cfg.steps, cfg.episodes, check_seed(cfg.seed))
+
+
 if __name__ == "__main__":
-    main(*(int(a) for a in sys.argv[1:3]))
+    run_tool(_main, Config)

@@ -56,6 +56,7 @@ from vmavc.checkpoint import resolve_device
 from vmavc.errors import VmavcError
 from vmavc.models.mdnrnn import MDNRNN, MDNOutput, sample_next
 from vmavc.run import Run
+from vmavc.seeding import GENERATOR_MAX_SEED, check_seed
 
 
 class DreamVecEnv(VectorEnv):
@@ -100,8 +101,7 @@ class DreamVecEnv(VectorEnv):
         if max_episode_steps is not None and (isinstance(max_episode_steps, bool) or not isinstance(
                 max_episode_steps, (int, np.integer)) or not 1 <= max_episode_steps <= 10**9):
             raise VmavcError(f"max_episode_steps must be an integer in [1, 1e9], got {max_episode_steps!r}")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0):
-            raise VmavcError(f"seed must be a non-negative integer, got {seed!r}")
+        seed = None if seed is None else check_seed(seed, "seed", GENERATOR_MAX_SEED)
         self.failure_hazard = float(failure_hazard)
         for m in members:
             if (m.z_dim, m.n_actions, m.predict_reward, m.terminal_reward) != (
@@ -179,7 +179,12 @@ class DreamVecEnv(VectorEnv):
     # ------------------------------------------------------------------ API
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is not None:
-            self.generator.manual_seed(int(seed) if np.isscalar(seed) else int(seed[0]))
+            if isinstance(seed, (list, tuple)) or (isinstance(seed, np.ndarray) and seed.ndim == 1):
+                if len(seed) == 0:
+                    raise VmavcError("reset(seed=...) takes a seed or a list of them, got an empty list")
+                seed = seed[0]  # the batch shares one generator: the first sub-environment's seed
+            if seed is not None:  # the constructor's rule, so that no seed torch refuses gets this far
+                self.generator.manual_seed(check_seed(seed, "seed", GENERATOR_MAX_SEED))
         self.z = self._start_z(self.num_envs)
         self.state = self.model.initial_state(self.num_envs, self.device)
         self.member_state = [m.initial_state(len(s), self.device) for m, s in zip(self.members[1:], self.slots[1:])]
@@ -190,16 +195,24 @@ class DreamVecEnv(VectorEnv):
     def _actions(self, actions) -> torch.Tensor:
         if self._needs_reset:
             raise VmavcError("DreamVecEnv.step() called before reset(); call reset() first")
+        n = self.model.n_actions
         if isinstance(actions, torch.Tensor):
             a = actions.to(self.device)
         else:
             arr = np.asarray(actions)
             if arr.dtype.kind not in "biuf":
                 raise VmavcError(f"actions must be integers, got {actions!r}")
+            if arr.dtype.kind == "u" and arr.size and arr.max() >= n:  # before torch, which wraps uint64 above 2**63
+                raise VmavcError(f"actions must be in [0, {n}), got {arr[arr >= n][:3].tolist()}")
+            if not arr.flags.writeable:  # torch warns on a read-only array: copy that one (it is small)
+                arr = arr.copy()
             a = torch.as_tensor(arr, device=self.device)
-        if a.dtype.is_floating_point or a.dtype.is_complex or a.dtype == torch.bool:
-            if not (a.dtype.is_floating_point and torch.equal(a, a.round())):
-                raise VmavcError(f"actions must be integers in [0, {self.model.n_actions}), got dtype {a.dtype}")
+        if a.dtype.is_complex or a.dtype == torch.bool:
+            raise VmavcError(f"actions must be integers in [0, {n}), got dtype {a.dtype}")
+        if a.dtype.is_floating_point:  # whole-valued floats are actions too; NaN, inf and 0.5 are not
+            bad = ~torch.isfinite(a) | (a != a.round()) | (a < 0) | (a >= n)
+            if bad.any():
+                raise VmavcError(f"actions must be finite integers in [0, {n}), got {a[bad][:3].tolist()}")
         if a.numel() != self.num_envs or a.dim() > 1:
             raise VmavcError(f"step() takes one action per sub-environment, shape ({self.num_envs},), got shape {tuple(a.shape)}")
         a = a.long().reshape(self.num_envs)

@@ -56,8 +56,11 @@ class DreamSB3VecEnv(VecEnv):
     def step_async(self, actions: np.ndarray) -> None:
         if not self._started:
             raise VmavcError("DreamSB3VecEnv.step() called before reset(); call reset() first")
-        a = np.asarray(actions).reshape(self.num_envs)
-        self._actions = torch.as_tensor(a.astype(np.int64), device=self.dream.device)
+        a = np.asarray(actions)
+        if a.size == self.num_envs:  # SB3 may hand (N, 1)
+            a = a.reshape(self.num_envs)
+        # the dream's own check (NaN, inf, 0.5, out of range, wrong count: one clear error), not a cast
+        self._actions = self.dream.unwrapped._actions(a)
 
     def step_wait(self):
         obs, r, term, trunc, info = self.dream.step(self._actions)

@@ -88,6 +88,10 @@ class VAE(Loadable, nn.Module):
     @torch.no_grad()
     def encode(self, frames: np.ndarray | torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """uint8 frames (B, H, W, 3) -> latent mean and log-std, each (B, Z)."""
+        if isinstance(frames, np.ndarray) and not frames.flags.writeable:
+            # gymnasium's frames are often read-only; torch warns on those (it would share their
+            # memory): copy that one, in the same layout (a writable array is still shared, no copy)
+            frames = frames.copy(order="K")
         frames = torch.as_tensor(frames)
         if frames.shape[1:] != self.obs_shape:
             raise ValueError(f"this VAE takes frames of shape {self.obs_shape}, got {tuple(frames.shape[1:])}")
