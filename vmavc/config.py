@@ -20,6 +20,7 @@ import dataclasses
 import itertools
 import json
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -286,7 +287,9 @@ def saved_shield_settings(ckpt_dir: str | Path) -> dict:
     resolved config saved there (``config.json``); a clear error where there is none."""
     path = Run(ckpt_dir).config
     try:
-        settings = shield_settings(json.loads(path.read_text())["config"])
+        saved = json.loads(path.read_text())["config"]
+        check_saved_shield(saved, path)
+        settings = shield_settings(saved)
     except FileNotFoundError:
         raise VmavcError(f"{path} is missing: the shield of a shielded:DIR policy is the one DIR's run evaluates "
                          "with, read from the config saved beside its checkpoints") from None
@@ -298,6 +301,37 @@ def saved_shield_settings(ckpt_dir: str | Path) -> dict:
         raise VmavcError(f"the run in {ckpt_dir} evaluates without a shield (its --eval.shield-horizon is 0): "
                          "use controller:DIR[:EPSILON]")
     return settings
+
+
+_SHIELD_FIELDS = {"eval": ("shield_horizon", "shield_draws", "shield_margin"), "dream": ("failure_hazard",)}
+"""the saved config's settings :func:`shield_settings` reads, by section"""
+
+
+def check_saved_shield(c: dict, path: Path) -> None:
+    """The sections of a saved config (``config.json``'s ``config``) that the shield is read
+    from, checked as the command line's are: ``eval`` and ``dream`` hold only fields of this
+    vmavc's :class:`EvalConfig` and :class:`DreamConfig` (every field they ever had is one of
+    them; other sections, such as the ``es`` of older runs, are not read here), and the shield's
+    settings are numbers within :data:`_BOUNDS`. A clear error naming ``path`` otherwise."""
+    if not isinstance(c, dict):
+        raise VmavcError(f"{path} is not a saved run config: its 'config' is not a mapping")
+    classes = {"eval": EvalConfig, "dream": DreamConfig}
+    bounds = RunConfig.bounds()
+    for section, cls in classes.items():
+        values = c.get(section)
+        if values is None:
+            continue  # a missing section or field: the KeyError of shield_settings says which
+        if not isinstance(values, dict):
+            raise VmavcError(f"{path} is not a saved run config: its {section!r} is not a mapping")
+        unknown = sorted(set(values) - {f.name for f in dataclasses.fields(cls)})
+        if unknown:
+            raise VmavcError(f"{path} is not a saved run config of this vmavc: unknown setting {section}.{unknown[0]}")
+        for name in _SHIELD_FIELDS[section]:
+            if name in values:
+                try:
+                    _check_number(f"--{section}.{name.replace('_', '-')}", values[name], *bounds[section][name])
+                except VmavcError as err:
+                    raise VmavcError(f"{path} is not a valid saved run config: {err}") from None
 
 
 def eval_base_seed(cfg: "RunConfig", split: str | None = None) -> int:
@@ -532,7 +566,7 @@ def validate(cfg: RunConfig) -> None:
     if (d.episodes is None) == (d.steps is None):
         raise VmavcError("give the data budget as --data.episodes or --data.steps, exactly one of them "
                          f"(got episodes={d.episodes}, steps={d.steps})")
-    spec.preset(d.obs or None, d.size)
+    preset = spec.preset(d.obs or None, d.size)
     parse_policy(d.policy, cfg.env)
     if any(not (isinstance(c, int) and 1 <= c <= 4096) for c in cfg.vae.channels) or not cfg.vae.channels:
         raise VmavcError(f"--vae.channels must be 1 to 8 integers in [1, 4096], got {cfg.vae.channels}")
@@ -578,9 +612,214 @@ def validate(cfg: RunConfig) -> None:
     if cfg.eval.seed_offset == cfg.eval.test_seed_offset:
         raise VmavcError(f"--eval.seed-offset and --eval.test-seed-offset must differ (both {cfg.eval.seed_offset}): "
                          "the held-out range must not be the validation range")
+    _check_split(cfg)
     if cfg.device not in ("auto", "cpu") and not cfg.device.startswith("cuda"):
         raise VmavcError(f"unknown --device {cfg.device!r}: use auto, cpu or cuda")
+    if cfg.device.startswith("cuda"):
+        _check_cuda(cfg.device)
     cfg.check()
+    _check_memory(cfg, preset.size)
+
+
+def held_out_episodes(n_episodes: int, test_fraction: float) -> int:
+    """Held-out episodes of a file of ``n_episodes``: the count of
+    :func:`vmavc.data.store.split_assignment` (``round(test_fraction * n)``, half to even)."""
+    return int(round(test_fraction * n_episodes))
+
+
+def _episodes(n: int) -> str:
+    return f"{n} episode{'' if n == 1 else 's'}"
+
+
+def _check_split(cfg: RunConfig) -> None:
+    """The data budget must give a held-out split (V's state probe, M's validation) and a
+    training split: the first collection (V and the probe are trained on it; later rounds only
+    add episodes, and neither count ever shrinks as episodes are added) holds at least one
+    episode of each. A budget in steps may give as few episodes as its steps over the env's
+    longest episode (``max_episode_steps`` env steps, the time limit): those must do."""
+    d = cfg.data
+    tf = d.test_fraction
+    if tf == 0:
+        raise VmavcError("--data.test-fraction 0 holds out no episodes: V's state probe and M's validation need a "
+                         "held-out split (give a fraction in (0, 1), e.g. 0.2)")
+    first = first_collection_budget(cfg)
+    rounds = " of the first collection" if cfg.rounds.rounds else ""
+    if first["episodes"] is not None:
+        n = first["episodes"]
+        what = f"--data.episodes {d.episodes} gives {_episodes(n)}{rounds}"
+    else:
+        longest = get_spec(cfg.env).max_episode_steps
+        n = -(-first["steps"] // longest)
+        what = (f"--data.steps {d.steps} may give as few as {_episodes(n)}{rounds} "
+                f"({first['steps']} steps of episodes of up to {longest})")
+    k = held_out_episodes(n, tf)
+    if k < 1 or n - k < 1:
+        raise VmavcError(f"{what}, of which --data.test-fraction {tf:g} holds out {k} and leaves {n - k} to train on: "
+                         "each split needs at least one episode (give a larger budget or another --data.test-fraction)")
+
+
+def _check_cuda(device: str) -> None:
+    import torch
+
+    if not torch.cuda.is_available():
+        raise VmavcError(f"--device {device}: torch finds no CUDA device on this machine (use --device auto or cpu)")
+
+
+# ---- memory: what a config's models and buffers need, against this machine's memory ----------------
+_GiB = 2**30
+
+
+def machine_memory() -> int | None:
+    """This machine's total memory in bytes (None where it cannot be read: nothing is checked)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, OSError, ValueError):
+        pass
+    try:
+        for line in Path("/proc/meminfo").read_text().splitlines():
+            if line.startswith("MemTotal:"):
+                return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def conv_sizes(height: int, width: int, max_layers: int, min_side: int = 3) -> list[tuple[int, int]]:
+    """V's feature-map sizes (:func:`vmavc.models.vae.conv_plan`, here without torch)."""
+    sizes = [(height, width)]
+    while len(sizes) <= max_layers:
+        h, w = sizes[-1]
+        if min(h // 2, w // 2) < min_side:
+            break
+        sizes.append((h // 2, w // 2))
+    return sizes
+
+
+def vae_parameters(obs_shape: tuple[int, int, int], z_dim: int, channels: tuple[int, ...]) -> int:
+    """Parameters of :class:`vmavc.models.vae.VAE` (counted, not built)."""
+    h, w, c = obs_shape
+    sizes = conv_sizes(h, w, len(channels))
+    chans = [c, *channels[: len(sizes) - 1]]
+    convs = sum(chans[i] * chans[i + 1] * 16 + chans[i + 1] for i in range(len(chans) - 1))
+    deconvs = sum(chans[i] * chans[i - 1] * 16 + chans[i - 1] for i in range(len(chans) - 1, 0, -1))
+    flat = chans[-1] * sizes[-1][0] * sizes[-1][1]
+    return convs + deconvs + 2 * (flat * z_dim + z_dim) + z_dim * flat + flat
+
+
+def mdn_parameters(z_dim: int, n_actions: int, hidden: int, n_gaussians: int, predict_reward: bool = False,
+                   terminal_reward: bool = False, head_hidden: int = 0, heads_see_next: bool = False) -> dict[str, int]:
+    """Parameters of :class:`vmavc.models.mdnrnn.MDNRNN` by part (``lstm``, ``head``, ``scalar_head``)."""
+    n_scalar = 1 + int(predict_reward) + int(predict_reward and terminal_reward)
+    lstm = 4 * hidden * (z_dim + n_actions + hidden) + 8 * hidden
+    mixture = n_gaussians * (2 * z_dim + 1)
+    if head_hidden or heads_see_next:
+        d_in = hidden + (z_dim if heads_see_next else 0)
+        scalar = (d_in * head_hidden + head_hidden + head_hidden * n_scalar + n_scalar if head_hidden
+                  else d_in * n_scalar + n_scalar)
+        return {"lstm": lstm, "head": hidden * mixture + mixture, "scalar_head": scalar}
+    return {"lstm": lstm, "head": hidden * (mixture + n_scalar) + mixture + n_scalar, "scalar_head": 0}
+
+
+def controller_parameters(z_dim: int, hidden: int, n_actions: int, width: int = 0) -> int:
+    """Parameters of :class:`vmavc.models.controller.Controller`."""
+    d = z_dim + hidden
+    return d * width + width + width * n_actions + n_actions if width else d * n_actions + n_actions
+
+
+def critic_parameters(kind: str, z_dim: int, hidden: int) -> int:
+    """Parameters of PPO's critic (:class:`vmavc.models.avf.AVF` or ``MLPCritic``)."""
+    d = z_dim + hidden
+    return 2 * (d + 1) if kind == "avf" else d * 64 + 64 + 64 + 1
+
+
+_TRAINED = 4 * 4
+"""bytes per trained parameter: float32 weights, their gradients and Adam's (or RMSProp's) two moments"""
+_ACTIONS = 16
+"""actions assumed where the count enters an estimate (the env is not built to ask): more than any env's"""
+
+
+def memory_estimates(cfg: RunConfig, size: tuple[int, int]) -> dict[str, list[tuple[str, int, str]]]:
+    """What each training needs, roughly (bytes), by stage: ``[(what, bytes, the options that set
+    it), ...]`` for V, M and the controller. Weights count 16 bytes per trained parameter (with
+    gradients and the optimizer's moments); activations are those kept for one batch's backward
+    pass (and the inference batches beside it); PPO's buffers are its rollout of
+    ``num_envs x num_steps`` steps of [z, h] and more, with the AVF's window of hidden states."""
+    v, m, p = cfg.vae, cfg.mdn, cfg.ppo
+    h, w = size
+    z, hid, k = v.z_dim, m.hidden, m.n_gaussians
+    # V: its weights, then one training batch's feature maps (encoder and decoder, kept for the
+    # backward pass and their gradients) beside the pixel-sized tensors of the loss; or the encode
+    # stage's 512 frames, one layer's input and output at a time
+    sizes = conv_sizes(h, w, len(v.channels))
+    chans = [3, *v.channels[: len(sizes) - 1]]
+    maps = [c * a * b for c, (a, b) in zip(chans, sizes)]
+    train_floats = v.batch_size * (4 * sum(maps[1:]) + 10 * maps[0])
+    encode_floats = 512 * (2 * max(maps) + 2 * maps[0])
+    ch = ",".join(str(c) for c in v.channels)
+    stage_v = [("V's weights and optimizer", _TRAINED * vae_parameters((h, w, 3), z, v.channels),
+                f"--vae.channels {ch} with --vae.z-dim {z}"),
+               ("V's activations of one batch", 4 * max(train_floats, encode_floats),
+                f"--vae.batch-size {v.batch_size} with --vae.channels {ch}")]
+    # M: its weights; one batch of windows through the LSTM (gates, cell and output kept per step)
+    # and the mixture's (B, L, K, Z) tensors; validation's batches of 256 windows without gradients
+    parts = mdn_parameters(z, _ACTIONS, hid, k, m.predict_reward, m.terminal_reward, m.head_hidden, m.heads_see_next)
+    weights_by = {"lstm": f"--mdn.hidden {hid}", "head": f"--mdn.n-gaussians {k} with --vae.z-dim {z} and --mdn.hidden {hid}",
+                  "scalar_head": f"--mdn.head-hidden {m.head_hidden}"}
+    per_step = 10 * hid + 8 * k * z + 4 * z + 2 * m.head_hidden
+    per_step_eval = 3 * hid + 8 * k * z + 4 * z + m.head_hidden
+    stage_m = [("M's weights and optimizer", _TRAINED * sum(parts.values()), weights_by[max(parts, key=parts.get)]),
+               ("M's activations of one batch",
+                4 * m.seq_len * max(m.batch_size * per_step, 256 * per_step_eval),
+                f"--mdn.batch-size {m.batch_size} x --mdn.seq-len {m.seq_len} with --mdn.hidden {hid}")]
+    # C: PPO's rollout (T, N) of z, h, action, log-prob, reward, value, done, continuation,
+    # advantage, return and the update's index vectors; the (window + T, N) hidden states the AVF's
+    # windows are gathered from, and their features; the dream's N rows of M's state, gates and
+    # mixture (one set per ensemble member); M's weights; the actor's and critic's trained weights
+    n, t = p.num_envs, p.num_steps
+    window = cfg.avf.window if p.critic == "avf" else 1
+    feats = 2 if p.critic == "avf" else hid
+    mdn_weights = 4 * sum(parts.values()) * (1 + len(cfg.dream.members))
+    stage_c = [("PPO's rollout buffer", 4 * t * n * (z + hid + 15), f"--ppo.num-envs {n} x --ppo.num-steps {t}"),
+               ("the AVF's window of hidden states", 4 * (window + t) * n * (hid + 2 * feats),
+                f"--ppo.num-envs {n} x --ppo.num-steps {t}" if t >= window else f"--ppo.num-envs {n} x --avf.window {window}"),
+               ("the dream's state", 4 * n * (8 * hid + 4 * k * z + 4 * z) * (1 + len(cfg.dream.members)),
+                f"--ppo.num-envs {n} with --mdn.hidden {hid}"),
+               ("M's weights", mdn_weights, weights_by[max(parts, key=parts.get)]),
+               ("the controller's and critic's weights and optimizer",
+                _TRAINED * (controller_parameters(z, hid, _ACTIONS, p.controller_width) + critic_parameters(p.critic, z, hid)),
+                f"--ppo.controller-width {p.controller_width} with --mdn.hidden {hid}")]
+    return {"vae": stage_v, "mdnrnn": stage_m, "controller": stage_c}
+
+
+MEMORY_SHARE = 0.5
+"""the share of the machine's memory an estimate may take: what it leaves out (the optimizer's
+temporaries, the checkpoint's copy of the weights at each epoch's end, the data held in memory,
+the interpreter and torch) about doubles it for a large model"""
+
+
+def _gib(n: float, floor: bool = False) -> str:
+    x = n / _GiB
+    if x >= 10:
+        return f"{math.floor(x) if floor else round(x):,} GiB"
+    return f"{x:.1f} GiB" if x >= 0.1 else f"{x:.2f} GiB"
+
+
+def _check_memory(cfg: RunConfig, size: tuple[int, int]) -> None:
+    """Refuse a config whose V, M or controller training needs more than :data:`MEMORY_SHARE`
+    of this machine's memory (:func:`memory_estimates`), naming the options of the largest part
+    and the estimate."""
+    total_memory = machine_memory()
+    if not total_memory:
+        return
+    for parts in memory_estimates(cfg, size).values():
+        need = sum(b for _, b, _ in parts)
+        if need <= MEMORY_SHARE * total_memory:
+            continue
+        _, _, options = max(parts, key=lambda part: part[1])
+        what = " and ".join(w for w, b, _ in parts if b >= need / 10)
+        raise VmavcError(f"{options} needs about {_gib(need)} for {what}, more than this machine's "
+                         f"{_gib(total_memory, floor=True)} of memory allows (an estimate may take half of it: "
+                         "the rest is for what it leaves out)")
 
 
 # ---- (de)serialisation ---------------------------------------------------------------------------

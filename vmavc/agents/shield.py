@@ -14,6 +14,9 @@ decision, where the dream is closest to the real env, and asks only a few decisi
 
 from __future__ import annotations
 
+import math
+import numbers
+
 import torch
 
 from vmavc.errors import VmavcError
@@ -30,6 +33,11 @@ class Shield:
         ending each step is 1 - (1 - p)^k, as in the dream (:meth:`~vmavc.models.mdnrnn.MDNOutput.done_prob`)."""
         if not mdn.terminal_reward:
             raise VmavcError("the shield needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
+        for name, v, integer in (("horizon", horizon, True), ("draws", draws, True), ("margin", margin, False),
+                                 ("failure_hazard", failure_hazard, False)):
+            kind = numbers.Integral if integer else numbers.Real
+            if isinstance(v, bool) or not isinstance(v, kind) or not math.isfinite(v):
+                raise VmavcError(f"the shield's {name} must be {'an integer' if integer else 'a finite number'}, got {v!r}")
         if horizon < 1 or draws < 1:
             raise VmavcError(f"the shield's horizon and draws must be positive, got {horizon} and {draws}")
         if not 0 <= margin <= 1:

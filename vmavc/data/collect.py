@@ -22,11 +22,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+import h5py
 import numpy as np
 from tqdm import tqdm
 
 from vmavc.config import CONTROLLER_POLICIES
-from vmavc.data.store import Episode, EpisodeStore, EpisodeWriter
+from vmavc.data.store import Episode, EpisodeStore, EpisodeWriter, damaged
 from vmavc.envs.episodes import BatchPolicy, EpisodeRecord, run_episodes
 from vmavc.envs.registry import get_spec, make_pixel_env
 from vmavc.errors import VmavcError
@@ -45,6 +46,30 @@ def to_episode(rec: EpisodeRecord, extras: Callable[[np.ndarray], dict]) -> Epis
         truncated=np.array(rec.truncated, bool), seed=rec.seed, extras=extras(state),
         env_steps=rec.infos[-1].get("env_steps"),
     )
+
+
+def check_readable(path: Path, block_bytes: int = 64 * 2**20) -> None:
+    """Read every dataset of the episode file at ``path`` through the store's reader, a block of
+    whole chunks at a time (bounded memory): each chunk's fletcher32 checksum is checked, so a
+    damaged file raises the store's ``damaged`` error here, wherever it is damaged."""
+    with EpisodeStore(path) as store:
+        names: list[tuple[str, int, int]] = []
+        try:
+            with h5py.File(path, "r") as f:
+                def visit(name, obj):
+                    if isinstance(obj, h5py.Dataset):
+                        rows = obj.shape[0] if obj.shape else -1
+                        row_bytes = obj.dtype.itemsize * int(np.prod(obj.shape[1:], dtype=np.int64))
+                        chunk = obj.chunks[0] if obj.chunks else max(rows, 1)
+                        names.append((name, rows, max(chunk, (block_bytes // max(row_bytes * chunk, 1)) * chunk)))
+                f.visititems(visit)
+        except (OSError, RuntimeError, KeyError, ValueError) as e:
+            raise damaged(path, e) from e
+        for name, rows, block in names:
+            if rows < 0:  # a scalar
+                store.read(name, ())
+            for lo in range(0, rows, block):
+                store.read(name, slice(lo, lo + block))
 
 
 @dataclass(frozen=True)
@@ -116,6 +141,8 @@ def collect(
             if have.env == env and have.attrs["obs_preset"] == preset.name and full:
                 return {"path": str(out), "episodes": have.n_episodes, "steps": have.n_steps, "env_steps": env_steps,
                         "new_episodes": 0, "new_frames": 0, "seconds": 0.0, "frames_per_s": 0.0}
+    if out.exists():  # appended to: it must read whole first (a damaged file is never grown)
+        check_readable(out)
     probe = make_pixel_env(env, preset.name, preset.size)
     probe_obs, probe_info = probe.reset(seed=0)
     n_actions = int(probe.action_space.n)

@@ -30,7 +30,7 @@ from tqdm import tqdm
 from vmavc.data.store import EpisodeStore, read_header
 from vmavc.envs.registry import get_spec
 from vmavc.errors import VmavcError
-from vmavc.io import atomic_path, file_sha256
+from vmavc.io import atomic_path, file_sha256, require_space
 
 __all__ = ["FORMAT", "SCHEMA_VERSION", "LatentEpisodes", "encode_episodes", "file_sha256", "latents_valid"]
 
@@ -64,6 +64,9 @@ def encode_episodes(episodes_path: Path, vae, vae_path: Path, out: Path, batch: 
             f"the VAE at {vae_path} takes frames of {tuple(vae.obs_shape)}, {episodes_path} holds "
             f"{tuple(header['obs_shape'])}: train the VAE on this dataset (stages/02_train_vae.py)"
         )
+    with EpisodeStore(episodes_path) as store:
+        # mu and logstd in float32, with the checksums' and the index's room: HDF5 must not meet a full disk
+        require_space(Path(out).parent, store.n_frames * vae.z_dim * 8 * 5 // 4, writing=out)
     with EpisodeStore(episodes_path) as store, atomic_path(out) as tmp, h5py.File(tmp, "w") as f:
         n, z = store.n_frames, vae.z_dim
         mu_ds = f.create_dataset("mu", (n, z), np.float32, chunks=(min(max(n, 1), 4096), z), fletcher32=True)
@@ -128,6 +131,16 @@ class LatentEpisodes:
             raise VmavcError(f"{latents_path} does not match {episodes_path} ({len(self.mu)} latents for {n_frames} frames, "
                              "or non-finite values); rerun stages/03_encode.py --fresh")
         self.z_dim = self.mu.shape[1]
+
+    def check_vae(self, vae_path: Path, latents_path: Path) -> None:
+        """A clear error where these latents were encoded by another VAE than the checkpoint
+        ``vae_path`` (by its SHA-256, recorded when encoded); nothing to compare where that file
+        is absent (a folder of models without V) or the latents record no VAE."""
+        vae_path = Path(vae_path)
+        if not vae_path.exists() or not self.vae_sha256 or self.vae_sha256 == file_sha256(vae_path):
+            return
+        raise VmavcError(f"{latents_path} holds the latents of another VAE than {vae_path} (z={self.z_dim}): "
+                         "rerun stage 3 (stages/03_encode.py) to encode the episodes with this run's V")
 
     def episode_ids(self, split: str | None) -> np.ndarray:
         if split is None:

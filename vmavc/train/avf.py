@@ -23,6 +23,7 @@ from tqdm import tqdm
 from vmavc.checkpoint import load_checkpoint, rng_state, save_checkpoint, set_rng_state
 from vmavc.config import AVFConfig
 from vmavc.data.latents import LatentEpisodes
+from vmavc.errors import VmavcError
 from vmavc.io import fault_point, file_sha256
 from vmavc.models.avf import AVF
 from vmavc.models.mdnrnn import MDNRNN, learnt_reward
@@ -88,6 +89,11 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
     mdn = MDNRNN.load(mdn_path, map_location=device).to(device)
     mdn_sha = file_sha256(mdn_path)
     data = LatentEpisodes(latents_path, episodes_path, learnt_reward(mdn.checkpoint))
+    data.check_vae(run.vae, latents_path)
+    want = mdn.checkpoint["dataset"].get("vae_sha256")
+    if want and data.vae_sha256 and want != data.vae_sha256:  # M learnt the latents of another VAE
+        raise VmavcError(f"{mdn_path} was trained on the latents of another VAE than those in {latents_path}: "
+                         "rerun stage 4 (stages/04_train_mdnrnn.py --fresh) on them")
     avf = AVF(mdn.z_dim, mdn.hidden, cfg.window).to(device)
     opt = torch.optim.Adam(avf.parameters(), lr=cfg.lr)
     identity = {**asdict(cfg), "gamma": gamma}

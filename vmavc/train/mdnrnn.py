@@ -134,6 +134,7 @@ def train_mdnrnn(
     precision = check_lstm_precision(resolve_precision(cfg.precision, device), device)
     dataset = dataset_identity(episodes_path)
     data = LatentEpisodes(latents_path, episodes_path, cfg.reward, cfg.danger_weight)
+    data.check_vae(Run(ckpt_dir).vae, latents_path)  # M learns the latents of the run's own V
     dataset["vae_sha256"] = data.vae_sha256  # M belongs to the VAE whose latents it learnt
     spec = get_spec(data.env)
     predict_reward = cfg.predict_reward
