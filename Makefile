@@ -10,7 +10,7 @@ TEST_WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare temperature report viewer clean-venv
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare temperature report viewer clean-venv venv-dreamer
 
 venv: .venv/.installed
 
@@ -87,6 +87,19 @@ experiment: venv
 
 clean-venv:
 	rm -rf .venv
+
+# The comparison's dreamerv3 row: sheeprl 0.8.4 (DreamerV3) in a venv of its own, .venv-dreamer (its pins,
+# lightning, hydra and moviepy's pillow<12, stay out of .venv), with the same torch and this package (-e).
+DREAMER_PY := .venv-dreamer/bin/python
+venv-dreamer: .venv-dreamer/.installed
+
+.venv-dreamer/.installed: pyproject.toml
+	test -x $(DREAMER_PY) || python3 -m venv .venv-dreamer
+	echo '*' > .venv-dreamer/.gitignore
+	$(DREAMER_PY) -c "import torch, torchvision" 2>/dev/null || $(DREAMER_PY) -m pip install -q $(TORCH) 2>&1 | grep -v "is ignored" || true
+	$(DREAMER_PY) -m pip install -q -e ".[dreamer]" 2>&1 | grep -v "is ignored" || true
+	$(DREAMER_PY) -c "import vmavc, sheeprl, lightning, hydra; from sheeprl.algos.dreamer_v3 import dreamer_v3"
+	touch $@
 
 # The comparison table (Tables 1-2, Fig. 7): per seed under runs/ENV/seedK (the pipeline first where
 # a seed has none), VMAV-C against an MLP critic, CMA-ES (VM-C), PGPE and random, on held-out episodes.

@@ -39,17 +39,20 @@ def test_the_registry_holds_every_method_in_the_tables_order_with_its_file():
         "pgpe_ob": "PGPE, optimal scalar baseline", "sb3_ppo": "SB3 PPO from pixels, same real steps",
         "sb3_dqn": "SB3 DQN from pixels, same real steps", "sb3_ppo_10x": "SB3 PPO from pixels, 10x the real steps",
         "sb3_dqn_10x": "SB3 DQN from pixels, 10x the real steps", "sb3_dream": "SB3 PPO in the dream, MLP on [z, h]",
-        "random": "random actions (floor)", "scripted": "the env's scripted reference (ceiling)"}
+        "random": "random actions (floor)", "scripted": "the env's scripted reference (ceiling)",
+        "sb3_ddqn": "SB3 Double DQN from pixels, same real steps",
+        "dreamerv3": "DreamerV3-XS (sheeprl) from pixels, same real steps"}
     assert list(compare.METHODS) == list(REGISTRY)
     assert compare.DEFAULT_METHODS == ("vmavc", "vmavc_mlp", "vmc_cma", "pgpe_vob", "sb3_ppo", "sb3_dqn", "random")
-    assert compare.MODEL_FREE == ("sb3_ppo", "sb3_dqn", "sb3_ppo_10x", "sb3_dqn_10x", "random", "scripted")
+    assert compare.MODEL_FREE == ("sb3_ppo", "sb3_dqn", "sb3_ppo_10x", "sb3_dqn_10x", "random", "scripted", "sb3_ddqn",
+                                  "dreamerv3")
     run = Run("ck")
     files = {m: get(m).artefact(run) for m in REGISTRY}
     assert {m: p.name for m, p in files.items() if p is not None} == {
         "vmavc": "controller.pt", "vmavc_mlp": "controller_mlp.pt", "vmc_cma": "controller_cma.pt",
         "pgpe_vob": "controller_pgpe.pt", "pgpe_ob": "controller_pgpe_ob.pt", "sb3_ppo": "sb3_ppo.zip",
         "sb3_dqn": "sb3_dqn.zip", "sb3_ppo_10x": "sb3_ppo_10x.zip", "sb3_dqn_10x": "sb3_dqn_10x.zip",
-        "sb3_dream": "sb3_dream_ppo.zip"}
+        "sb3_dream": "sb3_dream_ppo.zip", "sb3_ddqn": "sb3_ddqn.zip", "dreamerv3": "dreamerv3.zip"}
     assert all(p is None or p.parent == run.ckpt for p in files.values())
     assert {m: (get(m).algo, get(m).times) for m in ("sb3_ppo", "sb3_dqn", "sb3_ppo_10x", "sb3_dqn_10x")} == {
         "sb3_ppo": ("ppo", 1), "sb3_dqn": ("dqn", 1), "sb3_ppo_10x": ("ppo", 10), "sb3_dqn_10x": ("dqn", 10)}

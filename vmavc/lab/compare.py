@@ -23,6 +23,10 @@ method           controller                                                     
                  dream steps as ours (:func:`vmavc.envs.dream_sb3`)
 ``random``       uniform random actions at the agent's decision rate (floor)     -
 ``scripted``     the env's scripted reference, where it has one (ceiling)        -
+``sb3_ddqn``     model-free SB3 Double DQN (the online net picks, the target      ``sb3_ddqn.zip``
+                 net values), the DQN row's pixels, steps and settings
+``dreamerv3``    sheeprl's DreamerV3-XS from the same pixels and real env steps   ``dreamerv3.zip``
+                 (its own venv: ``make venv-dreamer``)
 ===============  ==============================================================  ======================
 
 Every method is evaluated on the run's ``eval.split`` range (the held-out ``test`` range by
@@ -53,7 +57,7 @@ from vmavc.io import atomic_write_json, file_sha256
 from vmavc.lab.config import LabConfig
 from vmavc.lab.es import gradient_variance
 from vmavc.lab.methods import REGISTRY, Labels, get, is_model_free, train_sb3_in_dream  # noqa: F401 - names of this module
-from vmavc.run import Run
+from vmavc.run import Run, held_locks, release_locks
 
 METHODS = Labels()
 """every method's label by name, in the table's order (a view of :data:`vmavc.lab.methods.REGISTRY`)"""
@@ -178,9 +182,15 @@ def world_model(cfg: LabConfig, methods=None) -> None:
 def one_seed(cfg: LabConfig, methods, progress: bool = True, variance: bool = True, curve_episodes: int = 0) -> dict:
     """One seed's world model (the whole pipeline first, where ``cfg.root`` has no finished
     run; its real data alone for model-free rows, :func:`world_model`) and every method on it:
-    :func:`run_seed`'s report. A Ray task of the comparison."""
-    world_model(cfg, methods)
-    return run_seed(cfg, methods, progress=progress, variance=variance, curve_episodes=curve_episodes)
+    :func:`run_seed`'s report. A Ray task of the comparison: it holds the seed's run lock while
+    it writes there and gives it back at its end (a Ray worker lives on to run other tasks)."""
+    held = held_locks()
+    try:
+        cfg.run.lock("compare")
+        world_model(cfg, methods)
+        return run_seed(cfg, methods, progress=progress, variance=variance, curve_episodes=curve_episodes)
+    finally:
+        release_locks(keep=held)
 
 
 def pgpe_variance(cfg: LabConfig) -> dict:

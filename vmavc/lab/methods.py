@@ -279,6 +279,13 @@ class SB3DQN10x(PixelAgent):
     algo, times = "dqn", 10
 
 
+# ---- DreamerV3 (sheeprl) from the same pixels ---------------------------------------------------------
+def _threads(cfg: "LabConfig") -> int:
+    import os
+
+    return cfg.threads if cfg.threads > 0 else (os.cpu_count() or 1)  # 0: one per core
+
+
 # ---- SB3 in the dream ------------------------------------------------------------------------------
 @register("sb3_dream")
 class SB3Dream(DreamController):
@@ -366,3 +373,51 @@ class Scripted(Reference):
 
         if self.name not in get_spec(env).references:
             raise VmavcError(f"{env} has no scripted reference: drop '{self.name}' from --methods")
+
+
+# ---- rows added after the tables were committed (at the end, so that the committed rows keep their order and colours)
+@register("sb3_ddqn")
+class SB3DDQN(PixelAgent):
+    """Double DQN (:func:`vmavc.lab.model_free.double_q_target`): the DQN row's settings, pixels,
+    budget and episodes; only its TD target differs."""
+
+    label = "SB3 Double DQN from pixels, same real steps"
+    algo, times = "ddqn", 1
+
+
+@register("dreamerv3")
+class DreamerV3(Method):
+    """sheeprl's DreamerV3-XS (:mod:`vmavc.lab.dreamer`, in its own venv: ``make venv-dreamer``) on
+    the same frames, action repeat and real env steps as the run's world model, its greedy policy
+    evaluated on the same episodes through the real-env loop. Resumes from sheeprl's checkpoints."""
+
+    label = "DreamerV3-XS (sheeprl) from pixels, same real steps"
+    model_free = True  # it learns its own world model: the run's real data fix only its budget
+    size, replay_ratio = "XS", 0.5
+
+    def artefact(self, run: "Run") -> Path:
+        return run.agent_file(self.name)
+
+    def check(self, env: str) -> None:
+        from vmavc.lab import dreamer
+
+        dreamer.python()  # error: the dreamerv3 row needs sheeprl: make venv-dreamer
+
+    def train(self, cfg: "LabConfig", *, progress: bool = True) -> dict:
+        from vmavc.data.store import EpisodeStore
+        from vmavc.lab import dreamer
+
+        with EpisodeStore(cfg.run.episodes) as store:
+            steps, obs = store.n_env_steps or store.n_steps, str(store.attrs["obs_preset"])
+        return dreamer.train(cfg.env, obs, steps, self.artefact(cfg.run), dreamer.folder(cfg.run), seed=cfg.seed,
+                             threads=_threads(cfg), size=self.size, replay_ratio=self.replay_ratio)
+
+    def evaluate(self, cfg: "LabConfig", obs: str, *, progress: bool = True) -> dict:
+        from vmavc.config import eval_base_seed
+        from vmavc.lab import dreamer
+
+        return dreamer.evaluate(self.artefact(cfg.run), cfg.env, obs, cfg.eval.episodes, eval_base_seed(cfg),
+                                threads=_threads(cfg))
+
+    def real_env_steps(self, train: dict, world: int | None) -> int | None:
+        return train.get("real_env_steps")  # its own

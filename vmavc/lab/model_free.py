@@ -10,6 +10,10 @@ Atari defaults for both, scaled to a budget of tens of thousands of steps (DQN: 
 large as the budget up to RL Zoo's Atari 100,000 transitions, learning from step 1,000, the
 target net every 1,000 steps, exploration over the first 10%).
 
+Double DQN (``ddqn``, van Hasselt et al. 2016) is SB3's DQN with one change, its TD target: the
+online network chooses the next action, the target network values it (:func:`double_q_target`);
+everything else (settings, budget, replay, resume, evaluation) is the DQN row's.
+
 A run is resumable: every ``save_every`` seconds of training the model (and DQN's replay) is
 written beside ``out`` as ``<out>.partial-<k>.zip`` (and ``.replay-<k>.pkl``), then
 ``<out>.partial.json`` that names them, with the env steps played and the training episodes so
@@ -33,7 +37,7 @@ from vmavc.errors import VmavcError
 from vmavc.io import atomic_path, atomic_write_bytes, atomic_write_json
 from vmavc.seeding import MAX_SEED, episode_seed
 
-ALGOS = ("ppo", "dqn")
+ALGOS = ("ppo", "dqn", "ddqn")
 N_STACK = 4
 CURVE_BINS = 20
 DQN_REPLAY = 100_000  # RL Zoo's Atari DQN replay: a budget's replay of 4-frame stacks beyond it would not fit 24 GB
@@ -45,7 +49,59 @@ def _algo(name: str):
 
     if name not in ALGOS:
         raise VmavcError(f"unknown model-free algorithm {name!r}; choose one of: {', '.join(ALGOS)}")
-    return {"ppo": PPO, "dqn": DQN}[name]
+    return {"ppo": PPO, "dqn": DQN, "ddqn": ddqn_class()}[name]
+
+
+def double_q_target(q_net, q_net_target, next_obs, rewards, dones, discounts):
+    """Double DQN's TD target: ``r + (1 - done) * discount * Q_target(s', argmax_a Q_online(s', a))``
+    (DQN's is ``max_a Q_target(s', a)``); every tensor (N, 1) but ``next_obs``; no gradient."""
+    import torch as th
+
+    with th.no_grad():
+        best = q_net(next_obs).argmax(dim=1, keepdim=True)  # the online network chooses
+        next_q = th.gather(q_net_target(next_obs), dim=1, index=best)  # the target network values
+        return rewards + (1 - dones) * discounts * next_q
+
+
+_DDQN = None
+
+
+def ddqn_class():
+    """SB3's DQN with Double DQN's target (:func:`double_q_target`): a subclass whose ``train``
+    is SB3 2.x's ``DQN.train`` with only the target changed (SB3 imported on first use)."""
+    global _DDQN
+    if _DDQN is not None:
+        return _DDQN
+    import torch as th
+    import torch.nn.functional as F
+    from stable_baselines3 import DQN
+
+    class DDQN(DQN):
+        """Double DQN: SB3's DQN, the next action chosen by the online network."""
+
+        def train(self, gradient_steps: int, batch_size: int = 100) -> None:
+            self.policy.set_training_mode(True)
+            self._update_learning_rate(self.policy.optimizer)
+            losses = []
+            for _ in range(gradient_steps):
+                replay_data = self.replay_buffer.sample(batch_size, env=self._vec_normalize_env)
+                discounts = replay_data.discounts if getattr(replay_data, "discounts", None) is not None else self.gamma
+                target_q_values = double_q_target(self.q_net, self.q_net_target, replay_data.next_observations,
+                                                  replay_data.rewards, replay_data.dones, discounts)
+                current_q_values = th.gather(self.q_net(replay_data.observations), dim=1, index=replay_data.actions.long())
+                loss = F.smooth_l1_loss(current_q_values, target_q_values)
+                losses.append(loss.item())
+                self.policy.optimizer.zero_grad()
+                loss.backward()
+                th.nn.utils.clip_grad_norm_(self.policy.parameters(), self.max_grad_norm)
+                self.policy.optimizer.step()
+            self._n_updates += gradient_steps
+            self.logger.record("train/n_updates", self._n_updates, exclude="tensorboard")
+            self.logger.record("train/loss", np.mean(losses))
+
+    DDQN.__module__, DDQN.__qualname__ = __name__, "DDQN"
+    _DDQN = DDQN
+    return DDQN
 
 
 def silence(model):

@@ -1,0 +1,123 @@
+"""The dreamerv3 row: sheeprl's DreamerV3 in its own venv (``make venv-dreamer``), on the pixel env's
+frames at 64x64, evaluated through vmavc's real-env loop. The smoke is skipped where the extra is absent."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+import pytest
+
+from vmavc import VmavcError
+from vmavc.lab import dreamer
+from vmavc.lab.methods import get
+from vmavc.run import Run
+
+NEEDS = pytest.mark.skipif(not dreamer.available(), reason=f"sheeprl is not installed (the optional extra): {dreamer.INSTALL}")
+
+
+def test_the_row_is_registered_with_its_file_and_its_own_real_steps():
+    m = get("dreamerv3")
+    assert m.model_free and not m.default and m.artefact(Run("ck")).name == "dreamerv3.zip"
+    assert dreamer.folder(Run("ck")).name == "dreamerv3"
+    assert m.real_env_steps({"real_env_steps": 123}, 999) == 123
+
+
+def test_without_the_extra_the_row_fails_in_one_line_naming_the_install(monkeypatch, tmp_path):
+    monkeypatch.delenv("VMAVC_DREAMER_PYTHON", raising=False)
+    monkeypatch.setattr(dreamer, "VENV", tmp_path / "none")
+    monkeypatch.setattr("importlib.util.find_spec", lambda name, *a: None)
+    with pytest.raises(VmavcError) as e:
+        get("dreamerv3").check("cartpole")
+    assert str(e.value) == "the dreamerv3 row needs sheeprl: make venv-dreamer"
+    assert "\n" not in str(e.value)
+
+
+def test_dreamer_sees_the_presets_frames_at_64x64_with_its_action_repeat():
+    env = dreamer.make_env("penetration", "ego4zt", id="ignored", render_mode="rgb_array")
+    obs, info = env.reset(seed=3)
+    assert obs.shape == (64, 64, 3) and obs.dtype == np.uint8 and env.observation_space.contains(obs)
+    _, _, _, _, info = env.step(0)
+    assert info["env_steps"] == 4  # the preset's action repeat is inside the env
+    env.close()
+    env = dreamer.make_env("cartpole", "strip")  # V's 48x80 strip, resized
+    obs, _ = env.reset(seed=0)
+    assert obs.shape == (64, 64, 3) and obs.std() > 0
+    env.close()
+
+
+def test_the_overrides_keep_the_published_config_but_the_recorded_changes(tmp_path):
+    ident = dreamer.identity("cartpole", "strip", 5000, 1, "XS", 0.5, False)
+    assert ident["policy_steps"] == 5000 and ident["action_repeat"] == 1
+    assert dreamer.identity("penetration", "ego4zt", 5001, 1, "XS", 0.5, False)["policy_steps"] == 1251
+    o = dreamer.overrides(ident, tmp_path, 2, 250, None)
+    assert o[:2] == ["exp=dreamer_v3", "algo=dreamer_v3_XS"]
+    keys = {x.split("=")[0].lstrip("+") for x in o[2:]}
+    changed = {k for k in keys if not any(k == c or k.startswith(c + ".") for c in dreamer.CHANGES)}
+    # the rest only names where the run lives, the keys, the seed and the logging
+    assert changed <= {"algo.cnn_keys.encoder", "algo.mlp_keys.encoder", "seed", "fabric.accelerator", "log_root",
+                       "root_dir", "run_name", "hydra.run.dir", "metric.log_every", "buffer.checkpoint", "checkpoint.save_last"}
+    assert "algo.total_steps=5000" in o and "algo.replay_ratio=0.5" in o and "env.action_repeat=1" in o
+
+
+@NEEDS
+def test_a_tiny_dreamer_trains_a_handful_of_steps_resumes_and_plays_our_episodes(tmp_path):
+    """A tiny DreamerV3 (:data:`vmavc.lab.dreamer.TINY`) for 48 policy steps of pixel CartPole,
+    training from step 24 at replay ratio 0.5; then the same command again (complete: skipped), resumed
+    after a kill, and greedy on 2 held-out episodes through the real-env loop."""
+    out, work = tmp_path / "dreamerv3.zip", tmp_path / "dreamerv3"
+    t0 = time.perf_counter()
+    rec = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16)
+    seconds = time.perf_counter() - t0
+    assert rec["skipped"] is False and out.exists()
+    assert rec["policy_steps"] == 48 and rec["real_env_steps"] == 48 and rec["gradient_steps"] > 0
+    assert rec["identity"]["tiny"] is True and "tiny" in rec["changes"]
+    ckpts = dreamer._checkpoints(next(work.iterdir()))
+    assert ckpts and ckpts[-1][0] == 48  # sheeprl's own checkpoints, the last at the budget
+    again = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16)
+    assert again["skipped"] is True
+    # a run killed after its checkpoint at 32 steps: the same command resumes from sheeprl's checkpoint
+    ckpts[-1][1].unlink()
+    out.unlink()
+    resumed = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16)
+    assert resumed["skipped"] is False and resumed["resumes"] == 1 and resumed["policy_steps"] == 48
+    assert "version_1" in resumed["checkpoint"]
+    ev = dreamer.evaluate(out, "cartpole", "strip", episodes=2, base_seed=7, batch=2)
+    assert ev["episodes"] == 2 and len(ev["returns"]) == 2 and all(r >= 1 for r in ev["returns"])
+    print(f"dreamer smoke: trained in {seconds:.0f} s; {json.dumps(ev['returns'])}")
+
+
+def test_the_row_trains_on_the_world_models_real_steps_and_evaluates_on_the_runs_episodes(monkeypatch, tmp_path):
+    """The row's wiring (sheeprl stubbed): the budget and preset from the run's episode store, its
+    files in the run, the evaluation on the run's episodes."""
+    from types import SimpleNamespace
+
+    import vmavc.data.store as store_mod
+
+    class Store:
+        n_env_steps, n_steps, attrs = 1234, 999, {"obs_preset": "strip"}
+
+        def __init__(self, path):
+            pass
+
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            return False
+
+    seen = {}
+    monkeypatch.setattr(store_mod, "EpisodeStore", Store)
+    monkeypatch.setattr(dreamer, "train", lambda *a, **k: seen.update(train=(a, k)) or {"real_env_steps": a[2]})
+    monkeypatch.setattr(dreamer, "evaluate", lambda *a, **k: seen.update(evaluate=(a, k)) or {"mean_return": 1.0})
+    run = Run.of(tmp_path, "cartpole")
+    cfg = SimpleNamespace(run=run, env="cartpole", seed=3, threads=2, eval=SimpleNamespace(episodes=5, split="test"))
+    m = get("dreamerv3")
+    assert m.train(cfg) == {"real_env_steps": 1234}
+    a, k = seen["train"]
+    assert a == ("cartpole", "strip", 1234, run.agent_file("dreamerv3"), run.ckpt / "dreamerv3")
+    assert k == {"seed": 3, "threads": 2, "size": "XS", "replay_ratio": 0.5}
+    monkeypatch.setattr("vmavc.config.eval_base_seed", lambda c: 777)
+    assert m.evaluate(cfg, "strip") == {"mean_return": 1.0}
+    assert seen["evaluate"][0] == (run.agent_file("dreamerv3"), "cartpole", "strip", 5, 777)
