@@ -148,13 +148,21 @@ def run_stage(main: Callable[[C], object], cls: type[C] = RunConfig, args: list[
     resolved config as JSON instead. A :class:`VmavcError`, or a full disk, ends the process with
     one line. The run folders' locks taken by ``main`` (:meth:`vmavc.run.Run.lock`) are released
     when it ends."""
-    held = held_locks()
-    try:
+    with _error_rule():
         cfg, show = parse_config(cls, args)
         if show:
             print(json.dumps(to_dict(cfg), indent=2))
             return
         main(cfg)
+
+
+@contextlib.contextmanager
+def _error_rule():
+    """The command line's end: a :class:`VmavcError` or a full disk is one ``error:`` line and
+    exit status 2, an interrupt says how to go on (130); the run locks taken inside are released."""
+    held = held_locks()
+    try:
+        yield
     except VmavcError as e:
         print(f"error: {e}", file=sys.stderr)
         sys.exit(2)
@@ -192,15 +200,5 @@ def _no_space_exit(e: BaseException) -> None:
 def run_tool(main: Callable[[T], object], cls: type[T]) -> None:
     """A tool whose options are not a run config (``cls``, any dataclass): parsed with tyro,
     then the same error rule as :func:`run_stage`."""
-    held = held_locks()
-    try:
+    with _error_rule():
         main(_tyro(cls, sys.argv[1:]))
-    except VmavcError as e:
-        print(f"error: {e}", file=sys.stderr)
-        sys.exit(2)
-    except Exception as e:
-        if not is_no_space(e):
-            raise
-        _no_space_exit(e)
-    finally:
-        release_locks(keep=held)

@@ -241,34 +241,29 @@ def file_sha256(path: str | Path) -> str:
     return h.hexdigest()
 
 
-_fault_counts: dict[str, int] = {}
+_hook_counts: dict[tuple[str, str], int] = {}
+
+
+def _hook_fires(variable: str, tag: str) -> bool:
+    """A test hook ``<variable>=<tag>:<n>``: whether ``tag`` is now reached for the n-th time or later."""
+    spec = os.environ.get(variable)
+    if not spec:
+        return False
+    want, _, n = spec.rpartition(":")
+    if want != tag:
+        return False
+    _hook_counts[variable, tag] = _hook_counts.get((variable, tag), 0) + 1
+    return _hook_counts[variable, tag] >= int(n)
 
 
 def fault_point(tag: str) -> None:
     """Test hook: ``VMAVC_KILL_AT=<tag>:<n>`` SIGKILLs this process the n-th time ``tag`` is reached."""
-    spec = os.environ.get("VMAVC_KILL_AT")
-    if not spec:
-        return
-    want, _, n = spec.rpartition(":")
-    if want != tag:
-        return
-    _fault_counts[tag] = _fault_counts.get(tag, 0) + 1
-    if _fault_counts[tag] >= int(n):
+    if _hook_fires("VMAVC_KILL_AT", tag):
         os.kill(os.getpid(), signal.SIGKILL)
-
-
-_nospace_counts: dict[str, int] = {}
 
 
 def no_space_point(tag: str, path: str | Path) -> None:
     """Test hook: ``VMAVC_NOSPACE_AT=<tag>:<n>`` fails the n-th write of ``tag`` (and every later
     one) with ENOSPC for ``path``, as a full disk would."""
-    spec = os.environ.get("VMAVC_NOSPACE_AT")
-    if not spec:
-        return
-    want, _, n = spec.rpartition(":")
-    if want != tag:
-        return
-    _nospace_counts[tag] = _nospace_counts.get(tag, 0) + 1
-    if _nospace_counts[tag] >= int(n):
+    if _hook_fires("VMAVC_NOSPACE_AT", tag):
         raise no_space_error(path)

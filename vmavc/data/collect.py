@@ -188,8 +188,10 @@ def collect(
         else:
             _collect_parallel(job, workers, start_index, take, done)
     finally:
-        writer.close()
-        bar.close()
+        try:
+            writer.close()  # its last commit may fail (a full disk): the bar is closed all the same, before the error's line
+        finally:
+            bar.close()
     elapsed = time.perf_counter() - t0
     return {
         "path": str(out), "episodes": writer.n_episodes, "steps": writer.n_steps, "env_steps": writer.n_env_steps,
