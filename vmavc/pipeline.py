@@ -88,10 +88,7 @@ def preflight(cfg: RunConfig, *, episodes: Path | None = None) -> None:
         resolve_device(cfg.device)
     path = cfg.run.episodes if episodes is None else Path(episodes)
     if path.exists():
-        header = read_header(path)
-        if header["env"] != cfg.env:
-            raise VmavcError(f"{path} holds episodes of {header['env']!r}, not {cfg.env!r}: move it away "
-                             "or point --root/--env at the matching run")
+        check_data(cfg, path)
     kind, folder, _ = parse_policy(cfg.data.policy, cfg.env)
     if kind in CONTROLLER_POLICIES:  # in the order the policy is built (vmavc.agents.policies.make_policy)
         if kind == "shielded":
@@ -131,11 +128,12 @@ def save_config(cfg: RunConfig, command: str) -> bool:
     return True
 
 
-def check_data(cfg: RunConfig) -> dict:
-    """The episode file's header, checked to be of this env."""
-    header = read_header(cfg.run.episodes)
+def check_data(cfg: RunConfig, path: Path | None = None) -> dict:
+    """The header of the episode file (the run's, or ``path``), checked to be of this env."""
+    path = cfg.run.episodes if path is None else path
+    header = read_header(path)
     if header["env"] != cfg.env:
-        raise VmavcError(f"{cfg.run.episodes} holds episodes of {header['env']!r}, not {cfg.env!r}: move it away "
+        raise VmavcError(f"{path} holds episodes of {header['env']!r}, not {cfg.env!r}: move it away "
                          "or point --root/--env at the matching run")
     return header
 

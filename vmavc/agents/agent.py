@@ -74,7 +74,8 @@ class Agent:
         self.vae, self.mdn = self.vae.to(self.device), self.mdn.to(self.device)
         self.env = self.vae.checkpoint["dataset"]["env"]
         if controller is None or isinstance(controller, (str, Path)):
-            path, mdn_path = _file(ckpt_dir, controller, Run(ckpt_dir).controller()), _file(ckpt_dir, mdnrnn, Run(ckpt_dir).mdnrnn)
+            run = Run(ckpt_dir)
+            path, mdn_path = _file(ckpt_dir, controller, run.controller()), _file(ckpt_dir, mdnrnn, run.mdnrnn)
             self.controller = load_controller(path, self.device).to(self.device)
             check_env(self.controller.checkpoint, self.env, path)
             if self.controller.checkpoint["dataset"].get("mdnrnn_sha256") != file_sha256(mdn_path):

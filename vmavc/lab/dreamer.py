@@ -45,6 +45,7 @@ import gymnasium as gym
 import numpy as np
 
 from vmavc.errors import VmavcError
+from vmavc.lab.model_free import trained  # the record beside a saved agent, complete for its identity
 
 INSTALL = "make venv-dreamer"
 MISSING = f"the dreamerv3 row needs sheeprl: {INSTALL}"
@@ -133,15 +134,6 @@ def identity(env: str, obs: str, steps: int, seed: int, size: str, replay_ratio:
     return {"algo": "dreamer_v3", "sheeprl": "0.8.4", "env": env, "obs": obs, "steps": int(steps), "seed": int(seed),
             "size": size, "replay_ratio": float(replay_ratio), "action_repeat": repeat,
             "policy_steps": math.ceil(int(steps) / repeat), "tiny": bool(tiny)}
-
-
-def trained(out: Path, ident: dict) -> dict | None:
-    meta = out.with_suffix(".json")
-    if out.exists() and meta.exists():
-        rec = json.loads(meta.read_text())
-        if rec.get("identity") == ident:
-            return rec
-    return None
 
 
 def train(env: str, obs: str, steps: int, out: Path, work: Path, *, seed: int = 0, threads: int = 1, size: str = "XS",

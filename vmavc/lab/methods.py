@@ -15,6 +15,7 @@ a new method is one class and its decorator::
 
 from __future__ import annotations
 
+import abc
 import dataclasses
 import time
 from collections.abc import Iterator, Mapping
@@ -76,7 +77,7 @@ class Labels(Mapping):
         return repr(dict(self))
 
 
-class Method:
+class Method(abc.ABC):
     """One row of the comparison. Subclasses set the attributes and override what differs."""
 
     name: str = ""
@@ -98,17 +99,18 @@ class Method:
         was evaluated; None: nothing is trained."""
         return None
 
-    def check(self, env: str) -> None:
+    def check(self, env: str) -> None:  # noqa: B027 - a hook: most methods run on every env
         """A clear error where the method cannot run on ``env``."""
 
     def train(self, cfg: "LabConfig", *, progress: bool = True) -> dict:
         """Train its controller in (or for) the run (skipped when complete); its training metrics."""
         raise VmavcError(f"{self.name} has no controller to train")
 
+    @abc.abstractmethod
     def evaluate(self, cfg: "LabConfig", obs: str, *, progress: bool = True) -> dict:
         """Its summary on the run's evaluation episodes (``eval.split``; ``obs``: the data's
-        observation preset): the real return (and the env's outcome rates) per episode."""
-        raise NotImplementedError
+        observation preset): the real return (and the env's outcome rates) per episode. Every
+        method defines it: a class without it cannot be registered (instantiated)."""
 
     def real_env_steps(self, train: dict, world: int | None) -> int | None:
         """The real env steps behind one seed's cell in the cost table (``train``: the cell's
