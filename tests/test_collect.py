@@ -40,6 +40,29 @@ def test_steps_budget_and_extras(tmp_path):
         assert np.allclose(ep["dis"][:, 0], np.where(x + 0.5 >= 0, x + 0.5, -(x + 0.5)))
 
 
+def test_a_hard_cap_cuts_the_last_episode_at_the_budget(tmp_path):
+    """``cap``: the file never holds more env steps; the episode that would pass it is kept up
+    to the cap (the same frames and actions as the whole episode's first ones), ended as
+    truncated. MountainCar decides every 4 env steps: a cap of 301 holds 300 (75 decisions)."""
+    whole = collect("cartpole", tmp_path / "whole.h5", episodes=12, seed=5)
+    with EpisodeStore(tmp_path / "whole.h5") as st:
+        lengths = [len(st.episode(i)["actions"]) for i in range(st.n_episodes)]
+        cap = sum(lengths[:10]) + lengths[10] // 2  # inside episode 10
+        ref = st.episode(10)
+    s = collect("cartpole", tmp_path / "cut.h5", steps=cap + 500, cap=cap, seed=5)
+    assert s["env_steps"] == cap and s["episodes"] == 11 and whole["episodes"] == 12
+    with EpisodeStore(tmp_path / "cut.h5") as st:
+        ep = st.episode(10)
+        n = lengths[10] // 2
+        assert len(ep["actions"]) == n and np.array_equal(ep["actions"], ref["actions"][:n])
+        assert np.array_equal(ep["frames"], ref["frames"][: n + 1])
+        assert ep["truncated"][-1] and not ep["terminated"].any()
+    again = collect("cartpole", tmp_path / "cut.h5", steps=cap + 500, cap=cap, seed=5)
+    assert again["new_episodes"] == 0  # complete: the cap is reached
+    m = collect("mountaincar", tmp_path / "m.h5", steps=600, cap=301, seed=0)
+    assert m["env_steps"] == 300 and m["steps"] == 75
+
+
 def test_penetration_scripted_collect(tmp_path):
     s = collect("penetration", tmp_path / "p.h5", episodes=2, seed=0, policy="scripted")
     assert s["episodes"] == 2

@@ -22,7 +22,7 @@ def test_resolution_order():
     assert pen.eval.shield_horizon == 8 and pen.eval.shield_margin == 0.3 and pen.eval.episodes == 200
     assert shield_settings(pen) == {"horizon": 8, "draws": 16, "margin": 0.3, "failure_hazard": 4.0}
     assert shield_settings(resolve("cartpole")) is None  # the shield is the penetration spec's, off elsewhere
-    assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole").data.episodes == 2000
+    assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole", "paper").data.episodes == 2000
     assert resolve("cartpole").mdn.epochs == 25
     mc = resolve("mountaincar")
     assert mc.data.episodes == 200 and mc.data.steps is None and mc.data.policy == "sticky:2"
@@ -78,7 +78,7 @@ def test_bad_settings(overrides, msg):
 def test_first_collection_budget_by_hand():
     """Rounds take their episodes from an episode budget; from a step budget they keep back
     (rounds x episodes + 1) of the env's longest episodes (CartPole-v0: 200 steps)."""
-    assert first_collection_budget(resolve("cartpole")) == {"episodes": 2000, "steps": None}
+    assert first_collection_budget(resolve("cartpole", "paper")) == {"episodes": 2000, "steps": None}
     cfg = resolve("cartpole", "default", {"data": {"episodes": 315}, "rounds": {"rounds": 1, "episodes": 15}})
     assert first_collection_budget(cfg) == {"episodes": 300, "steps": None}
     assert first_collection_episodes(cfg, [10] * 320) == 300
@@ -93,6 +93,55 @@ def test_first_collection_budget_by_hand():
     assert first_collection_budget(acro) == {"episodes": None, "steps": 29_500 - 6 * 500}
     with pytest.raises(VmavcError, match="leave nothing of the 2000-step budget"):
         resolve("acrobot", "default", {"data": {"steps": 2000}, "rounds": {"rounds": 1, "episodes": 5}})
+
+
+def test_presets_the_default_is_few_real_steps_and_paper_the_papers_budgets():
+    """``default`` is the env's sample-efficient recipe, ``paper`` the env's overlay alone (the
+    paper's budgets), ``smoke`` tiny; the preset is part of the resolved config."""
+    d, p = resolve("cartpole"), resolve("cartpole", "paper")
+    assert d.preset == "default" and d.data.steps == 10_000 and d.data.episodes is None
+    assert (d.rounds.rounds, d.rounds.episodes, d.vae.epochs, d.ppo.final_controllers) == (2, 10, 30, 5)
+    assert p.preset == "paper" and p.data.episodes == 2000 and p.rounds.rounds == 0 and p.vae.epochs == 5
+    assert d.ppo.gamma == p.ppo.gamma == 0.95 and d.mdn.epochs == p.mdn.epochs == 25  # the env's overlay under both
+    assert resolve("cartpole", "smoke").data.episodes == 24  # smoke: the env's overlay and the tiny settings
+    # the budget: no round of the default passes --data.steps (rounds x episodes + 1 longest episodes kept back)
+    assert first_collection_budget(d)["steps"] + (2 * 10 + 1) * 200 == 10_000
+
+
+def test_a_preset_is_saved_and_reproduces(tmp_path):
+    out = run_inproc("run_pipeline.py", "--env", "cartpole", "--preset", "paper", "--root", tmp_path, "--print-config")
+    cfg = json.loads(out.stdout)
+    assert cfg["preset"] == "paper" and cfg["data"]["episodes"] == 2000
+    assert cfg == to_dict(resolve("cartpole", "paper", root=tmp_path))
+    out = run_inproc("run_pipeline.py", "--env", "cartpole", "--root", tmp_path, "--print-config")
+    assert json.loads(out.stdout)["preset"] == "default" and json.loads(out.stdout)["data"]["steps"] == 10_000
+
+
+def test_an_env_recipe_must_name_a_preset():
+    import dataclasses
+
+    from vmavc.envs.registry import get_spec, register_env, unregister_env
+
+    spec = dataclasses.replace(get_spec("cartpole"), name="cartpole_recipe_typo", recipes={"papr": {}})
+    register_env(spec, replace=True)
+    try:
+        with pytest.raises(VmavcError, match="recipe 'papr' names no preset"):
+            resolve("cartpole_recipe_typo")
+    finally:
+        unregister_env(spec.name)
+
+
+def test_rounds_by_steps_budget_by_hand():
+    """--rounds.steps: the first collection gets the budget less rounds x steps, round r fills
+    the file to budget - (rounds - r) x steps under a hard cap of the whole budget."""
+    from vmavc.config import round_budget
+
+    cfg = resolve("penetration", "paper", {"data": {"episodes": None, "steps": 33_000},
+                                          "rounds": {"rounds": 4, "episodes": 0, "steps": 4_000}})
+    assert first_collection_budget(cfg) == {"episodes": None, "steps": 17_000}
+    assert [round_budget(cfg, r, 170)["steps"] for r in (1, 2, 3, 4)] == [21_000, 25_000, 29_000, 33_000]
+    assert {round_budget(cfg, r, 170)["cap"] for r in (1, 2, 3, 4)} == {33_000}
+    assert round_budget(resolve("cartpole"), 2, 290) == {"episodes": 310, "steps": None, "cap": None}
 
 
 def test_unknown_env_and_preset():
@@ -151,6 +200,8 @@ def test_every_overlay_and_preset_section_is_known_to_the_lab_config():
 
     default = LabConfig()
     sources = {f"env {env}": get_spec(env).config for env in env_names()}
+    sources.update({f"env {env}'s {name} recipe": recipe for env in env_names()
+                    for name, recipe in get_spec(env).recipes.items()})
     sources.update({f"preset {name}": sections for name, sections in LabConfig.presets().items()})
     for source, sections in sources.items():
         for section, fields in sections.items():

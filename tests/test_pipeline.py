@@ -360,7 +360,37 @@ def test_rounds_within_a_step_budget(tmp_path):
         assert f.attrs["updated"] == updated
 
 
+def test_rounds_by_steps_use_the_whole_budget_and_never_pass_it(tmp_path):
+    """--rounds.steps: the first collection gets what the rounds leave, round r collects until
+    the file holds budget - (rounds - r) x steps, the last one ends exactly at the budget (its
+    last episode cut there, truncated and not terminal), and every round's evaluation counts
+    the real steps behind its model."""
+    budget, share = 1300, 300
+    args = ("--root", tmp_path, *SMOKE, "--data.episodes", "None", "--data.steps", str(budget),
+            "--rounds.rounds", "2", "--rounds.episodes", "0", "--rounds.steps", str(share))
+    res = run_script("run_pipeline.py", *args, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ck, ep = tmp_path / "checkpoints" / "cartpole", tmp_path / "data" / "cartpole" / "episodes.h5"
+    with h5py.File(ep) as f:
+        lengths, policy = f["episodes/length"][:], np.asarray(f["episodes/policy"][:])
+    with EpisodeStore(ep) as st:
+        last = st.episode(st.n_episodes - 1)
+    assert int(lengths.sum()) == budget  # the whole budget, not a step more
+    assert last["truncated"][-1] and not last["terminated"].any()
+    n_random = int((policy == 0).sum())
+    assert lengths[: n_random - 1].sum() < budget - 2 * share <= lengths[:n_random].sum()
+    steps = [json.loads((ck / f"eval_round{r}.json").read_text())["real_env_steps"] for r in range(3)]
+    assert steps[0] == lengths[:n_random].sum() and budget - share <= steps[1] < budget and steps[2] == budget
+    assert "real episodes up to 1000 env steps" in res.stdout and "real episodes up to 1300 env steps" in res.stdout
+
+
 @pytest.mark.parametrize("args,msg", [
+    (["--data.steps", "1000", "--rounds.rounds", "2", "--rounds.episodes", "0", "--rounds.steps", "500"],
+     "leave nothing of the 1000-step budget"),
+    (["--data.steps", "1000", "--rounds.rounds", "2", "--rounds.episodes", "3", "--rounds.steps", "100"], "not both"),
+    (["--preset", "paper", "--rounds.rounds", "2", "--rounds.steps", "100"], "give --data.steps"),
+    (["--data.steps", "1000", "--rounds.rounds", "0", "--rounds.episodes", "0", "--rounds.steps", "100"],
+     "needs --rounds.rounds > 0"),
     (["--env", "acrobot", "--data.steps", "2000", "--rounds.rounds", "1", "--rounds.episodes", "5"],
      "leave nothing of the 2000-step budget"),
     (["--env", "penetration", "--rounds.rounds", "5", "--rounds.episodes", "200"], "leave nothing"),

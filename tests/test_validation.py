@@ -56,18 +56,18 @@ def test_the_split_rule_by_hand():
     for tf in (0.1, 1 / 6, 0.2, 0.25, 0.5, 0.7, 0.99):
         for n in range(1, 80):
             assert config_module.held_out_episodes(n, tf) == int(split_assignment(n, tf, 0).sum()), (n, tf)
-    resolve("cartpole", "default", {"data": {"episodes": 3}})  # 0.75 -> 1 held out, 2 to train on
+    resolve("cartpole", "paper", {"data": {"episodes": 3}})  # 0.75 -> 1 held out, 2 to train on
     with pytest.raises(VmavcError, match="holds out 0"):
-        resolve("cartpole", "default", {"data": {"episodes": 2}})  # 0.5 -> 0 (half to even)
-    resolve("cartpole", "default", {"data": {"episodes": None, "steps": 600}})  # >= 3 episodes
+        resolve("cartpole", "paper", {"data": {"episodes": 2}})  # 0.5 -> 0 (half to even)
+    resolve("cartpole", "paper", {"data": {"episodes": None, "steps": 600}})  # >= 3 episodes
     with pytest.raises(VmavcError, match="may give as few as 2 episodes"):
-        resolve("cartpole", "default", {"data": {"episodes": None, "steps": 400}})
+        resolve("cartpole", "paper", {"data": {"episodes": None, "steps": 400}})
     with pytest.raises(VmavcError, match="holds out no episodes"):
-        resolve("cartpole", "default", {"data": {"test_fraction": 0.0}})
+        resolve("cartpole", "paper", {"data": {"test_fraction": 0.0}})
     # rounds: the first collection's budget is what must hold both splits
-    resolve("cartpole", "default", {"data": {"episodes": 9}, "rounds": {"rounds": 1, "episodes": 6}})
+    resolve("cartpole", "paper", {"data": {"episodes": 9}, "rounds": {"rounds": 1, "episodes": 6}})
     with pytest.raises(VmavcError, match="of the first collection"):
-        resolve("cartpole", "default", {"data": {"episodes": 8}, "rounds": {"rounds": 1, "episodes": 6}})
+        resolve("cartpole", "paper", {"data": {"episodes": 8}, "rounds": {"rounds": 1, "episodes": 6}})
     # acrobot: 29,500 steps of episodes of up to 500 give at least 59 episodes, 10 held out
     resolve("acrobot")
 

@@ -1,11 +1,13 @@
 """One resolved config per run: typed, nested, keyword-only settings for every component.
 
 Resolution, in one place (:func:`resolve`): the defaults below, then the env's overlay (its
-spec's ``config``, e.g. the penetration mission's world-model sizes), then a named preset
-(``smoke``: tiny settings that run in seconds), then the caller's overrides (the command
-line). Every field is settable from the command line the same way, ``--section.field``
-(``--vae.epochs 3``, ``--ppo.critic mlp``); ``--print-config`` shows the resolved config, and
-each stage writes it to ``checkpoints/<env>/config.json``. Stages read it and never change it.
+spec's ``config``, e.g. the penetration mission's world-model sizes), then the env's recipe of
+the named preset (its spec's ``recipes``: ``default``, the sample-efficient recipe; ``paper``,
+the paper's budgets, which is the env's overlay alone), then the preset's own part (``smoke``:
+tiny settings that run in seconds), then the caller's overrides (the command line). Every
+field is settable from the command line the same way, ``--section.field`` (``--vae.epochs 3``,
+``--ppo.critic mlp``); ``--print-config`` shows the resolved config, and each stage writes it
+to ``checkpoints/<env>/config.json``. Stages read it and never change it.
 
 A subclass may add sections of its own (the lab's :class:`vmavc.lab.config.LabConfig`: ``es``)
 with its part of each preset, its bounds and its checks (:meth:`RunConfig.presets`,
@@ -226,6 +228,11 @@ class RoundsConfig:
     """real episodes per round; the first collection is shortened so that the total stays the
     data budget (a budget in steps keeps rounds x episodes + 1 of the env's longest episodes
     back, so the file never holds more than --data.steps steps)"""
+    steps: int | None = None
+    """real env steps per round instead of --rounds.episodes (with a budget in --data.steps):
+    the first collection gets what rounds x steps leave, round r collects until the file
+    holds --data.steps - (rounds - r) x steps, and the last round ends exactly at the budget
+    (its last episode cut there, as a time limit), so the whole budget is used and never passed"""
     epsilon: float = 0.2
     """share of uniform-random actions of a round's collecting controller"""
     final_from_scratch: bool = False
@@ -351,8 +358,9 @@ class RunConfig:
     """folder holding this run's data/ and checkpoints/"""
     seed: int = 0
     """random seed of the run"""
-    preset: Literal["default", "smoke"] = "default"
-    """'smoke': tiny settings that run in seconds (tests, quick looks)"""
+    preset: Literal["default", "paper", "smoke"] = "default"
+    """'default': the env's sample-efficient recipe (few real steps); 'paper': the paper's
+    budgets; 'smoke': tiny settings that run in seconds (tests, quick looks)"""
     device: str = "auto"
     """auto, cpu or cuda"""
     threads: int = 0
@@ -391,6 +399,7 @@ SECTIONS = ("data", "vae", "mdn", "avf", "ppo", "dream", "rounds", "eval")
 
 PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "default": {},
+    "paper": {},
     "smoke": {
         "data": {"episodes": 24, "steps": None},
         "vae": {"epochs": 1, "max_frames_per_epoch": 256, "val_frames": 64, "channels": (8, 16, 32)},
@@ -429,7 +438,8 @@ def overlay(cfg, changes: dict[str, Any], source: str, *, own_sections_only: boo
 
 def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str, Any] | None = None,
             cls: type = RunConfig, **top: Any) -> RunConfig:
-    """Defaults, then env ``env``'s overlay, then ``preset``, then ``overrides`` (nested dict);
+    """Defaults, then env ``env``'s overlay, then its recipe of ``preset`` and the preset, then
+    ``overrides`` (nested dict; a data budget in one unit replaces the env's in the other);
     validated. ``cls`` may be a subclass of :class:`RunConfig` (a stage's extra options);
     ``top`` sets top-level fields (root, seed, ...)."""
     spec, presets = get_spec(env), cls.presets()
@@ -439,8 +449,16 @@ def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str,
     cfg = overlay(cfg, {"data": {"obs": spec.default_obs}}, f"env {env}")
     # the env's overlay and the preset may set sections of a subclass (the lab's): skipped here where cls has none
     cfg = overlay(cfg, spec.config, f"env {env}'s config overlay", own_sections_only=True)
+    unknown = sorted(set(spec.recipes) - set(presets))
+    if unknown:
+        raise VmavcError(f"env {env}: recipe {unknown[0]!r} names no preset; the presets: {', '.join(presets)}")
+    cfg = overlay(cfg, spec.recipes.get(preset, {}), f"env {env}'s {preset} recipe", own_sections_only=True)
     cfg = overlay(cfg, presets[preset], f"preset {preset}", own_sections_only=True)
     if overrides:
+        data = overrides.get("data")
+        if isinstance(data, dict) and ("steps" in data) != ("episodes" in data):
+            # the data budget given replaces the env's, whichever unit it is in (as on the command line)
+            overrides = {**overrides, "data": {("episodes" if "steps" in data else "steps"): None, **data}}
         cfg = overlay(cfg, overrides, "overrides")
     validate(cfg)
     return cfg
@@ -531,6 +549,7 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
             "max_grad_norm": (_FLOAT, 0, 1e9, False, True), "checkpoint_seconds": (_FLOAT, 0, 1e7, True, True)},
     "dream": {"temperature": (_FLOAT, 0, 100, False, True), "failure_hazard": (_FLOAT, 1, 1e4, True, True)},
     "rounds": {"rounds": (_INT, 0, 10**4, True, True), "episodes": (_INT, 0, 10**7, True, True),
+               "steps": (_INT, 1, 10**10, True, True),
                "epsilon": (_FLOAT, 0, 1, True, True)},
     "eval": {"episodes": (_INT, 1, 10**7, True, True), "seed_offset": (_INT, 0, 2**30, True, True),
              "test_seed_offset": (_INT, 0, 2**30, True, True),
@@ -598,7 +617,19 @@ def validate(cfg: RunConfig) -> None:
         raise VmavcError(f"--ppo.minibatches {cfg.ppo.minibatches} is more than the {cfg.ppo.num_envs * cfg.ppo.num_steps} "
                          "dream steps of one update")
     r = cfg.rounds
-    if r.rounds > 0:
+    if r.steps is not None:
+        if d.steps is None:
+            raise VmavcError(f"--rounds.steps {r.steps} is a share of a budget in steps: give --data.steps "
+                             "(and --data.episodes None)")
+        if r.episodes:
+            raise VmavcError(f"give a round's budget as --rounds.episodes or --rounds.steps, not both "
+                             f"(--rounds.episodes {r.episodes}, --rounds.steps {r.steps}): --rounds.episodes 0")
+        if not r.rounds:
+            raise VmavcError(f"--rounds.steps {r.steps} needs --rounds.rounds > 0")
+        if r.rounds * r.steps >= d.steps:
+            raise VmavcError(f"{r.rounds} rounds of {r.steps} steps leave nothing of the {d.steps}-step budget "
+                             "for the first collection")
+    elif r.rounds > 0:
         if r.episodes < 1:
             raise VmavcError(f"--rounds.episodes must be positive with --rounds.rounds {r.rounds}, got {r.episodes}")
         first = first_collection_budget(cfg)
@@ -842,15 +873,27 @@ def to_dict(cfg) -> dict[str, Any]:
 def first_collection_budget(cfg: RunConfig) -> dict[str, int | None]:
     """The first collection's budget, ``{"episodes": E, "steps": None}`` or the reverse: the
     whole data budget without rounds, with rounds what they leave. An episode budget gives the
-    rounds their episodes. A budget in steps keeps ``rounds x episodes + 1`` of the env's longest
+    rounds their episodes; ``--rounds.steps`` their steps. A budget in steps keeps ``rounds x episodes + 1`` of the env's longest
     episodes back: the rounds' episodes and the first collection's last one, which may run past
     its share, so that the file never holds more than ``--data.steps`` steps."""
     d, r = cfg.data, cfg.rounds
     if r.rounds == 0:
         return {"episodes": d.episodes, "steps": d.steps}
+    if r.steps is not None:
+        return {"episodes": None, "steps": d.steps - r.rounds * r.steps}
     if d.episodes is not None:
         return {"episodes": d.episodes - r.rounds * r.episodes, "steps": None}
     return {"episodes": None, "steps": d.steps - (r.rounds * r.episodes + 1) * get_spec(cfg.env).max_episode_steps}
+
+
+def round_budget(cfg: RunConfig, r: int, first: int) -> dict[str, int | None]:
+    """Round ``r``'s collection (``first``: the first collection's episodes in the file): the
+    file's episodes or steps once the round has collected, and the hard cap in env steps
+    (``--rounds.steps``: the whole budget) the file never passes."""
+    d, rc = cfg.data, cfg.rounds
+    if rc.steps is not None:
+        return {"episodes": None, "steps": d.steps - (rc.rounds - r) * rc.steps, "cap": d.steps}
+    return {"episodes": first + r * rc.episodes, "steps": None, "cap": None}
 
 
 def first_collection_episodes(cfg: RunConfig, lengths) -> int:

@@ -41,6 +41,7 @@ from vmavc.config import (
     eval_base_seed,
     first_collection_budget,
     first_collection_episodes,
+    round_budget,
     shield_settings,
     to_dict,
 )
@@ -140,9 +141,10 @@ def check_data(cfg: RunConfig, path: Path | None = None) -> dict:
 
 # ---- the stages ------------------------------------------------------------------------------------
 def collect(cfg: RunConfig, *, episodes: int | None = None, steps: int | None = None, policy: str | None = None,
-            out: Path | None = None, progress: bool = True) -> dict:
+            out: Path | None = None, progress: bool = True, cap: int | None = None) -> dict:
     """Stage 1: collect real episodes until the file holds the budget (``episodes`` or
-    ``steps``: another budget, e.g. the first collection's or a round's); resumes what is there."""
+    ``steps``: another budget, e.g. the first collection's or a round's; ``cap``: env steps
+    the file never passes); resumes what is there."""
     d = cfg.data
     if episodes is not None or steps is not None:
         budget = {"episodes": episodes, "steps": steps}
@@ -150,7 +152,7 @@ def collect(cfg: RunConfig, *, episodes: int | None = None, steps: int | None = 
         budget = {"episodes": d.episodes, "steps": d.steps}
     s = collect_episodes(cfg.env, out or cfg.run.episodes, make_policy=make_policy, policy=policy or d.policy,
                          obs=d.obs, size=d.size, workers=d.workers, seed=cfg.seed, test_fraction=d.test_fraction,
-                         progress=progress, **budget)
+                         progress=progress, cap=cap, **budget)
     steps = f"{s['steps']} steps" + (f" ({s['env_steps']} env steps)" if s["env_steps"] != s["steps"] else "")
     print(f"{s['path']}: {s['episodes']} episodes, {steps} ({s['new_episodes']} new, "
           f"{s['frames_per_s']:.0f} frames/s)")
@@ -365,7 +367,8 @@ def main(cfg: RunConfig) -> dict:
         path = run.last(kind)
         return not path.exists() or load_checkpoint(path, kind)["dataset"].get("updated") != updated
 
-    timed("collect", collect, cfg, **first_collection_budget(cfg))
+    hard = cfg.data.steps if cfg.rounds.steps is not None else None  # the budget no collection passes
+    timed("collect", collect, cfg, **first_collection_budget(cfg), cap=hard)
     with EpisodeStore(cfg.run.episodes) as store:
         first = first_collection_episodes(cfg, store.lengths if store.env_steps is None else store.env_steps)
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
@@ -383,9 +386,11 @@ def main(cfg: RunConfig) -> dict:
     if rounds and not rounds_begun:
         keep(run.eval_json(), run.eval_json(round=0))
     for r in range(1, rounds + 1):
-        print(f"pipeline: round {r}/{rounds}: {k} real episodes by the controller (epsilon {eps}"
+        budget = round_budget(cfg, r, first)
+        what = f"{k} real episodes" if budget["steps"] is None else f"real episodes up to {budget['steps']} env steps"
+        print(f"pipeline: round {r}/{rounds}: {what} by the controller (epsilon {eps}"
               f"{', with the shield' if cfg.rounds.shield else ''})")
-        timed("collect", collect, cfg, episodes=first + r * k, policy=round_policy)
+        timed("collect", collect, cfg, **budget, policy=round_policy)
         updated = read_header(cfg.run.episodes)["updated"]
         if v_rounds:  # V goes on, weights and optimizer, on the grown file; the previous round's V is kept
             prev_v, prev_last = run.model("vae", round=r - 1), run.model("vae", last=True, round=r - 1)

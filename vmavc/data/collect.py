@@ -117,15 +117,18 @@ def collect(
     test_fraction: float = 0.2,
     progress: bool = True,
     commit_interval: float = 1.0,
+    cap: int | None = None,
 ) -> dict:
     """Collect until the file at ``out`` holds ``episodes`` episodes or ``steps`` env steps
     (the real env's steps: where actions repeat, more than the agent's decisions), resuming
-    whatever is already there. Returns a summary: episodes, steps (decisions), env steps, new
-    episodes, frames/s of this run, path."""
+    whatever is already there. ``cap``: a hard budget of env steps the file never passes, the
+    episode that would pass it cut there (:meth:`Episode.cut`, ended as truncated) and the
+    collection ended. Returns a summary: episodes, steps (decisions), env steps, new episodes,
+    frames/s of this run, path."""
     spec = get_spec(env)
     if (episodes is None) == (steps is None):
         raise VmavcError("give the budget as episodes or steps, exactly one of them")
-    for name, v in (("episodes", episodes), ("steps", steps)):
+    for name, v in (("episodes", episodes), ("steps", steps), ("cap", cap)):
         if v is not None and v <= 0:
             raise VmavcError(f"--data.{name} must be positive, got {v}")
     if workers < 1:
@@ -138,6 +141,7 @@ def collect(
         with EpisodeStore(out) as have:
             env_steps = have.n_env_steps if have.n_env_steps is not None else have.n_steps
             full = have.n_episodes >= episodes if episodes is not None else env_steps >= steps
+            full = full or (cap is not None and cap - env_steps < preset.action_repeat)
             if have.env == env and have.attrs["obs_preset"] == preset.name and full:
                 return {"path": str(out), "episodes": have.n_episodes, "steps": have.n_steps, "env_steps": env_steps,
                         "new_episodes": 0, "new_frames": 0, "seconds": 0.0, "frames_per_s": 0.0}
@@ -157,10 +161,15 @@ def collect(
     )
     job = _Job(env, preset.name, preset.size, policy, make_policy, seed)
 
+    def held() -> int:
+        return writer.n_env_steps + writer.pending_env_steps
+
     def done() -> bool:
+        if cap is not None and cap - held() < preset.action_repeat:  # not one more decision fits
+            return True
         if episodes is not None:
             return writer.n_episodes + len(writer._pending) >= episodes
-        return writer.n_env_steps + writer.pending_env_steps >= steps
+        return held() >= steps
 
     start_index = writer.n_episodes
     total = episodes if episodes is not None else steps
@@ -171,6 +180,8 @@ def collect(
 
     def take(ep: Episode) -> None:
         nonlocal frames_new
+        if cap is not None:
+            ep = ep.cut(cap - held(), preset.action_repeat)
         writer.add(ep)
         frames_new += len(ep.frames)
         bar.update(1 if episodes is not None else ep.env_length)

@@ -119,6 +119,23 @@ class Episode:
     def length(self) -> int:
         return len(self.actions)
 
+    def cut(self, env_steps: int, repeat: int = 1) -> "Episode":
+        """The episode's first decisions that fit in ``env_steps`` env steps (``repeat`` env steps
+        each), ended as truncated (a budget's end, as a time limit: not a terminal step); the
+        episode itself where it fits whole. The frames are those the env showed: an episode is
+        fully determined by its seed, so its cut is the episode a run stopped at the budget plays."""
+        if self.env_length <= env_steps:
+            return self
+        n = env_steps // repeat
+        if n < 1:
+            raise ValueError(f"{env_steps} env steps hold no decision of {repeat} env steps")
+        terminated, truncated = self.terminated[:n].copy(), self.truncated[:n].copy()
+        terminated[-1], truncated[-1] = False, True
+        return Episode(frames=self.frames[: n + 1], state=self.state[: n + 1], actions=self.actions[:n],
+                       rewards=self.rewards[:n], terminated=terminated, truncated=truncated, seed=self.seed,
+                       extras={k: v[: n + 1] for k, v in self.extras.items()},
+                       env_steps=None if self.env_steps is None else n * repeat)
+
 
 def split_assignment(n_episodes: int, test_fraction: float, seed: int) -> np.ndarray:
     """Seeded train/test split by episode: exactly round(test_fraction * n) test episodes,

@@ -156,6 +156,14 @@ CARTPOLE = EnvSpec(
     # M for 25 epochs, PPO for 1,000,000 dream steps (how these were chosen: docs/experiments.md)
     config={"data": {"episodes": 2000, "steps": None, "test_fraction": 0.25}, "ppo": {"gamma": 0.95},
             "mdn": {"predict_reward": False, "epochs": 25}},
+    # the default: at most 10,000 real env steps, random episodes up to 5,800 of them and two
+    # rounds of 10 episodes by the latest controller; V for 30 epochs with the colour-rarity
+    # weighting (the frames are few), the last round's controller an ensemble of 5 (chosen on
+    # seeds 6-9's validation episodes: docs/experiments.md)
+    recipes={"default": {"data": {"episodes": None, "steps": 10_000},
+                         "rounds": {"rounds": 2, "episodes": 10},
+                         "vae": {"epochs": 30, "colour_weight": 0.5},
+                         "ppo": {"final_controllers": 5, "round_steps": 600_000}}},
     description="CartPole-v0: balance the pole (+1 per step, 200 steps)",
 )
 

@@ -67,7 +67,11 @@ class EnvSpec:
     failure: the outcome (of ``outcomes``) that counts as the failure, the ending a world model
         must not under-rate (the penetration mission's ``shot_down``); None where no ending is
         worse than another.
-    config: the env's overlay on the default run config, ``{"section": {"field": value}}``.
+    config: the env's overlay on the default run config, ``{"section": {"field": value}}``: the
+        recipe of the paper's budgets (``--preset paper``) and the base of the others.
+    recipes: ``{preset: overlay}`` on top of ``config`` for a named run preset
+        (:data:`vmavc.config.PRESETS`): ``default``, the env's sample-efficient recipe (few real
+        steps); a preset the env has no recipe for is ``config`` alone.
     action_keys: one pygame key name per action, for a person playing in the dream (``make
         play``; default: the digits 1..n).
     description: one line.
@@ -94,6 +98,7 @@ class EnvSpec:
     solved: tuple[str, float] | None = None
     failure: str | None = None
     config: dict[str, dict[str, Any]] = field(default_factory=dict)
+    recipes: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
     action_keys: tuple[str, ...] = ()
     description: str = ""
 
