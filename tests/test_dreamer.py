@@ -68,19 +68,22 @@ def test_a_tiny_dreamer_trains_a_handful_of_steps_resumes_and_plays_our_episodes
     after a kill, and greedy on 2 held-out episodes through the real-env loop."""
     out, work = tmp_path / "dreamerv3.zip", tmp_path / "dreamerv3"
     t0 = time.perf_counter()
-    rec = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16)
+    rec = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16,
+                        replay_ratio=0.5)
     seconds = time.perf_counter() - t0
     assert rec["skipped"] is False and out.exists()
     assert rec["policy_steps"] == 48 and rec["real_env_steps"] == 48 and rec["gradient_steps"] > 0
     assert rec["identity"]["tiny"] is True and "tiny" in rec["changes"]
     ckpts = dreamer._checkpoints(next(work.iterdir()))
     assert ckpts and ckpts[-1][0] == 48  # sheeprl's own checkpoints, the last at the budget
-    again = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16)
+    again = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16,
+                        replay_ratio=0.5)
     assert again["skipped"] is True
     # a run killed after its checkpoint at 32 steps: the same command resumes from sheeprl's checkpoint
     ckpts[-1][1].unlink()
     out.unlink()
-    resumed = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16)
+    resumed = dreamer.train("cartpole", "strip", 48, out, work, seed=0, threads=1, tiny=True, checkpoint_every=16,
+                        replay_ratio=0.5)
     assert resumed["skipped"] is False and resumed["resumes"] == 1 and resumed["policy_steps"] == 48
     assert "version_1" in resumed["checkpoint"]
     ev = dreamer.evaluate(out, "cartpole", "strip", episodes=2, base_seed=7, batch=2)
@@ -117,7 +120,7 @@ def test_the_row_trains_on_the_world_models_real_steps_and_evaluates_on_the_runs
     assert m.train(cfg) == {"real_env_steps": 1234}
     a, k = seen["train"]
     assert a == ("cartpole", "strip", 1234, run.agent_file("dreamerv3"), run.ckpt / "dreamerv3")
-    assert k == {"seed": 3, "threads": 2, "size": "XS", "replay_ratio": 0.5}
+    assert k == {"seed": 3, "threads": 2, "size": "XS", "replay_ratio": 1 / 32}  # a 10,000-step cell in about 1.5 h on one core
     monkeypatch.setattr("vmavc.config.eval_base_seed", lambda c: 777)
     assert m.evaluate(cfg, "strip") == {"mean_return": 1.0}
     assert seen["evaluate"][0] == (run.agent_file("dreamerv3"), "cartpole", "strip", 5, 777)

@@ -53,10 +53,14 @@ SCREEN = 64  # DreamerV3's image side
 VENV = Path(__file__).resolve().parents[2] / ".venv-dreamer"
 """the venv ``make venv-dreamer`` makes (``VMAVC_DREAMER_PYTHON`` names another interpreter)"""
 SIZES = ("XS", "S")
+REPLAY_RATIO = 1 / 32
+"""gradient steps per policy step: a 10,000-step cell in about 1.5 hours on one core (:data:`CHANGES`)"""
 CHANGES = {
     "algo": "dreamer_v3_XS: the smallest published model, for the CPU (exp=dreamer_v3 names S)",
     "algo.total_steps": "the world model's real env steps over the action repeat (the budget)",
-    "algo.replay_ratio": "0.5 gradient steps per policy step, not 1: the CPU's (one env, a few threads)",
+    "algo.replay_ratio": "1/32 gradient steps per policy step, not 1: the CPU's. One gradient step of XS (16 sequences "
+                         "of 64) takes about 18 s on one core of a 2-core AMD EPYC, so a 10,000-step cell fits in about "
+                         "1.5 hours (sheeprl's ratio of 1 would take about 45)",
     "algo.learning_starts": "1024 random policy steps, at most half the budget",
     "algo.run_test": "False: the greedy policy is evaluated on the held-out episodes by vmavc's loop instead",
     "buffer.size": "the budget and a row per episode end (every step played is kept), not 1,000,000",
@@ -137,7 +141,7 @@ def identity(env: str, obs: str, steps: int, seed: int, size: str, replay_ratio:
 
 
 def train(env: str, obs: str, steps: int, out: Path, work: Path, *, seed: int = 0, threads: int = 1, size: str = "XS",
-          replay_ratio: float = 0.5, checkpoint_every: int | None = None, tiny: bool = False) -> dict:
+          replay_ratio: float = REPLAY_RATIO, checkpoint_every: int | None = None, tiny: bool = False) -> dict:
     """DreamerV3 on ``steps`` real env steps of ``env``'s ``obs`` pixels -> ``out`` (the agent, a
     zip) and ``out.json`` (the record: settings, changes from the published config, steps,
     time); skipped when complete for the same settings, resumed from sheeprl's newest checkpoint
@@ -380,7 +384,7 @@ def main(argv: list[str] | None = None) -> None:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--threads", type=int, default=1)
     t.add_argument("--size", choices=SIZES, default="XS")
-    t.add_argument("--replay-ratio", type=float, default=0.5)
+    t.add_argument("--replay-ratio", type=float, default=REPLAY_RATIO)
     t.add_argument("--checkpoint-every", type=int, default=1000, help="policy steps between checkpoints")
     t.add_argument("--tiny", action="store_true", help="a smoke test's tiny model (TINY)")
     e = sub.add_parser("evaluate", help="the agent greedy on held-out episodes through vmavc's loop")

@@ -395,7 +395,13 @@ class DreamerV3(Method):
 
     label = "DreamerV3-XS (sheeprl) from pixels, same real steps"
     model_free = True  # it learns its own world model: the run's real data fix only its budget
-    size, replay_ratio = "XS", 0.5
+    size = "XS"
+
+    @property
+    def replay_ratio(self) -> float:
+        from vmavc.lab import dreamer
+
+        return dreamer.REPLAY_RATIO
 
     def artefact(self, run: "Run") -> Path:
         return run.agent_file(self.name)
