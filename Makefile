@@ -10,7 +10,7 @@ TEST_WORKERS ?= 2
 TORCH   ?= torch==2.14.1 torchvision==0.29.1
 STAGE    = --env $(ENV) --root $(ROOT) --seed $(SEED)
 
-.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare temperature report viewer clean-venv venv-dreamer
+.PHONY: lint venv test pipeline collect vae encode mdnrnn avf controller evaluate dream play fidelity routes hazard probe smoke bench bench-collect bench-dream experiment compare curve temperature report viewer clean-venv venv-dreamer
 
 venv: .venv/.installed
 
@@ -105,6 +105,10 @@ venv-dreamer: .venv-dreamer/.installed
 # a seed has none), VMAV-C against an MLP critic, CMA-ES (VM-C), PGPE and random, on held-out episodes.
 compare: venv
 	$(PY) tools/compare.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
+
+# Real return against real env steps: the comparison's rows at each of --budgets (ARGS="--budgets 5000 10000")
+curve: venv
+	$(PY) tools/curve.py --env $(ENV) --data.workers $(WORKERS) $(ARGS)
 
 # Tables 1-2 (again by seed at the end), the costs and Fig. 7 from every env's comparison under RUNS
 # -> REPORT (its figures in img/ beside it), and the page RUNS/report.html; trains nothing and writes

@@ -70,16 +70,18 @@ def main(cfg: Config) -> dict:
     keys = tuple(get_spec(cfg.env).outcomes)
     out = cfg.runs / cfg.env / "experiment.json"
     require_writable(out.parent, "--runs")
-    rows = []
+    old = json.loads(out.read_text())["rows"] if cfg.keep_other_seeds and out.exists() else []
+    rows, report = [], {}
     for seed in cfg.seeds:
         root = Run.of_seed(cfg.runs / cfg.env, seed, cfg.env).root
         run_cfg = dataclasses.replace(cfg, root=root, seed=seed)
         rows.append(row(seed, root, pipeline.main(run_cfg), keys))
-    if cfg.keep_other_seeds and out.exists():
-        rows = merge(json.loads(out.read_text())["rows"], rows, out)
-    report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
-              "rows": rows}
-    atomic_write_json(out, report)
+        # written after every seed: a killed experiment keeps the seeds it finished
+        report = {"env": cfg.env, "preset": cfg.preset,
+                  "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
+                  "rows": merge(old, rows, out) if old else rows}
+        atomic_write_json(out, report)
+    rows = report["rows"]
     print(f"\n{'seed':>4} {'real mean':>10} {'std':>6} {'min':>6} {'dream':>7} {'real steps':>10} {'minutes':>8}"
           + "".join(f" {k.removesuffix('_rate'):>9}" for k in keys))
     for r in rows:

@@ -117,7 +117,17 @@ def figures(runs: Path, env: str, c: dict, out_dir: Path) -> list[str]:
             if (runs / env / name).resolve() != dst.resolve():
                 shutil.copyfile(runs / env / name, dst)
             lines += [f"{caption} ({gym_id}, seed {c.get('figures', {}).get(name, '?')}):", "", f"![{caption}](img/{dst.name})", ""]
-    if efficiency_figure(c, img / f"{env}_efficiency.png", f"{gym_id}: real return against real env steps"):
+    if (runs / env / "curve.json").exists():  # the curve of every row at several budgets (tools/curve.py)
+        from vmavc.lab import curve
+
+        cv = json.loads((runs / env / "curve.json").read_text())
+        curve.figure(cv, img / f"{env}_curve.png", f"{gym_id}: real return against real env steps", curve.labels(),
+                     curve.order())
+        lines += ["Real return against real env steps (`curve.json`, `tools/curve.py`): each row's mean over seeds with "
+                  "its 95% stratified-bootstrap interval at each budget measured, every point on its seeds' held-out "
+                  "episodes; the random floor as a line:", "", f"![the curve, {gym_id}](img/{env}_curve.png)", "",
+                  *curve.table(cv, curve.labels()), ""]
+    elif efficiency_figure(c, img / f"{env}_efficiency.png", f"{gym_id}: real return against real env steps"):
         lines += ["Sample efficiency: each method's real return (mean over seeds, 95% CI) against the real env steps "
                   "behind it (a model-based row: its world model's data; a model-free row: its own, with the returns of "
                   "its training episodes as it learnt, exploration included, where recorded); the random floor and the "

@@ -1,0 +1,72 @@
+"""The curve of real return against real env steps: points of comparisons and experiments, a
+row at another budget on its row's line, the floors as lines, the figure and the table."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from vmavc import VmavcError
+from vmavc.lab import curve
+
+
+def _comparison(env: str, steps: int, vmavc: list[float], dqn: list[float]) -> dict:
+    seeds = list(range(1, len(vmavc) + 1))
+
+    def agg(xs):
+        return {"mean": sum(xs) / len(xs), "mean_ci": [min(xs), max(xs)], "per_seed": xs, "seeds": len(xs)}
+
+    return {"env": env, "aggregate": {"mean_return": {"vmavc": agg(vmavc), "sb3_dqn": agg(dqn),
+                                                      "sb3_dqn_10x": agg(dqn[:2]), "vmc_cma": agg(vmavc),
+                                                      "random": agg([20.0, 22.0])}},
+            "cost": {"vmavc": {"seeds": seeds, "real_env_steps": [steps] * len(seeds)},
+                     "sb3_dqn": {"seeds": seeds, "real_env_steps": [steps + 2] * len(seeds)},
+                     "sb3_dqn_10x": {"seeds": seeds[:2], "real_env_steps": [10 * steps] * 2},
+                     "vmc_cma": {"seeds": seeds, "real_env_steps": [steps] * len(seeds)},
+                     "random": {"seeds": seeds, "real_env_steps": [None] * len(seeds)}}}
+
+
+def test_points_of_comparisons_and_experiments_make_one_line_per_row(tmp_path):
+    a = tmp_path / "a.json"
+    a.write_text(json.dumps(_comparison("cartpole", 45_000, [200.0, 200.0, 190.0], [30.0, 90.0, 60.0])))
+    e = tmp_path / "experiment.json"
+    e.write_text(json.dumps({"env": "cartpole", "rows": [{"seed": 41, "mean_return": 199.0, "real_env_steps": 8_000},
+                                                         {"seed": 42, "mean_return": 195.0, "real_env_steps": 9_000}]}))
+    c = curve.build([a, e], "cartpole")
+    assert list(c["points"]) == ["vmavc", "sb3_dqn"]  # the rows in the same dream (vmc_cma) are the comparison's
+    v = c["points"]["vmavc"]
+    assert [p["steps"] for p in v] == [8_500.0, 45_000.0]  # by real steps, the experiment's first
+    assert v[0]["per_seed"] == [199.0, 195.0] and v[0]["seeds"] == [41, 42] and v[0]["steps_range"] == [8_000, 9_000]
+    assert v[0]["mean_ci"][0] <= 197.0 <= v[0]["mean_ci"][1]  # an interval of its own (rliable) round the mean
+    assert v[1]["mean"] == pytest.approx(590 / 3) and v[1]["mean_ci"] == [190.0, 200.0]  # the comparison's own
+    dqn = c["points"]["sb3_dqn"]
+    assert [p["steps"] for p in dqn] == [45_002.0, 450_000.0]  # the 10x row: a point of DQN's line
+    assert c["floors"]["random"]["mean"] == 21.0
+    png = curve.figure(c, tmp_path / "curve.png", "t", curve.labels(), curve.order())
+    assert png.stat().st_size > 10_000
+    lines = curve.table(c, curve.labels())
+    assert len(lines) == 2 + 4 and "8,000-9,000" in lines[2] and "199.0, 195.0" in lines[2]
+
+
+def test_a_curve_refuses_files_of_another_env_or_kind(tmp_path):
+    a = tmp_path / "a.json"
+    a.write_text(json.dumps(_comparison("acrobot", 30_000, [-90.0], [-200.0])))
+    with pytest.raises(VmavcError, match="of env 'acrobot', not 'cartpole'"):
+        curve.build([a], "cartpole")
+    b = tmp_path / "b.json"
+    b.write_text(json.dumps({"env": "cartpole", "something": 1}))
+    with pytest.raises(VmavcError, match="neither a comparison nor an experiment"):
+        curve.build([b], "cartpole")
+    with pytest.raises(VmavcError, match="no such results file"):
+        curve.build([tmp_path / "none.json"], "cartpole")
+
+
+def test_the_curve_tool_checks_every_budget_before_running(tmp_path):
+    from conftest import one_error_line, run_inproc
+
+    out = run_inproc("curve.py", "--env", "cartpole", "--budgets", "10000", "0", "--runs", tmp_path, folder="tools")
+    assert "--budgets must be positive, got 0" in one_error_line(out)
+    out = run_inproc("curve.py", "--env", "cartpole", "--budgets", "3000", "--runs", tmp_path, folder="tools")
+    assert "leave nothing" in one_error_line(out) or "may give as few" in one_error_line(out)
+    assert not (tmp_path / "b10000").exists()
