@@ -332,3 +332,15 @@ def test_ppo_says_when_the_pretrained_avf_is_of_another_window(tmp_path, capsys)
     assert capsys.readouterr().out == "" and m["critic_init"] == "pretrained"
     kept = load_checkpoint(run.critic("avf"), "avf")["state_dict"]
     assert all(torch.equal(v, kept[k]) for k, v in same.state_dict().items())
+
+
+def test_the_avf_logs_the_scale_of_its_moving_targets():
+    """The TD loss is measured against targets that bootstrap from the AVF: the targets' mean
+    and variance over the real steps, by hand (the padding outside the mask left out)."""
+    from vmavc.train.avf import target_moments
+
+    y = torch.tensor([[1.0, 3.0, 100.0], [5.0, 7.0, -50.0]])
+    mask = torch.tensor([[1, 1, 0], [1, 1, 0]], dtype=torch.bool)
+    mean, var = target_moments(y, mask)
+    assert mean == pytest.approx(4.0) and var == pytest.approx((9 + 1 + 1 + 9) / 4)
+    assert target_moments(torch.zeros(2, 3), torch.zeros(2, 3, dtype=torch.bool)) == (0.0, 0.0)

@@ -234,7 +234,13 @@ def train_avf(cfg: RunConfig, *, fresh: bool = False) -> dict:
         cfg.run.last("avf").unlink(missing_ok=True)
     m = pretrain_avf(cfg.run.episodes, cfg.run.latents, cfg.run.ckpt, cfg.avf, gamma=cfg.ppo.gamma, seed=cfg.seed,
                      threads=cfg.threads, device=cfg.device)
-    print(f"avf: n-step TD loss {m['losses'][0]:.3f} -> {m['loss']:.3f} over {len(m['losses'])} epochs; {m['seconds']:.0f} s")
+    ex, mean = m.get("explained") or [float("nan")], m.get("target_mean") or [float("nan")]
+    why = ""
+    if m["loss"] > m["losses"][0]:  # a TD loss against targets that bootstrap from the AVF itself (vmavc.train.avf)
+        why = (f"; the loss rose with the targets, their mean {mean[0]:.2f} -> {mean[-1]:.2f}: the fit improved"
+               if ex[-1] >= ex[0] else "; the AVF explains less of its targets than after its first epoch: a worse fit")
+    print(f"avf: n-step TD loss {m['losses'][0]:.3f} -> {m['loss']:.3f} over {len(m['losses'])} epochs (the targets' "
+          f"variance explained {ex[0]:.2f} -> {ex[-1]:.2f}{why}); {m['seconds']:.0f} s")
     return m
 
 

@@ -8,6 +8,13 @@ the window start); the AVF regresses n-step returns
 
 with m = min(n, steps left in the window) and the bootstrap value detached (a TD target).
 Real rewards come from the episode file; terminations end the sum, truncations bootstrap.
+
+The loss is an error against targets that bootstrap from the AVF itself: they start near the
+untrained AVF's values (about 0) and grow towards the true values' scale as the values
+propagate back from the episodes' ends (-1 a step and gamma 0.99 on Acrobot: towards -100), so
+the loss may rise while the fit gets better. Each epoch therefore also logs the share of the
+targets' variance the AVF explains (``explained``, 1 - loss / Var(y)) and the targets' mean
+(``target_mean``): a critic that gets worse at what it is trained for has a falling ``explained``.
 """
 
 from __future__ import annotations
@@ -68,6 +75,17 @@ def nstep_targets(rewards, done, mask, values, gamma: float, n: int) -> torch.Te
     return y
 
 
+def target_moments(y: torch.Tensor, mask: torch.Tensor) -> tuple[float, float]:
+    """The mean and variance of the targets ``y`` (B, L) over the real steps of ``mask``: the
+    scale the TD loss is measured against (1 - loss / variance: the share of the targets'
+    variance the AVF explains)."""
+    with torch.no_grad():
+        m = mask.float()
+        n = m.sum().clamp_min(1)
+        mean = (y * m).sum() / n
+        return float(mean), float(((y - mean).pow(2) * m).sum() / n)
+
+
 def avf_complete(ckpt_dir: Path, cfg: AVFConfig, gamma: float) -> bool:
     """Is ``avf.pt`` a finished pre-training of this config on the current ``mdnrnn.pt``?"""
     run = Run(ckpt_dir)
@@ -99,7 +117,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
     identity = {**asdict(cfg), "gamma": gamma}
     dataset = {**mdn.checkpoint["dataset"], "mdnrnn_sha256": mdn_sha}
     last = run.last("avf")
-    start, losses = 0, []
+    start, losses, explained, target_mean = 0, [], [], []
     if last.exists():
         ck = load_checkpoint(last, "avf")
         if ck["dataset"].get("mdnrnn_sha256") == mdn_sha and ck["train_state"].get("avf_config") == identity:
@@ -107,6 +125,8 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
             opt.load_state_dict(ck["train_state"]["optimizer"])
             set_rng_state(ck["train_state"]["rng"])
             start, losses = ck["train_state"]["epoch"] + 1, list(ck["train_state"]["losses"])
+            explained = list(ck["train_state"].get("explained", []))
+            target_mean = list(ck["train_state"].get("target_mean", []))
     tb = TBLogger(run.tb("avf_pretrain"), tensorboard)
     seq_len, t0 = 32, time.perf_counter()
     step = 0
@@ -118,7 +138,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
         if cfg.max_batches_per_epoch:
             nb = min(nb, cfg.max_batches_per_epoch)
         step = epoch * nb
-        ep_losses = []
+        ep_losses, ep_var, ep_mean = [], [], []
         for j in tqdm(range(nb), desc=f"avf pre-train {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False):
             b = {k: torch.from_numpy(v).to(device) for k, v in
                  data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], seq_len, rng).items()}
@@ -138,15 +158,22 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
             loss.backward()
             opt.step()
             ep_losses.append(loss.item())
+            mean_y, var_y = target_moments(y, b["mask"])  # the loss is an error against targets that move with the AVF
+            ep_var.append(var_y)
+            ep_mean.append(mean_y)
             step += 1
             tb.scalars(step, **{"avf_pretrain/loss": loss.item()})
         losses.append(float(np.mean(ep_losses)))
+        explained.append(float(1.0 - losses[-1] / max(float(np.mean(ep_var)), 1e-12)))
+        target_mean.append(float(np.mean(ep_mean)))
+        tb.scalars(step, **{"avf_pretrain/explained": explained[-1], "avf_pretrain/target_mean": target_mean[-1]})
         save_checkpoint(last, "avf", avf.config, avf.state_dict(), dataset=dataset, metrics={"loss": losses[-1]},
                         train_state={"epoch": epoch, "optimizer": opt.state_dict(), "rng": rng_state(), "losses": losses,
-                                     "avf_config": identity})
+                                     "explained": explained, "target_mean": target_mean, "avf_config": identity})
         fault_point("avf_last")
     tb.close()
-    metrics = {"loss": losses[-1], "losses": losses, "gamma": gamma, "seconds": time.perf_counter() - t0}
+    metrics = {"loss": losses[-1], "losses": losses, "explained": explained, "target_mean": target_mean, "gamma": gamma,
+               "seconds": time.perf_counter() - t0}
     save_checkpoint(run.avf, "avf", avf.config, avf.state_dict(), dataset=dataset, metrics=metrics,
                     train_state={"complete": True, "avf_config": identity})
     last.unlink(missing_ok=True)
