@@ -461,6 +461,13 @@ def test_penetration_smoke_pipeline(tmp_path, monkeypatch):
     assert lo <= report["success_rate"] <= hi and hi - lo > 0.4
     scripted = report["references"]["scripted"]
     assert scripted["outcomes"] == _scripted_outcomes(1_000_000, 3, 4)  # the same episodes, the agent's rate
+    # the dream's calibration along the agent's own episodes, with the dream's failure hazard
+    cal = report["calibration"]
+    assert cal["failure_hazard"] == 4.0 and cal["decisions"] == sum(report["lengths"])
+    assert cal["failures"] == sum(oc not in ("success", None) for oc in outcomes)  # every ending but a success
+    assert cal["success_rate"] == report["success_rate"] and 0 <= cal["predicted_success_rate"] <= 1
+    assert 0 <= cal["brier"] <= 1 and cal["sum_p_failure"] >= 0
+    assert "the dream along these episodes:" in res.stdout
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
     assert (ck / "routes.png").stat().st_size > 5000 and "routes.png:" in res.stdout
     # the last round's controller is an ensemble of 3, each member from round 1's controller with

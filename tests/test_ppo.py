@@ -344,3 +344,24 @@ def test_the_avf_logs_the_scale_of_its_moving_targets():
     mean, var = target_moments(y, mask)
     assert mean == pytest.approx(4.0) and var == pytest.approx((9 + 1 + 1 + 9) / 4)
     assert target_moments(torch.zeros(2, 3), torch.zeros(2, 3, dtype=torch.bool)) == (0.0, 0.0)
+
+
+def test_the_dreams_ending_chances_against_what_happened_by_hand():
+    """Three episodes of the penetration mission: shot down at its 2nd step, a success, and one
+    cut by the time limit (no ending); the chances of each step's failure / other ending."""
+    from vmavc.agents.evaluate import ending_calibration
+    from vmavc.envs.registry import get_spec
+
+    c = ending_calibration(get_spec("penetration"), fail=[[0.1, 0.5], [0.0, 0.2], [0.3]],
+                           other=[[0.0, 0.0], [0.5, 0.0], [0.0]], outcomes=["shot_down", "success", None],
+                           truncated=[False, False, True], failure_hazard=4.0)
+    assert c["decisions"] == 5 and c["failures"] == 1 and c["sum_p_failure"] == pytest.approx(1.1)
+    assert c["p_failure_over_failures"] == pytest.approx(1.1)
+    # the failure step of the failed episode is the event: (0.1)^2 + (0.5 - 1)^2 + 0 + 0.2^2 + 0.3^2 over 5
+    assert c["brier"] == pytest.approx((0.01 + 0.25 + 0.04 + 0.09) / 5)
+    # each episode's chance of that ending first along its route: 0.1 + 0.9 x 0.5; 0.5 x 0.2; 0.3
+    assert c["predicted_failure_rate"] == pytest.approx((0.55 + 0.1 + 0.3) / 3)
+    assert c["predicted_success_rate"] == pytest.approx(0.5 / 3)
+    assert c["success_rate"] == pytest.approx(1 / 3) and c["failure_rate"] == pytest.approx(1 / 3)
+    none = ending_calibration(get_spec("penetration"), [[0.0]], [[0.0]], ["success"], [False], 1.0)
+    assert none["failures"] == 0 and none["p_failure_over_failures"] is None

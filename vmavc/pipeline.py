@@ -273,7 +273,7 @@ def evaluate(cfg: RunConfig) -> dict:
                        video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes, workers=e.workers,
                        split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
                               "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"}, shield=shield_settings(cfg),
-                       members=e.members)
+                       members=e.members, failure_hazard=cfg.dream.failure_hazard)
     if cfg.run.attention_critic.exists():
         attention_figure(cfg.run.ckpt, cfg.run.episodes, cfg.run.attention_png, env=cfg.env)
     spec = get_spec(cfg.env)
@@ -282,6 +282,12 @@ def evaluate(cfg: RunConfig) -> dict:
         extra = f" in {r['real_decisions']} decisions" + extra
     print(f"evaluate: {r['env_id']} real return {r['mean_return']:.1f} +- {r['std_return']:.1f} over {r['episodes']} "
           f"{e.split} episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")
+    if "calibration" in r:
+        c = r["calibration"]
+        ratio = "" if c["p_failure_over_failures"] is None else f" ({c['p_failure_over_failures']:.2f} of them)"
+        print(f"evaluate: the dream along these episodes: {c['failures']} failures, summed p(failure) "
+              f"{c['sum_p_failure']:.1f}{ratio}, Brier {c['brier']:.4f}; predicted success "
+              f"{100 * c['predicted_success_rate']:.1f}% (real {100 * c['success_rate']:.1f}%)")
     if "shield" in r:
         sh = r["shield"]
         print(f"evaluate: the shield ({sh['horizon']} decisions ahead, margin {sh['margin']}) "

@@ -88,6 +88,7 @@ class Agent:
         self.batch = batch
         self.shield = Shield(self.mdn, batch, **shield) if shield else None
         self.last_z: torch.Tensor | None = None
+        self.last_out = None
         self.reset()
 
     @property
@@ -130,8 +131,9 @@ class Agent:
 
     @torch.no_grad()
     def advance(self, z: torch.Tensor, a: torch.Tensor) -> None:
-        """Advance the memory with what happened: the latent seen and the action taken."""
-        _, self.state = self.mdn.step(z, a, self.state)
+        """Advance the memory with what happened: the latent seen and the action taken
+        (``last_out``: M's prediction of that step, e.g. its chance of ending the episode)."""
+        self.last_out, self.state = self.mdn.step(z, a, self.state)
 
     @torch.no_grad()
     def act(self, frames: np.ndarray, infos: list[dict] | None = None, greedy: bool = True) -> np.ndarray:

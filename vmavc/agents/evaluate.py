@@ -29,7 +29,7 @@ from vmavc.envs.registry import EnvSpec, get_spec, make_pixel_env
 from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, write_gif
 from vmavc.models.controller import ControllerEnsemble
-from vmavc.models.mdnrnn import learnt_reward
+from vmavc.models.mdnrnn import MDNOutput, learnt_reward
 from vmavc.run import Run
 from vmavc.seeding import episode_seed
 from vmavc.workers import context, start_worker
@@ -94,16 +94,84 @@ def returns_summary(spec: EnvSpec, returns: list[float], lengths: list[int], fin
     return {**s, "returns": [float(r) for r in returns], "episodes": len(returns)}
 
 
-def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episodes: int, bar=None) -> dict:
+class _EndingChances:
+    """Along the agent's real episodes, M's chance that each step ends the episode, as the dream
+    the controller was trained in draws it (``done_prob(failure_hazard)``, teacher-forced: the
+    heads that read z_{t+1} are given the real next frame's), split by the sign of its terminal
+    reward, as the dream tells a failure from a success: per episode (by its index in the
+    loop's seeds) the lists of each step's chance of a failure and of another ending."""
+
+    def __init__(self, agent: Agent, failure_hazard: float):
+        self.agent, self.failure_hazard = agent, float(failure_hazard)
+        self.fail: dict[int, list[float]] = {}
+        self.other: dict[int, list[float]] = {}
+
+    @torch.no_grad()
+    def on_step(self, slot, index, next_obs, action, reward, term, trunc, before, after) -> None:
+        mdn, o = self.agent.mdn, self.agent.last_out
+        row = MDNOutput(*(None if v is None else v[slot : slot + 1] for v in
+                          (o.logpi, o.mu, o.logsigma, o.done_logit, o.reward, o.h, o.terminal_reward)))
+        if mdn.heads_see_next:
+            row = mdn.scalars(row, self.agent.encode(next_obs[None]))
+        p = float(row.done_prob(self.failure_hazard)[0])
+        failure = float(row.terminal_reward[0]) < 0
+        self.fail.setdefault(index, []).append(p if failure else 0.0)
+        self.other.setdefault(index, []).append(0.0 if failure else p)
+
+
+def calibrates(agent: Agent) -> bool:
+    """Whether an evaluation reports the dream's calibration along the real episodes: an env
+    with a failure outcome (its spec's ``failure``) and an M that pays endings (a terminal-reward head)."""
+    return get_spec(agent.env).failure is not None and bool(agent.mdn.config.get("terminal_reward"))
+
+
+def ending_calibration(spec: EnvSpec, fail: list[list[float]], other: list[list[float]], outcomes: list[str | None],
+                       truncated: list[bool], failure_hazard: float) -> dict:
+    """The dream's chances along the real episodes against what happened. ``fail`` / ``other``:
+    per episode each step's chance of a failure ending (a negative terminal reward) and of
+    another; ``outcomes``: each episode's real outcome (its spec's success: the outcome of its
+    ``solved`` key; any other ending of a terminated episode: a failure); ``truncated``: ended by
+    the time limit (no ending). Gives the failures that happened beside the summed chances of a
+    failure over every step, the Brier score of the steps' failure chances (the failure step of
+    a failed episode the event), and the dream's predicted success and failure rates (each
+    episode's chance of that ending before any other, along its real route) beside the real ones."""
+    success = spec.outcomes.get(spec.solved[0]) if spec.solved else None
+    real_fail = [(not t) and oc != success for oc, t in zip(outcomes, truncated)]
+    pf_ep, ps_ep, sq, n = [], [], 0.0, 0
+    for f, o, failed in zip(fail, other, real_fail):
+        f, o = np.asarray(f, np.float64), np.asarray(o, np.float64)
+        alive = np.concatenate([[1.0], np.cumprod(1.0 - np.clip(f + o, 0.0, 1.0))[:-1]])  # no ending before step t
+        pf_ep.append(float((alive * f).sum()))
+        ps_ep.append(float((alive * o).sum()))
+        event = np.zeros_like(f)
+        if failed and len(event):
+            event[-1] = 1.0
+        sq += float(((f - event) ** 2).sum())
+        n += len(f)
+    failures = int(sum(real_fail))
+    summed = float(sum(sum(f) for f in fail))
+    return {"failure_hazard": failure_hazard, "decisions": n, "failures": failures, "sum_p_failure": summed,
+            "p_failure_over_failures": summed / failures if failures else None, "brier": sq / max(n, 1),
+            "predicted_success_rate": float(np.mean(ps_ep)) if ps_ep else None,
+            "success_rate": float(np.mean([oc == success for oc in outcomes])) if outcomes else None,
+            "predicted_failure_rate": float(np.mean(pf_ep)) if pf_ep else None,
+            "failure_rate": failures / max(len(outcomes), 1)}
+
+
+def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episodes: int, bar=None,
+                failure_hazard: float | None = None) -> dict:
     """Episodes ``indices`` (reset with ``seeds``, the same order) through the real-env loop,
     ``agent.batch`` at a time: {index: (return, length, outcome info)} and the videos of the
-    indices below ``video_episodes``."""
+    indices below ``video_episodes``; with ``failure_hazard``, each step's chances of the
+    dream's endings (:class:`_EndingChances`)."""
     envs = [make_pixel_env(agent.env, agent.obs_preset) for _ in range(agent.batch)]
     if agent.shield is not None:
         decisions0, overrides0 = agent.shield.decisions, agent.shield.overrides
     videos: dict[int, list] = {j: [] for j, i in enumerate(indices) if i < video_episodes}
     out = {}
-    for rec in run_episodes(envs, _VideoRecorder(agent, videos), seeds):
+    chances = _EndingChances(agent, failure_hazard) if failure_hazard is not None else None
+    hook = None if chances is None else chances.on_step
+    for rec in run_episodes(envs, _VideoRecorder(agent, videos), seeds, on_step=hook):
         out[indices[rec.index]] = (rec.ret, rec.length, {k: v for k, v in rec.final_info.items() if k in ("outcome", "env_steps")})
         if bar is not None:
             bar.update(1)
@@ -112,6 +180,8 @@ def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episod
     counts = {}
     if agent.shield is not None:  # this share's decisions and overrides (a worker's agent is a copy)
         counts = {"shield_decisions": agent.shield.decisions - decisions0, "shield_overrides": agent.shield.overrides - overrides0}
+    if chances is not None:
+        counts["chances"] = {indices[j]: (chances.fail[j], chances.other[j]) for j in chances.fail}
     return {"episodes": out, "videos": {indices[j]: v for j, v in videos.items()}, **counts}
 
 
@@ -124,25 +194,28 @@ def _start_eval_worker(parent: int, agent: Agent) -> None:
     _WORKER_AGENT = agent
 
 
-def _worker_share(job: tuple[list[int], list[int], int]) -> dict:
-    return _play_share(_WORKER_AGENT, *job)
+def _worker_share(job: tuple[list[int], list[int], int, float | None]) -> dict:
+    indices, seeds, video_episodes, failure_hazard = job
+    return _play_share(_WORKER_AGENT, indices, seeds, video_episodes, failure_hazard=failure_hazard)
 
 
 def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episodes: int = 0,
-                  progress: bool = True, workers: int = 1) -> dict:
+                  progress: bool = True, workers: int = 1, failure_hazard: float | None = None) -> dict:
     """Greedy controller in the real pixel env on reset seeds ``episode_seed(seed, i)``.
     Returns returns, lengths, final infos and, for the first ``video_episodes`` episodes,
     frames and the VAE's view of them. ``workers`` > 1 (a CPU agent): shares of ``2 x
     agent.batch`` episodes are played by that many worker processes, each with a copy of the
-    agent (the same episodes; the rendering, most of the time, runs on every core)."""
+    agent (the same episodes; the rendering, most of the time, runs on every core).
+    ``failure_hazard``: also the dream's calibration along the episodes (``calibration``:
+    :func:`ending_calibration`, the dream's chances drawn with that failure hazard)."""
     spec = get_spec(agent.env)
     seeds = [episode_seed(seed, i) for i in range(episodes)]
     bar = tqdm(total=episodes, desc="evaluate (real)", disable=not progress, dynamic_ncols=True)
     share = 2 * agent.batch
     if workers <= 1 or episodes <= share or agent.device.type != "cpu":
-        parts = [_play_share(agent, list(range(episodes)), seeds, video_episodes, bar)]
+        parts = [_play_share(agent, list(range(episodes)), seeds, video_episodes, bar, failure_hazard)]
     else:
-        jobs = [(list(range(i, min(i + share, episodes))), seeds[i : i + share], video_episodes)
+        jobs = [(list(range(i, min(i + share, episodes))), seeds[i : i + share], video_episodes, failure_hazard)
                 for i in range(0, episodes, share)]
         parts = []
         with context().Pool(min(workers, len(jobs)), _start_eval_worker, (os.getpid(), agent)) as pool:
@@ -154,6 +227,12 @@ def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episod
     videos = {i: v for p in parts for i, v in p["videos"].items()}
     returns, lengths, infos = ([played[i][k] for i in range(episodes)] for k in range(3))
     counts = {k: sum(p[k] for p in parts) for k in ("shield_decisions", "shield_overrides") if agent.shield is not None}
+    if failure_hazard is not None:
+        chances = {i: c for p in parts for i, c in p["chances"].items()}
+        ends = [played[i][2].get("outcome") for i in range(episodes)]
+        counts["calibration"] = ending_calibration(
+            spec, [chances[i][0] for i in range(episodes)], [chances[i][1] for i in range(episodes)], ends,
+            [oc is None for oc in ends], failure_hazard)
     return {"returns": returns, "lengths": lengths, "infos": infos, "videos": videos, "env": agent.env,
             "action_repeat": spec.preset(agent.obs_preset).action_repeat, **counts}
 
@@ -218,14 +297,17 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
 
 def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
              dream_episodes: int = 256, progress: bool = True, split: dict | None = None, workers: int = 1,
-             shield: dict | None = None, members: bool = False) -> dict:
+             shield: dict | None = None, members: bool = False, failure_hazard: float = 1.0) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
     ``eval_real.gif``) there and returns the report. ``members``: an ensemble controller's
     members are also evaluated on the same real episodes, each alone, after the ensemble (the report's
     ``members``: each one's summary; nothing for a single controller). ``workers``:
     processes playing the real episodes (:func:`evaluate_real`). ``shield``: the agent's
     look-ahead in M (:class:`~vmavc.agents.shield.Shield`'s settings) in every real episode
-    (the members' too); the report gives the settings and how often it overrode the controller."""
+    (the members' too); the report gives the settings and how often it overrode the controller.
+    Where the env has a failure outcome and M a terminal-reward head (:func:`calibrates`), the
+    report's ``calibration`` sets the dream's chances along the agent's real episodes (drawn with
+    ``failure_hazard``, the dream's own) against what happened (:func:`ending_calibration`)."""
     if episodes <= 0:
         raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
     run = Run(ckpt_dir)
@@ -236,7 +318,8 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     spec = get_spec(env)
     t0 = time.perf_counter()
     agent = Agent(ckpt_dir, batch=10, env=env, shield=shield)  # 10 real episodes in lockstep
-    real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress, workers=workers)
+    real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress, workers=workers,
+                         failure_hazard=failure_hazard if calibrates(agent) else None)
     dream = evaluate_dream(agent, dream_episodes, seed=seed)
     member_reports = []
     if members and isinstance(agent.controller, ControllerEnsemble):  # each member alone, on the same episodes
@@ -273,6 +356,8 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     }
     report.update({k: v for k, v in summarise(spec, real["returns"], real["lengths"], real["infos"]).items()
                    if k not in ("mean_return", "mean_length")})
+    if "calibration" in real:
+        report["calibration"] = real["calibration"]
     if member_reports:
         report["members"] = member_reports
     if shield:
