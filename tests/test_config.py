@@ -161,7 +161,7 @@ def test_print_config_and_cli_overrides(tmp_path):
     assert cfg == to_dict(resolve("penetration", "smoke", {"mdn": {"epochs": 3}}, root=tmp_path))
     assert not (tmp_path / "checkpoints").exists()  # printing writes nothing
     # a budget given in another unit replaces the env's
-    out = run_inproc("run_pipeline.py", "--data.steps", "500", "--print-config")
+    out = run_inproc("run_pipeline.py", "--preset", "paper", "--data.steps", "500", "--print-config")
     cfg = json.loads(out.stdout)
     assert cfg["data"]["steps"] == 500 and cfg["data"]["episodes"] is None
 

@@ -354,7 +354,7 @@ def test_the_dreams_ending_chances_against_what_happened_by_hand():
 
     c = ending_calibration(get_spec("penetration"), fail=[[0.1, 0.5], [0.0, 0.2], [0.3]],
                            other=[[0.0, 0.0], [0.5, 0.0], [0.0]], outcomes=["shot_down", "success", None],
-                           truncated=[False, False, True], failure_hazard=4.0)
+                           truncated=[False, False, True], chance={"failure_hazard": 4.0})
     assert c["decisions"] == 5 and c["failures"] == 1 and c["sum_p_failure"] == pytest.approx(1.1)
     assert c["p_failure_over_failures"] == pytest.approx(1.1)
     # the failure step of the failed episode is the event: (0.1)^2 + (0.5 - 1)^2 + 0 + 0.2^2 + 0.3^2 over 5
@@ -363,5 +363,5 @@ def test_the_dreams_ending_chances_against_what_happened_by_hand():
     assert c["predicted_failure_rate"] == pytest.approx((0.55 + 0.1 + 0.3) / 3)
     assert c["predicted_success_rate"] == pytest.approx(0.5 / 3)
     assert c["success_rate"] == pytest.approx(1 / 3) and c["failure_rate"] == pytest.approx(1 / 3)
-    none = ending_calibration(get_spec("penetration"), [[0.0]], [[0.0]], ["success"], [False], 1.0)
+    none = ending_calibration(get_spec("penetration"), [[0.0]], [[0.0]], ["success"], [False], {})
     assert none["failures"] == 0 and none["p_failure_over_failures"] is None

@@ -94,6 +94,10 @@ class MDNConfig:
     """LSTM hidden size"""
     n_gaussians: int = 5
     """mixture components"""
+    done_members: int = 1
+    """done heads on the shared LSTM: K > 1 adds K - 1 heads, each trained on its own bootstrap of
+    the sequences (Poisson(1) weights), whose disagreement marks where the data is thin (the
+    dream's --dream.pessimism reads them)"""
     seq_len: int = 32
     """steps per training window (the paper's mini-sequences)"""
     epochs: int = 40
@@ -209,13 +213,23 @@ class DreamConfig:
     """'sampled': a failure ending (negative terminal reward) is drawn like any other;
     'expected': it is never drawn, its chance weighs the step's reward and, as a continuation
     probability, the discount of what follows (PPO and ES in the dream read it)"""
+    pessimism: Literal["none", "max", "mean_std"] = "none"
+    """a failure's chance from M's done heads (--mdn.done-members > 1) that does not under-rate
+    where they disagree: 'max' (the largest, never below any head's), 'mean_std' (their mean
+    + --dream.pessimism-k x their standard deviation); 'none': the first head's. The dream, the
+    shield and the evaluation's calibration read it"""
+    pessimism_k: float = 1.0
+    """k of 'mean_std'"""
 
     def identity(self) -> dict:
         """What a controller trained in this dream depends on (part of a run's identity); the
-        default ``failures`` is left out, so runs from before the option keep their identity."""
+        defaults of ``failures`` and ``pessimism`` are left out, so runs from before the options
+        keep their identity."""
         d = {**dataclasses.asdict(self), "members": [str(m) for m in self.members]}
         if d["failures"] == "sampled":
             del d["failures"]
+        if d["pessimism"] == "none":
+            del d["pessimism"], d["pessimism_k"]
         return d
 
 
@@ -285,8 +299,18 @@ def shield_settings(cfg: "RunConfig | dict") -> dict | None:
     e = c["eval"]
     if e["shield_horizon"] == 0:
         return None
+    pess = c["dream"].get("pessimism", "none")  # a saved config from before the option: none
     return {"horizon": e["shield_horizon"], "draws": e["shield_draws"], "margin": e["shield_margin"],
-            "failure_hazard": c["dream"]["failure_hazard"]}
+            "failure_hazard": c["dream"]["failure_hazard"],
+            **({"pessimism": pess, "pessimism_k": c["dream"]["pessimism_k"]} if pess != "none" else {})}
+
+
+def dream_chance(cfg: "RunConfig") -> dict:
+    """The dream's settings of a step's chance of ending (``MDNOutput.done_prob``'s keywords):
+    its failure hazard and, where on, its pessimism."""
+    d = cfg.dream
+    return {"failure_hazard": d.failure_hazard,
+            **({"pessimism": d.pessimism, "pessimism_k": d.pessimism_k} if d.pessimism != "none" else {})}
 
 
 def saved_shield_settings(ckpt_dir: str | Path) -> dict:
@@ -529,6 +553,7 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
             "val_frames": (_INT, 1, 10**7, True, True),
             "buffer_frames": (_INT, 1, 10**8, True, True)},
     "mdn": {"hidden": (_INT, 1, 16384, True, True), "n_gaussians": (_INT, 1, 256, True, True),
+            "done_members": (_INT, 1, 64, True, True),
             "seq_len": (_INT, 1, 10**5, True, True), "epochs": (_INT, 1, 10**6, True, True),
             "round_epochs": (_INT, 1, 10**6, True, True), "batch_size": (_INT, 1, 65536, True, True),
             "lr": (_FLOAT, 0, 10, False, True), "beta_gmm": (_FLOAT, 0, 1e6, True, True),
@@ -547,7 +572,8 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
             "update_epochs": (_INT, 1, 10**4, True, True), "minibatches": (_INT, 1, 2**20, True, True),
             "ent_coef": (_FLOAT, 0, 1e3, True, True), "vf_coef": (_FLOAT, 0, 1e3, True, True),
             "max_grad_norm": (_FLOAT, 0, 1e9, False, True), "checkpoint_seconds": (_FLOAT, 0, 1e7, True, True)},
-    "dream": {"temperature": (_FLOAT, 0, 100, False, True), "failure_hazard": (_FLOAT, 1, 1e4, True, True)},
+    "dream": {"temperature": (_FLOAT, 0, 100, False, True), "failure_hazard": (_FLOAT, 1, 1e4, True, True),
+              "pessimism_k": (_FLOAT, 0, 100, True, True)},
     "rounds": {"rounds": (_INT, 0, 10**4, True, True), "episodes": (_INT, 0, 10**7, True, True),
                "steps": (_INT, 1, 10**10, True, True),
                "epsilon": (_FLOAT, 0, 1, True, True)},
@@ -606,6 +632,9 @@ def validate(cfg: RunConfig) -> None:
         raise VmavcError("--dream.failures expected needs a world model with a terminal-reward head (--mdn.terminal-reward)")
     if cfg.dream.failures == "expected" and cfg.dream.done_mode != "sample":
         raise VmavcError("--dream.failures expected takes the expectation of sampled dones: it needs --dream.done-mode sample")
+    if cfg.dream.pessimism != "none" and cfg.mdn.done_members < 2:
+        raise VmavcError(f"--dream.pessimism {cfg.dream.pessimism} reads M's several done heads: it needs "
+                         "--mdn.done-members 2 or more")
     if cfg.rounds.shield and not cfg.eval.shield_horizon:
         raise VmavcError("--rounds.shield collects with the evaluation's shield: it needs --eval.shield-horizon > 0")
     if cfg.rounds.shield and not cfg.rounds.rounds:

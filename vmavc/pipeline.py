@@ -38,6 +38,7 @@ from vmavc.agents.ppo import train_controller
 from vmavc.checkpoint import check_env, load_checkpoint, resolve_device, versions
 from vmavc.config import (
     RunConfig,
+    dream_chance,
     eval_base_seed,
     first_collection_budget,
     first_collection_episodes,
@@ -273,7 +274,7 @@ def evaluate(cfg: RunConfig) -> dict:
                        video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes, workers=e.workers,
                        split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
                               "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"}, shield=shield_settings(cfg),
-                       members=e.members, failure_hazard=cfg.dream.failure_hazard)
+                       members=e.members, chance=dream_chance(cfg))
     if cfg.run.attention_critic.exists():
         attention_figure(cfg.run.ckpt, cfg.run.episodes, cfg.run.attention_png, env=cfg.env)
     spec = get_spec(cfg.env)

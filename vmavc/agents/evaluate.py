@@ -13,6 +13,7 @@ import copy
 import json
 import os
 import time
+from dataclasses import fields
 from pathlib import Path
 
 import numpy as np
@@ -96,24 +97,24 @@ def returns_summary(spec: EnvSpec, returns: list[float], lengths: list[int], fin
 
 class _EndingChances:
     """Along the agent's real episodes, M's chance that each step ends the episode, as the dream
-    the controller was trained in draws it (``done_prob(failure_hazard)``, teacher-forced: the
+    the controller was trained in draws it (``done_prob(**chance)``: its failure hazard and
+    pessimism; teacher-forced: the
     heads that read z_{t+1} are given the real next frame's), split by the sign of its terminal
     reward, as the dream tells a failure from a success: per episode (by its index in the
     loop's seeds) the lists of each step's chance of a failure and of another ending."""
 
-    def __init__(self, agent: Agent, failure_hazard: float):
-        self.agent, self.failure_hazard = agent, float(failure_hazard)
+    def __init__(self, agent: Agent, chance: dict):
+        self.agent, self.chance = agent, dict(chance)
         self.fail: dict[int, list[float]] = {}
         self.other: dict[int, list[float]] = {}
 
     @torch.no_grad()
     def on_step(self, slot, index, next_obs, action, reward, term, trunc, before, after) -> None:
         mdn, o = self.agent.mdn, self.agent.last_out
-        row = MDNOutput(*(None if v is None else v[slot : slot + 1] for v in
-                          (o.logpi, o.mu, o.logsigma, o.done_logit, o.reward, o.h, o.terminal_reward)))
+        row = MDNOutput(**{f.name: None if (v := getattr(o, f.name)) is None else v[slot : slot + 1] for f in fields(o)})
         if mdn.heads_see_next:
             row = mdn.scalars(row, self.agent.encode(next_obs[None]))
-        p = float(row.done_prob(self.failure_hazard)[0])
+        p = float(row.done_prob(**self.chance)[0])
         failure = float(row.terminal_reward[0]) < 0
         self.fail.setdefault(index, []).append(p if failure else 0.0)
         self.other.setdefault(index, []).append(0.0 if failure else p)
@@ -126,7 +127,7 @@ def calibrates(agent: Agent) -> bool:
 
 
 def ending_calibration(spec: EnvSpec, fail: list[list[float]], other: list[list[float]], outcomes: list[str | None],
-                       truncated: list[bool], failure_hazard: float) -> dict:
+                       truncated: list[bool], chance: dict) -> dict:
     """The dream's chances along the real episodes against what happened. ``fail`` / ``other``:
     per episode each step's chance of a failure ending (a negative terminal reward) and of
     another; ``outcomes``: each episode's real outcome (its spec's success: the outcome of its
@@ -150,7 +151,7 @@ def ending_calibration(spec: EnvSpec, fail: list[list[float]], other: list[list[
         n += len(f)
     failures = int(sum(real_fail))
     summed = float(sum(sum(f) for f in fail))
-    return {"failure_hazard": failure_hazard, "decisions": n, "failures": failures, "sum_p_failure": summed,
+    return {**chance, "decisions": n, "failures": failures, "sum_p_failure": summed,
             "p_failure_over_failures": summed / failures if failures else None, "brier": sq / max(n, 1),
             "predicted_success_rate": float(np.mean(ps_ep)) if ps_ep else None,
             "success_rate": float(np.mean([oc == success for oc in outcomes])) if outcomes else None,
@@ -159,17 +160,17 @@ def ending_calibration(spec: EnvSpec, fail: list[list[float]], other: list[list[
 
 
 def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episodes: int, bar=None,
-                failure_hazard: float | None = None) -> dict:
+                chance: dict | None = None) -> dict:
     """Episodes ``indices`` (reset with ``seeds``, the same order) through the real-env loop,
     ``agent.batch`` at a time: {index: (return, length, outcome info)} and the videos of the
-    indices below ``video_episodes``; with ``failure_hazard``, each step's chances of the
-    dream's endings (:class:`_EndingChances`)."""
+    indices below ``video_episodes``; with ``chance`` (the dream's ``done_prob`` settings), each
+    step's chances of the dream's endings (:class:`_EndingChances`)."""
     envs = [make_pixel_env(agent.env, agent.obs_preset) for _ in range(agent.batch)]
     if agent.shield is not None:
         decisions0, overrides0 = agent.shield.decisions, agent.shield.overrides
     videos: dict[int, list] = {j: [] for j, i in enumerate(indices) if i < video_episodes}
     out = {}
-    chances = _EndingChances(agent, failure_hazard) if failure_hazard is not None else None
+    chances = _EndingChances(agent, chance) if chance is not None else None
     hook = None if chances is None else chances.on_step
     for rec in run_episodes(envs, _VideoRecorder(agent, videos), seeds, on_step=hook):
         out[indices[rec.index]] = (rec.ret, rec.length, {k: v for k, v in rec.final_info.items() if k in ("outcome", "env_steps")})
@@ -194,28 +195,28 @@ def _start_eval_worker(parent: int, agent: Agent) -> None:
     _WORKER_AGENT = agent
 
 
-def _worker_share(job: tuple[list[int], list[int], int, float | None]) -> dict:
-    indices, seeds, video_episodes, failure_hazard = job
-    return _play_share(_WORKER_AGENT, indices, seeds, video_episodes, failure_hazard=failure_hazard)
+def _worker_share(job: tuple[list[int], list[int], int, dict | None]) -> dict:
+    indices, seeds, video_episodes, chance = job
+    return _play_share(_WORKER_AGENT, indices, seeds, video_episodes, chance=chance)
 
 
 def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episodes: int = 0,
-                  progress: bool = True, workers: int = 1, failure_hazard: float | None = None) -> dict:
+                  progress: bool = True, workers: int = 1, chance: dict | None = None) -> dict:
     """Greedy controller in the real pixel env on reset seeds ``episode_seed(seed, i)``.
     Returns returns, lengths, final infos and, for the first ``video_episodes`` episodes,
     frames and the VAE's view of them. ``workers`` > 1 (a CPU agent): shares of ``2 x
     agent.batch`` episodes are played by that many worker processes, each with a copy of the
     agent (the same episodes; the rendering, most of the time, runs on every core).
-    ``failure_hazard``: also the dream's calibration along the episodes (``calibration``:
-    :func:`ending_calibration`, the dream's chances drawn with that failure hazard)."""
+    ``chance``: also the dream's calibration along the episodes (``calibration``:
+    :func:`ending_calibration`, the dream's chances drawn with these ``done_prob`` settings)."""
     spec = get_spec(agent.env)
     seeds = [episode_seed(seed, i) for i in range(episodes)]
     bar = tqdm(total=episodes, desc="evaluate (real)", disable=not progress, dynamic_ncols=True)
     share = 2 * agent.batch
     if workers <= 1 or episodes <= share or agent.device.type != "cpu":
-        parts = [_play_share(agent, list(range(episodes)), seeds, video_episodes, bar, failure_hazard)]
+        parts = [_play_share(agent, list(range(episodes)), seeds, video_episodes, bar, chance)]
     else:
-        jobs = [(list(range(i, min(i + share, episodes))), seeds[i : i + share], video_episodes, failure_hazard)
+        jobs = [(list(range(i, min(i + share, episodes))), seeds[i : i + share], video_episodes, chance)
                 for i in range(0, episodes, share)]
         parts = []
         with context().Pool(min(workers, len(jobs)), _start_eval_worker, (os.getpid(), agent)) as pool:
@@ -227,12 +228,12 @@ def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episod
     videos = {i: v for p in parts for i, v in p["videos"].items()}
     returns, lengths, infos = ([played[i][k] for i in range(episodes)] for k in range(3))
     counts = {k: sum(p[k] for p in parts) for k in ("shield_decisions", "shield_overrides") if agent.shield is not None}
-    if failure_hazard is not None:
+    if chance is not None:
         chances = {i: c for p in parts for i, c in p["chances"].items()}
         ends = [played[i][2].get("outcome") for i in range(episodes)]
         counts["calibration"] = ending_calibration(
             spec, [chances[i][0] for i in range(episodes)], [chances[i][1] for i in range(episodes)], ends,
-            [oc is None for oc in ends], failure_hazard)
+            [oc is None for oc in ends], chance)
     return {"returns": returns, "lengths": lengths, "infos": infos, "videos": videos, "env": agent.env,
             "action_repeat": spec.preset(agent.obs_preset).action_repeat, **counts}
 
@@ -297,7 +298,7 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
 
 def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
              dream_episodes: int = 256, progress: bool = True, split: dict | None = None, workers: int = 1,
-             shield: dict | None = None, members: bool = False, failure_hazard: float = 1.0) -> dict:
+             shield: dict | None = None, members: bool = False, chance: dict | None = None) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
     ``eval_real.gif``) there and returns the report. ``members``: an ensemble controller's
     members are also evaluated on the same real episodes, each alone, after the ensemble (the report's
@@ -306,8 +307,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     look-ahead in M (:class:`~vmavc.agents.shield.Shield`'s settings) in every real episode
     (the members' too); the report gives the settings and how often it overrode the controller.
     Where the env has a failure outcome and M a terminal-reward head (:func:`calibrates`), the
-    report's ``calibration`` sets the dream's chances along the agent's real episodes (drawn with
-    ``failure_hazard``, the dream's own) against what happened (:func:`ending_calibration`)."""
+    report's ``calibration`` sets the dream's chances along the agent's real episodes (``chance``:
+    the dream's own ``done_prob`` settings, its failure hazard and pessimism) against what
+    happened (:func:`ending_calibration`)."""
     if episodes <= 0:
         raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
     run = Run(ckpt_dir)
@@ -319,7 +321,7 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     t0 = time.perf_counter()
     agent = Agent(ckpt_dir, batch=10, env=env, shield=shield)  # 10 real episodes in lockstep
     real = evaluate_real(agent, episodes, seed=seed, video_episodes=video_episodes, progress=progress, workers=workers,
-                         failure_hazard=failure_hazard if calibrates(agent) else None)
+                         chance=(chance or {}) if calibrates(agent) else None)
     dream = evaluate_dream(agent, dream_episodes, seed=seed)
     member_reports = []
     if members and isinstance(agent.controller, ControllerEnsemble):  # each member alone, on the same episodes

@@ -504,7 +504,7 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
     env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=dream.temperature, device=str(device),
                       done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
                       members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members],
-                      failures=dream.failures)
+                      failures=dream.failures, pessimism=dream.pessimism, pessimism_k=dream.pessimism_k)
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)

@@ -25,12 +25,13 @@ from vmavc.models.mdnrnn import MDNRNN
 
 class Shield:
     def __init__(self, mdn: MDNRNN, batch: int = 1, horizon: int = 8, draws: int = 16, margin: float = 0.05,
-                 failure_hazard: float = 1.0):
+                 failure_hazard: float = 1.0, pessimism: str = "none", pessimism_k: float = 1.0):
         """``batch``: the agent's rows (real episodes in lockstep), each with its own random
         numbers, seeded by its episode's reset seed (:meth:`begin`): an episode's look-ahead does
         not depend on which other episodes share the batch, so the evaluation's outcomes do not
         depend on its number of workers. ``failure_hazard`` k: a branch's chance of a failure
-        ending each step is 1 - (1 - p)^k, as in the dream (:meth:`~vmavc.models.mdnrnn.MDNOutput.done_prob`)."""
+        ending each step is 1 - (1 - p)^k, as in the dream (:meth:`~vmavc.models.mdnrnn.MDNOutput.done_prob`);
+        ``pessimism``: the failure chance from M's several done heads, as the dream reads them."""
         if not mdn.terminal_reward:
             raise VmavcError("the shield needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
         for name, v, integer in (("horizon", horizon, True), ("draws", draws, True), ("margin", margin, False),
@@ -46,6 +47,9 @@ class Shield:
             raise VmavcError(f"the shield's failure_hazard must be >= 1, got {failure_hazard}")
         self.mdn, self.horizon, self.draws, self.margin = mdn, horizon, draws, margin
         self.failure_hazard = failure_hazard
+        if pessimism != "none" and not len(mdn.members):
+            raise VmavcError(f"the shield's pessimism {pessimism!r} reads M's several done heads: this MDN-RNN has one")
+        self.pessimism, self.pessimism_k = pessimism, float(pessimism_k)
         device = mdn.head.weight.device
         self.generators = [torch.Generator(device=device) for _ in range(batch)]
         for j, g in enumerate(self.generators):
@@ -88,7 +92,7 @@ class Shield:
             u = torch.cat([torch.rand(rep, k, generator=g, device=z.device) for g in gens])
             eps = torch.cat([torch.randn(rep, zd, generator=g, device=z.device) for g in gens])
             o, zz, st = self.mdn.sample_step(zz, a, st, 1.0, noise=(u, eps))
-            p = o.done_prob(self.failure_hazard)
+            p = o.done_prob(self.failure_hazard, self.pessimism, self.pessimism_k)
             failing = o.terminal_reward < 0
             risk += alive * p * failing
             alive = alive * (1 - p)

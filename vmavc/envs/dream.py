@@ -76,6 +76,8 @@ class DreamVecEnv(VectorEnv):
         failure_hazard: float = 1.0,
         members: tuple[MDNRNN, ...] | list[MDNRNN] = (),
         failures: str = "sampled",
+        pessimism: str = "none",
+        pessimism_k: float = 1.0,
     ):
         if model is None:
             if checkpoint_dir is None:
@@ -94,6 +96,15 @@ class DreamVecEnv(VectorEnv):
         if failures == "expected" and done_mode != "sample":
             raise VmavcError("failures='expected' takes the expectation of sampled dones; it needs done_mode='sample'")
         self.failures = failures
+        if pessimism not in ("none", "max", "mean_std"):
+            raise VmavcError(f"pessimism must be 'none', 'max' or 'mean_std', got {pessimism!r}")
+        if pessimism != "none" and not len(model.members):
+            raise VmavcError(f"pessimism {pessimism!r} reads M's several done heads: this MDN-RNN has one "
+                             "(train it with --mdn.done-members 2 or more)")
+        if pessimism != "none" and members:
+            raise VmavcError("pessimism reads one MDN-RNN's done heads, not an ensemble dream of whole models (members)")
+        _number("pessimism_k", pessimism_k, 0, 100)
+        self.pessimism, self.pessimism_k = pessimism, float(pessimism_k)
         if failure_hazard != 1 and not model.terminal_reward:
             raise VmavcError("failure_hazard needs an MDN-RNN with a terminal-reward head (which endings are failures?)")
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or not 1 <= num_envs <= 2**20:
@@ -230,7 +241,7 @@ class DreamVecEnv(VectorEnv):
                                                                in_place=True)
         else:
             out = self._ensemble_step(a)
-        p_done = out.done_prob(self.failure_hazard)
+        p_done = out.done_prob(self.failure_hazard, self.pessimism, self.pessimism_k)
         if self.done_mode == "sample":
             terminated = torch.rand(self.num_envs, generator=self.generator, device=self.device) < p_done
         else:

@@ -99,7 +99,7 @@ def _dream(mdn: MDNRNN, n: int, dream: DreamConfig, device, seed: int) -> DreamV
     return DreamVecEnv(model=mdn, num_envs=n, temperature=dream.temperature, device=str(device),
                        done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
                        members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members],
-                       failures=dream.failures)
+                       failures=dream.failures, pessimism=dream.pessimism, pessimism_k=dream.pessimism_k)
 
 
 def es_identity(method: str, es: ESConfig, dream: DreamConfig, width: int) -> dict:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
@@ -34,6 +35,8 @@ class MDNOutput:
     reward: torch.Tensor | None
     h: torch.Tensor
     terminal_reward: torch.Tensor | None = None
+    done_members: torch.Tensor | None = None
+    """(..., K): every done head's logit, member 0's the ``done_logit`` (an M with ``done_members`` K > 1)"""
 
     def reward_given(self, done: torch.Tensor) -> torch.Tensor | None:
         """The predicted reward of each step given whether it ended the episode."""
@@ -41,14 +44,37 @@ class MDNOutput:
             return self.reward
         return torch.where(done.bool(), self.terminal_reward, self.reward)
 
-    def done_prob(self, failure_hazard: float = 1.0) -> torch.Tensor:
+    def done_prob(self, failure_hazard: float = 1.0, pessimism: str = "none", k: float = 1.0) -> torch.Tensor:
         """Each step's chance of ending the episode: sigmoid of the done logit, and where the
-        terminal-reward head pays the ending below zero (a failure), 1 - (1 - p)^failure_hazard,
-        as if the step's danger were faced that many times (the dream's pessimism)."""
+        terminal-reward head pays the ending below zero (a failure; every ending of an M without
+        that head), 1 - (1 - p)^failure_hazard, as if the step's danger were faced that many
+        times (the dream's pessimism). ``pessimism`` (an M with several done heads): a failure's
+        chance from the members that does not under-rate where they disagree, ``max`` (the
+        members' largest, never below any member's) or ``mean_std`` (their mean + ``k`` x their
+        standard deviation, at least member 0's); ``none``: member 0's."""
         p = torch.sigmoid(self.done_logit)
+        failing = None if self.terminal_reward is None else self.terminal_reward < 0
+        if pessimism != "none":
+            if self.done_members is None:
+                raise ValueError(f"pessimism {pessimism!r} needs an MDN-RNN with several done heads (--mdn.done-members)")
+            q = torch.sigmoid(self.done_members)
+            if pessimism == "max":
+                pess = q.amax(-1)
+            elif pessimism == "mean_std":
+                pess = torch.maximum((q.mean(-1) + k * q.std(-1, unbiased=False)).clamp(max=1.0), p)
+            else:
+                raise ValueError(f"pessimism must be 'none', 'max' or 'mean_std', got {pessimism!r}")
+            p = pess if failing is None else torch.where(failing, pess, p)
         if failure_hazard != 1:
             p = torch.where(self.terminal_reward < 0, 1 - (1 - p).pow(failure_hazard), p)
         return p
+
+    def disagreement(self) -> torch.Tensor:
+        """(...): the standard deviation of the done heads' chances of ending the step (0 where
+        they agree; an M with one done head: 0), high where the data is thin."""
+        if self.done_members is None:
+            return torch.zeros_like(self.done_logit)
+        return torch.sigmoid(self.done_members).std(-1, unbiased=False)
 
 
 class MDNRNN(Loadable, nn.Module):
@@ -56,7 +82,7 @@ class MDNRNN(Loadable, nn.Module):
 
     def __init__(self, z_dim: int = 32, n_actions: int = 2, hidden: int = 256, n_gaussians: int = 5,
                  predict_reward: bool = False, terminal_reward: bool = False, head_hidden: int = 0,
-                 heads_see_next: bool = False):
+                 heads_see_next: bool = False, done_members: int = 1):
         """``terminal_reward``: a second reward head for the step that ends the episode, so that
         a dream episode that ends is paid what an ending is worth there (the penetration
         mission's +1 at the target, -1 elsewhere) rather than the average over ending and not.
@@ -66,7 +92,11 @@ class MDNRNN(Loadable, nn.Module):
         positions). ``heads_see_next``: the done and reward heads also read z_{t+1} (as
         Dreamer's read the state after the step): the frame after a step shows whether it
         reached the target or left the map, which h_t can only guess. Then ``step`` leaves
-        them empty and :meth:`sample_step` (or :meth:`scalars` on a drawn z_{t+1}) fills them."""
+        them empty and :meth:`sample_step` (or :meth:`scalars` on a drawn z_{t+1}) fills them.
+        ``done_members`` K > 1: K - 1 more done heads of the same shape on the same input, each
+        trained on its own bootstrap of the sequences (:func:`bootstrap_weights`), so that they
+        agree where the data is dense and part where it is thin (``MDNOutput.done_members``,
+        ``disagreement``); member 0 is the done head of an M without them."""
         super().__init__()
         if terminal_reward and not predict_reward:
             raise ValueError("terminal_reward needs predict_reward")
@@ -79,6 +109,10 @@ class MDNRNN(Loadable, nn.Module):
             self.config["head_hidden"] = head_hidden
         if heads_see_next:
             self.config["heads_see_next"] = True
+        if done_members < 1:
+            raise ValueError(f"done_members must be at least 1, got {done_members}")
+        if done_members > 1:
+            self.config["done_members"] = done_members
         self.heads_see_next = heads_see_next
         self._gates: torch.Tensor | None = None  # the dream cell's gate buffer (in_place steps)
         self.z_dim, self.n_actions, self.hidden, self.k = z_dim, n_actions, hidden, n_gaussians
@@ -93,6 +127,10 @@ class MDNRNN(Loadable, nn.Module):
         else:
             self.head = nn.Linear(hidden, n_gaussians * (2 * z_dim + 1) + n_scalar)
             self.scalar_head = None
+        # made after every other layer: an M with one done head draws the same initial weights as before them
+        self.members = nn.ModuleList(
+            (nn.Sequential(nn.Linear(d_in, head_hidden), nn.ReLU(), nn.Linear(head_hidden, 1)) if head_hidden
+             else nn.Linear(d_in, 1)) for _ in range(done_members - 1))
 
     def initial_state(self, batch: int, device=None) -> tuple[torch.Tensor, torch.Tensor]:
         """Zero (h, c), each (B, H)."""
@@ -111,15 +149,18 @@ class MDNRNN(Loadable, nn.Module):
         logsigma = rest[..., k * zd : 2 * k * zd].unflatten(-1, (k, zd)).clamp(-7.0, 3.0)
         res = MDNOutput(F.log_softmax(logits, -1), mu, logsigma, None, None, h, None)
         if self.scalar_head is None:
-            return self._fill(res, rest[..., 2 * k * zd :])
+            return self._fill(res, rest[..., 2 * k * zd :], h)
         if not self.heads_see_next:
-            return self._fill(res, self.scalar_head(h))
+            return self._fill(res, self.scalar_head(h), h)
         return res if z_next is None else self.scalars(res, z_next)
 
-    def _fill(self, out: MDNOutput, s: torch.Tensor) -> MDNOutput:
+    def _fill(self, out: MDNOutput, s: torch.Tensor, x: torch.Tensor) -> MDNOutput:
+        """``out`` with the scalar heads' outputs ``s`` and the other done heads' on their input ``x``."""
         out.done_logit = s[..., 0]
         out.reward = s[..., 1] if self.predict_reward else None
         out.terminal_reward = s[..., 2] if self.terminal_reward else None
+        if len(self.members):
+            out.done_members = torch.cat([s[..., :1], *(m(x) for m in self.members)], dim=-1)
         return out
 
     def scalars(self, out: MDNOutput, z_next: torch.Tensor | None = None) -> MDNOutput:
@@ -129,7 +170,8 @@ class MDNRNN(Loadable, nn.Module):
             return out
         if z_next is None:
             raise ValueError("this MDN-RNN's done and reward heads read z_{t+1}: pass z_next")
-        return self._fill(out, self.scalar_head(torch.cat([out.h, z_next], dim=-1)))
+        x = torch.cat([out.h, z_next], dim=-1)
+        return self._fill(out, self.scalar_head(x), x)
 
     def forward(self, z: torch.Tensor, a: torch.Tensor, state=None, z_next: torch.Tensor | None = None
                 ) -> tuple[MDNOutput, tuple]:
@@ -180,9 +222,9 @@ class MDNRNN(Loadable, nn.Module):
             z_next.index_copy_(0, rows, sigma.mul_(eps.index_select(0, rows)).add_(ms[:, :zd]))
         out = MDNOutput(logpi, None, None, None, None, h, None)
         if self.scalar_head is None:
-            out = self._fill(out, F.linear(h, w[k + 2 * k * zd :], b[k + 2 * k * zd :]))
+            out = self._fill(out, F.linear(h, w[k + 2 * k * zd :], b[k + 2 * k * zd :]), h)
         elif not self.heads_see_next:
-            out = self._fill(out, self.scalar_head(h))
+            out = self._fill(out, self.scalar_head(h), h)
         else:
             out = self.scalars(out, z_next)
         return out, z_next, (h, c)
@@ -252,8 +294,10 @@ def mdn_loss(
     scales: dict[str, float] | None = None,
     done_pos_weight: float = 1.0,
     done_weight: torch.Tensor | None = None,
+    member_weight: torch.Tensor | None = None,
 ) -> dict[str, torch.Tensor]:
-    """The MDN-RNN loss: ``beta1 * L_G + beta2 * L_p (+ beta3 * L_r)``, averaged over real steps.
+    """The MDN-RNN loss: ``beta1 * L_G + beta2 * L_p (+ beta3 * L_r)``, averaged over real steps;
+    with several done heads also ``members`` (:func:`member_loss`, ``member_weight`` (B, K - 1)).
 
     - ``L_G = -mean_t log sum_j pi_j N(z_{t+1} | mu_j, sigma_j)`` (nats per step, summed over Z)
     - ``L_p = -mean_t v_t [w d log q + (1 - d) log(1 - q)]``, q = sigmoid(done_logit), w = done_pos_weight,
@@ -275,6 +319,10 @@ def mdn_loss(
     if done_weight is not None:
         bce = bce * done_weight.to(bce.dtype)
     terms["done"] = (bce * m).sum() / n
+    if out.done_members is not None and out.done_members.shape[-1] > 1:
+        if member_weight is None:
+            raise ValueError("this MDN-RNN has several done heads: pass their bootstrap weights (bootstrap_weights)")
+        terms["members"] = member_loss(out.done_members[..., 1:], done, m, member_weight, done_pos_weight, done_weight)
     if out.reward is not None:
         if reward is None:
             raise ValueError("this MDN-RNN predicts reward: pass the target rewards")
@@ -283,6 +331,27 @@ def mdn_loss(
     assert set(scales) == set(terms), f"loss scales {sorted(scales)} do not match loss terms {sorted(terms)}"
     terms["loss"] = sum(scales[k] * terms[k] for k in scales)
     return terms
+
+
+def member_loss(logits: torch.Tensor, done: torch.Tensor, m: torch.Tensor, weight: torch.Tensor,
+                pos_weight: float = 1.0, done_weight: torch.Tensor | None = None) -> torch.Tensor:
+    """The extra done heads' loss: each head's BCE (as member 0's: ``pos_weight``, ``done_weight``)
+    over the real steps ``m`` (B, T), each sequence weighted by that head's bootstrap weight
+    ``weight`` (B, K - 1), averaged over the heads. ``logits`` (B, T, K - 1)."""
+    bce = F.binary_cross_entropy_with_logits(
+        logits, done.to(logits.dtype).unsqueeze(-1).expand_as(logits), reduction="none",
+        pos_weight=torch.tensor(pos_weight, dtype=logits.dtype, device=logits.device))
+    if done_weight is not None:
+        bce = bce * done_weight.to(bce.dtype).unsqueeze(-1)
+    w = (m.to(bce.dtype).unsqueeze(-1) * weight.to(bce.dtype).unsqueeze(1))  # (B, T, K - 1)
+    return ((bce * w).sum((0, 1)) / w.sum((0, 1)).clamp_min(1.0)).mean()
+
+
+def bootstrap_weights(batch: int, heads: int, seed: list[int]) -> torch.Tensor:
+    """(batch, heads) Poisson(1) weights: each extra done head's bootstrap of a batch's sequences
+    (the online bootstrap), from a generator of its own seeded by ``seed`` (the training's other
+    random draws are those of an M without the heads)."""
+    return torch.from_numpy(np.random.default_rng(seed).poisson(1.0, (batch, heads)).astype(np.float32))
 
 
 @torch.no_grad()

@@ -18,7 +18,7 @@ from vmavc.config import MDNConfig
 from vmavc.data.latents import LatentEpisodes
 from vmavc.envs.registry import agent_steps, get_spec
 from vmavc.errors import VmavcError
-from vmavc.models.mdnrnn import MDNRNN, gmm_log_prob, learnt_reward, mdn_loss
+from vmavc.models.mdnrnn import MDNRNN, bootstrap_weights, gmm_log_prob, learnt_reward, mdn_loss
 from vmavc.run import Run
 from vmavc.train.common import (
     EpochCheckpointer,
@@ -60,7 +60,7 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
     model.eval()
     rng = np.random.default_rng(12345)
     w = data.windows(split, seq_len)
-    nll, base, n, scores, labels, danger, r_err = 0.0, 0.0, 0, [], [], [], 0.0
+    nll, base, n, scores, labels, danger, r_err, spread = 0.0, 0.0, 0, [], [], [], 0.0, []
     sig = torch.as_tensor(baseline_sigma, device=device)
     for i in range(0, len(w), 256):
         b = _to(data.batch(w[i : i + 256], seq_len, rng), device)
@@ -75,6 +75,7 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
         base -= base_lp[m].sum().item()
         n += int(m.sum())
         scores.append(torch.sigmoid(out.done_logit)[m].cpu().numpy())
+        spread.append(out.disagreement()[m].cpu().numpy())
         labels.append(b["done"][m].cpu().numpy())
         if "danger" in b:
             danger.append(b["danger"][m].cpu().numpy())
@@ -90,6 +91,8 @@ def evaluate(model: MDNRNN, data: LatentEpisodes, split: str, seq_len: int, devi
     }
     if reward_scale:
         out["reward_mse"] = r_err / n
+    if model.members:  # the done heads' disagreement on the held-out steps (0 for one head)
+        out["done_disagreement"] = float(np.concatenate(spread).mean())
     if danger:
         out.update(danger_metrics(s, y, np.concatenate(danger)))
     return out
@@ -140,7 +143,7 @@ def train_mdnrnn(
     predict_reward = cfg.predict_reward
     terminal = predict_reward and cfg.terminal_reward
     model = MDNRNN(data.z_dim, data.n_actions, cfg.hidden, cfg.n_gaussians, predict_reward, terminal,
-                   cfg.head_hidden, cfg.heads_see_next).to(device)
+                   cfg.head_hidden, cfg.heads_see_next, cfg.done_members).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start_mu, start_logstd = data.start_latents("train")
     # the dream's step is the agent's: a preset with action repeat k caps it at limit / k decisions
@@ -165,7 +168,8 @@ def train_mdnrnn(
     ck.start_from(init_from, model)
     sigma0 = baseline_sigma(data)
     val_split = "test" if len(data.episode_ids("test")) else "train"
-    scales = {"gmm": cfg.beta_gmm, "done": cfg.beta_done, **({"reward": cfg.beta_reward} if predict_reward else {})}
+    scales = {"gmm": cfg.beta_gmm, "done": cfg.beta_done, **({"reward": cfg.beta_reward} if predict_reward else {}),
+              **({"members": cfg.beta_done} if cfg.done_members > 1 else {})}
     tb = TBLogger(Run(ckpt_dir).tb("mdnrnn"), tensorboard)
     t0, seqs, metrics = time.perf_counter(), 0, {}
     step = 0
@@ -183,8 +187,10 @@ def train_mdnrnn(
             b = _to(data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], cfg.seq_len, rng), device)
             with autocast(device, precision):
                 out, _ = model(b["z"][:, :-1], b["actions"], z_next=b["z"][:, 1:])
+            boot = (bootstrap_weights(len(b["z"]), cfg.done_members - 1, [seed, epoch, j]).to(device)
+                    if cfg.done_members > 1 else None)
             parts = mdn_loss(out, b["z"][:, 1:], b["done"], b["mask"], b["rewards"] if predict_reward else None,
-                             scales, cfg.done_pos_weight, b.get("done_weight"))
+                             scales, cfg.done_pos_weight, b.get("done_weight"), boot)
             loss = parts["loss"].item()
             check_finite(loss, f"MDN-RNN loss at epoch {epoch + 1}, step {step}", ck.best)
             opt.zero_grad(set_to_none=True)
