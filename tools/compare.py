@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import platform
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
@@ -35,6 +33,7 @@ from vmavc.lab import compare
 from vmavc.lab.config import LabConfig
 from vmavc.run import Run
 from vmavc.seeding import check_seed
+from vmavc.version import machine
 
 
 def figures_of(run: Run) -> tuple[Path, ...]:
@@ -223,7 +222,7 @@ def main(cfg: Config) -> dict:
         if path.exists():
             shutil.copyfile(path, folder / path.name)
             figures[path.name] = seeds[0]
-    report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
+    report = {"env": cfg.env, "machine": machine(),
               "seeds": seeds, "failed": failed, "methods": {m: compare.METHODS[m] for m in methods}, "evaluation": split,
               "aggregate": agg, "gradient_variance": variance, "cost": compare.costs(reports, methods, world),
               "critic_curves": curves, "figures": figures, **({"note": cfg.note} if cfg.note else {}),

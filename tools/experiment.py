@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
-import platform
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +22,7 @@ from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, require_writable
 from vmavc.run import Run
 from vmavc.seeding import check_seed
+from vmavc.version import machine
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -78,7 +77,7 @@ def main(cfg: Config) -> dict:
         rows.append(row(seed, root, pipeline.main(run_cfg), keys))
         # written after every seed: a killed experiment keeps the seeds it finished
         report = {"env": cfg.env, "preset": cfg.preset,
-                  "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
+                  "machine": machine(),
                   "rows": merge(old, rows, out) if old else rows}
         atomic_write_json(out, report)
     rows = report["rows"]

@@ -11,8 +11,6 @@ held-out real episodes; the mean over seeds with 95% stratified-bootstrap interv
 from __future__ import annotations
 
 import dataclasses
-import os
-import platform
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +23,7 @@ from vmavc.lab import temperature
 from vmavc.lab.compare import seed_configs, world_model
 from vmavc.lab.config import LabConfig
 from vmavc.seeding import check_seed
+from vmavc.version import machine
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -50,7 +49,7 @@ def main(cfg: Config) -> dict:
         world_model(c)
         reports.append(temperature.run_seed(c, taus))
     agg = temperature.aggregate(reports, taus)
-    report = {"env": cfg.env, "machine": f"{os.cpu_count()} cores, {platform.processor() or platform.machine()}",
+    report = {"env": cfg.env, "machine": machine(),
               "seeds": [r["seed"] for r in reports], "taus": list(taus), "ppo_total_steps": cfg.ppo.total_steps,
               "evaluation": {"name": cfg.eval.split, "episodes": cfg.eval.episodes,
                              "test": "episode_seed(seed + %d, i)" % cfg.eval.test_seed_offset,
