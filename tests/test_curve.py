@@ -70,3 +70,25 @@ def test_the_curve_tool_checks_every_budget_before_running(tmp_path):
     out = run_inproc("curve.py", "--env", "cartpole", "--budgets", "3000", "--runs", tmp_path, folder="tools")
     assert "leave nothing" in one_error_line(out) or "may give as few" in one_error_line(out)
     assert not (tmp_path / "b10000").exists()
+
+
+def test_the_targets_tool_prints_each_figure_beside_its_target(tmp_path):
+    from conftest import run_inproc
+
+    def experiment(path, seeds, steps, returns, seconds):
+        path.write_text(json.dumps({"env": "cartpole", "rows": [
+            {"seed": s, "real_env_steps": n, "mean_return": r, "pipeline_seconds": t, "stage_seconds": {"vae": t / 2}}
+            for s, n, r, t in zip(seeds, steps, returns, seconds)]}))
+        return path
+
+    a = experiment(tmp_path / "a.json", [41, 42, 43], [8_000, 9_500, 10_000], [200.0, 199.0, 196.0], [600, 700, 650])
+    b = experiment(tmp_path / "b.json", [44, 45], [7_000, 10_200], [200.0, 190.0], [600, 650])
+    base = experiment(tmp_path / "p.json", [1], [46_181], [200.0], [1300])
+    out = run_inproc("targets.py", "--env", "cartpole", "--experiments", a, b, "--baseline", base, folder="tools")
+    lines = out.stdout.splitlines()
+    assert "seeds [41, 42, 43, 44, 45]" in lines[0]
+    assert "7,000-10,200" in lines[1] and lines[1].endswith("MISSED")  # seed 45 passed the budget
+    assert "200.0, 199.0, 196.0, 200.0, 190.0" in lines[2] and lines[2].endswith("MISSED")
+    assert "640 s / 1300 s = 0.49x" in lines[3] and lines[3].endswith("met")
+    dup = run_inproc("targets.py", "--env", "cartpole", "--experiments", a, a, folder="tools")
+    assert "seed 41 is in two experiment files" in dup.stderr
