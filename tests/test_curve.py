@@ -33,6 +33,10 @@ def test_points_of_comparisons_and_experiments_make_one_line_per_row(tmp_path):
     e = tmp_path / "experiment.json"
     e.write_text(json.dumps({"env": "cartpole", "rows": [{"seed": 41, "mean_return": 199.0, "real_env_steps": 8_000},
                                                          {"seed": 42, "mean_return": 195.0, "real_env_steps": 9_000}]}))
+    d = tmp_path / "dreamer.json"
+    d.write_text(json.dumps({"env": "cartpole", "method": "dreamerv3",
+                             "cells": [{"seed": 1, "real_env_steps": 10_000, "mean_return": 25.0}]}))
+    assert curve.build([d], "cartpole")["points"]["dreamerv3"][0]["per_seed"] == [25.0]
     c = curve.build([a, e], "cartpole")
     assert list(c["points"]) == ["vmavc", "sb3_dqn"]  # the rows in the same dream (vmc_cma) are the comparison's
     v = c["points"]["vmavc"]
@@ -56,7 +60,7 @@ def test_a_curve_refuses_files_of_another_env_or_kind(tmp_path):
         curve.build([a], "cartpole")
     b = tmp_path / "b.json"
     b.write_text(json.dumps({"env": "cartpole", "something": 1}))
-    with pytest.raises(VmavcError, match="neither a comparison nor an experiment"):
+    with pytest.raises(VmavcError, match="neither a comparison, an experiment nor a row's cells"):
         curve.build([b], "cartpole")
     with pytest.raises(VmavcError, match="no such results file"):
         curve.build([tmp_path / "none.json"], "cartpole")

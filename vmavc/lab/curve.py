@@ -3,11 +3,12 @@ each point the mean over seeds with its 95% stratified-bootstrap interval, every
 the same held-out episodes of its seeds.
 
 A point comes from a comparison (``comparison.json``: every method it ran, at the real env steps
-behind each) or from an experiment (``experiment.json``: the pipeline's own agent, VMAV-C, on
-each seed); :func:`build` gathers the points of several such files into one curve per env
+behind each), from an experiment (``experiment.json``: the pipeline's own agent, VMAV-C, on
+each seed) or from a row's cells run apart (``{"method", "cells"}``: DreamerV3 at a budget);
+:func:`build` gathers the points of several such files into one curve per env
 (``curve.json``), :func:`figure` draws it (log x) and :func:`table` writes it as a table. The
 curve's runs (:mod:`tools.curve`) are comparisons at each budget of ``--budgets``; a committed
-Table 1 or 2 cell at a budget counts as a point (``--carry``).
+Table 1 or 2 cell at a budget counts as a point (``--points``).
 """
 
 from __future__ import annotations
@@ -84,6 +85,17 @@ def points_of_experiment(e: dict, source: str) -> list[dict]:
                    source)]
 
 
+def points_of_cells(c: dict, source: str) -> list[dict]:
+    """The point of a row's cells run outside a comparison (``{"env", "method", "cells": [{"seed",
+    "real_env_steps", <score key>}, ...]}``, e.g. DreamerV3's at a budget of its own)."""
+    key, cells = score_key(c["env"]), c["cells"]
+    missing = [x.get("seed") for x in cells if key not in x]
+    if missing:
+        raise VmavcError(f"{source}: seeds {missing} have no {key}")
+    return [_point(c["method"], [x[key] for x in cells], [x["real_env_steps"] for x in cells], [x["seed"] for x in cells],
+                   source)]
+
+
 def build(sources: list[Path], env: str, *, rows: tuple[str, ...] = ROWS, relative_to: Path | None = None) -> dict:
     """The curve of ``env`` from comparison and experiment files: per method of ``rows`` its
     points by real steps; the floors (random, scripted) from the comparisons that ran them."""
@@ -107,8 +119,10 @@ def build(sources: list[Path], env: str, *, rows: tuple[str, ...] = ROWS, relati
                     floors[m] = {"mean": a["mean"], "mean_ci": a["mean_ci"], "source": name}
         elif "rows" in data:
             new = points_of_experiment(data, name)
+        elif "cells" in data:
+            new = points_of_cells(data, name)
         else:
-            raise VmavcError(f"{path} is neither a comparison nor an experiment")
+            raise VmavcError(f"{path} is neither a comparison, an experiment nor a row's cells")
         for p in new:
             if p["method"] in rows:
                 points.setdefault(p["method"], []).append(p)
