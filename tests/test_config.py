@@ -136,8 +136,9 @@ def test_rounds_by_steps_budget_by_hand():
     the file to budget - (rounds - r) x steps under a hard cap of the whole budget."""
     from vmavc.config import round_budget
 
-    cfg = resolve("penetration", "paper", {"data": {"episodes": None, "steps": 33_000},
-                                          "rounds": {"rounds": 4, "episodes": 0, "steps": 4_000}})
+    # a budget in one unit replaces the env's in the other, the data's and the rounds' alike
+    cfg = resolve("penetration", "paper", {"data": {"steps": 33_000}, "rounds": {"rounds": 4, "steps": 4_000}})
+    assert cfg.data.episodes is None and cfg.rounds.episodes == 0
     assert first_collection_budget(cfg) == {"episodes": None, "steps": 17_000}
     assert [round_budget(cfg, r, 170)["steps"] for r in (1, 2, 3, 4)] == [21_000, 25_000, 29_000, 33_000]
     assert {round_budget(cfg, r, 170)["cap"] for r in (1, 2, 3, 4)} == {33_000}

@@ -367,7 +367,7 @@ def test_rounds_by_steps_use_the_whole_budget_and_never_pass_it(tmp_path):
     the real steps behind its model."""
     budget, share = 1300, 300
     args = ("--root", tmp_path, *SMOKE, "--data.episodes", "None", "--data.steps", str(budget),
-            "--rounds.rounds", "2", "--rounds.episodes", "0", "--rounds.steps", str(share))
+            "--rounds.rounds", "2", "--rounds.steps", str(share))  # replaces the preset's --rounds.episodes
     res = run_script("run_pipeline.py", *args, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     ck, ep = tmp_path / "checkpoints" / "cartpole", tmp_path / "data" / "cartpole" / "episodes.h5"

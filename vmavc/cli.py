@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import io
 import json
 import os
@@ -133,6 +134,11 @@ def parse_config(cls: type[C] = RunConfig, args: list[str] | None = None) -> tup
         cfg = _replace_data(cfg, episodes=None)
     elif _given(argv, "--data.episodes") and not _given(argv, "--data.steps"):
         cfg = _replace_data(cfg, steps=None)
+    # so does a round's budget: --rounds.steps replaces the env's --rounds.episodes
+    if _given(argv, "--rounds.steps") and not _given(argv, "--rounds.episodes"):
+        cfg = dataclasses.replace(cfg, rounds=dataclasses.replace(cfg.rounds, episodes=0))
+    elif _given(argv, "--rounds.episodes") and not _given(argv, "--rounds.steps"):
+        cfg = dataclasses.replace(cfg, rounds=dataclasses.replace(cfg.rounds, steps=None))
     validate(cfg)
     return cfg, show
 

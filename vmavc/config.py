@@ -483,6 +483,10 @@ def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str,
         if isinstance(data, dict) and ("steps" in data) != ("episodes" in data):
             # the data budget given replaces the env's, whichever unit it is in (as on the command line)
             overrides = {**overrides, "data": {("episodes" if "steps" in data else "steps"): None, **data}}
+        rounds = overrides.get("rounds")
+        if isinstance(rounds, dict) and ("steps" in rounds) != ("episodes" in rounds):  # so does a round's
+            other = ("episodes", 0) if "steps" in rounds else ("steps", None)
+            overrides = {**overrides, "rounds": {other[0]: other[1], **rounds}}
         cfg = overlay(cfg, overrides, "overrides")
     validate(cfg)
     return cfg
@@ -668,7 +672,8 @@ def validate(cfg: RunConfig) -> None:
         if d.steps is not None and first["steps"] < 1:
             raise VmavcError(f"{r.rounds} rounds of {r.episodes} episodes leave nothing of the {d.steps}-step budget "
                              f"for the first collection: {r.rounds * r.episodes + 1} episodes of up to "
-                             f"{get_spec(cfg.env).max_episode_steps} steps are kept for the rounds")
+                             f"{get_spec(cfg.env).max_episode_steps} steps are kept for the rounds; budget the rounds "
+                             "in steps instead (--rounds.episodes 0 --rounds.steps N: each round N real env steps)")
     if cfg.eval.seed_offset == cfg.eval.test_seed_offset:
         raise VmavcError(f"--eval.seed-offset and --eval.test-seed-offset must differ (both {cfg.eval.seed_offset}): "
                          "the held-out range must not be the validation range")
