@@ -140,8 +140,6 @@ def figure(curve: dict, path: Path, title: str, labels: dict[str, str] | None = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vmavc.io import atomic_path
-
     labels, order = labels or {}, order or sorted(curve["points"])
     scale = 100.0 if curve["key"].endswith("_rate") else 1.0
     fig, ax = plt.subplots(figsize=(9, 4.2))
@@ -160,8 +158,18 @@ def figure(curve: dict, path: Path, title: str, labels: dict[str, str] | None = 
     ax.set_xscale("log")
     ax.set_xlabel("real env steps (mean over seeds)")
     ax.set_ylabel(curve["key"].replace("_", " ") + (" (%)" if scale != 1 else ""))
-    ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3, which="both")
+    return save_with_legend(fig, ax, path, title)
+
+
+def save_with_legend(fig, ax, path: Path, title: str) -> Path:
+    """A figure of real return against real env steps finished and written atomically: its title,
+    the legend to the right of the axes, PNG at 110 dpi."""
+    import matplotlib.pyplot as plt
+
+    from vmavc.io import atomic_path
+
+    ax.set_title(title, fontsize=10)
     ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
     fig.tight_layout()
     with atomic_path(path) as tmp:

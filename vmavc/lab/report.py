@@ -143,7 +143,7 @@ def efficiency_figure(c: dict, path: Path, title: str) -> Path | None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from vmavc.io import atomic_path
+    from vmavc.lab.curve import save_with_legend
 
     agg, cost = c["aggregate"]["mean_return"], c.get("cost", {})
     points = {m: a for m, a in agg.items() if m not in ("random", "scripted") and any(cost.get(m, {}).get("real_env_steps", []))}
@@ -173,14 +173,8 @@ def efficiency_figure(c: dict, path: Path, title: str) -> Path | None:
     ax.set_xlim(min(xs) / 10, max(xs) * 10)
     ax.set_xlabel("real env steps")
     ax.set_ylabel("real return")
-    ax.set_title(title, fontsize=10)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=110)
-    plt.close(fig)
-    return path
+    return save_with_legend(fig, ax, path, title)
 
 
 def sweep(runs: Path, env: str, out_dir: Path) -> list[str]:
