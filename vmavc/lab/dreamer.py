@@ -323,10 +323,12 @@ class DreamerPolicy:
 
         self.player, self.device, self.torch = player, device, torch
         player.num_envs = batch
-        player.init_states()
+        with torch.inference_mode():  # the player's states are updated in place under inference mode (act)
+            player.init_states()
 
     def begin(self, slot: int, seed: int) -> None:
-        self.player.init_states([slot])
+        with self.torch.inference_mode():
+            self.player.init_states([slot])
 
     def act(self, obs: np.ndarray, infos: list[dict]) -> np.ndarray:
         torch = self.torch
