@@ -136,14 +136,14 @@ def test_controller_policy_epsilon_checked(tmp_path, eps):
 def test_cli_unwritable_and_foreign(tmp_path):
     foreign = tmp_path / "notes.h5"
     foreign.write_text("my thesis")
-    out = run_inproc("01_collect.py", "--root", tmp_path, "--data.episodes", "4", "--out", foreign)
+    out = run_inproc("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "4", "--out", foreign)
     assert "not a readable HDF5" in one_error_line(out)
     assert foreign.read_text() == "my thesis"
     # a root whose data/ is a file cannot be written by anyone, root included
     blocked = tmp_path / "blocked"
     blocked.mkdir()
     (blocked / "data").write_text("not a folder")
-    out = run_inproc("01_collect.py", "--root", blocked, "--data.episodes", "4")
+    out = run_inproc("01_collect.py", "--root", blocked, "--preset", "paper", "--data.episodes", "4")
     assert "cannot write to" in one_error_line(out)
     assert (blocked / "data").read_text() == "not a folder"
 

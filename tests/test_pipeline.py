@@ -102,25 +102,25 @@ def test_collect_with_trained_controller(smoke_root, tmp_path, monkeypatch):
     episodes, recorded as such in the file."""
     ck = smoke_root / "checkpoints" / "cartpole"
     out = tmp_path / "more.h5"
-    res = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "3", "--data.policy", f"controller:{ck}:0.1",
+    res = run_script("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "3", "--data.policy", f"controller:{ck}:0.1",
                      "--out", out)
     assert res.returncode == 0, res.stderr[-2000:]
     with h5py.File(out) as f:
         assert json.loads(f.attrs["policies"]) == [f"controller:{ck}:0.1"]
         assert len(f["episodes/length"]) == 3
     (tmp_path / "empty").mkdir()
-    missing = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "4", "--data.policy",
+    missing = run_script("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "4", "--data.policy",
                          f"controller:{tmp_path / 'empty'}", "--out", tmp_path / "x.h5")
     assert "no checkpoint" in one_error_line(missing)
     assert not (tmp_path / "x.h5").exists()
-    unshielded = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "4", "--data.policy",
+    unshielded = run_script("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "4", "--data.policy",
                             f"shielded:{ck}:0.1", "--out", tmp_path / "x.h5")
     assert "evaluates without a shield" in one_error_line(unshielded)
-    no_config = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "4", "--data.policy",
+    no_config = run_script("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "4", "--data.policy",
                            f"shielded:{tmp_path / 'empty'}", "--out", tmp_path / "x.h5")
     assert "config.json is missing" in one_error_line(no_config)
     (tmp_path / "empty" / "config.json").write_text('{"config": {"eval": {}}}')
-    bad_config = run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "4", "--data.policy",
+    bad_config = run_script("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "4", "--data.policy",
                             f"shielded:{tmp_path / 'empty'}", "--out", tmp_path / "x.h5")
     assert "is not a saved run config" in one_error_line(bad_config)
     assert not (tmp_path / "x.h5").exists()

@@ -229,7 +229,7 @@ def test_a_bad_saved_shield_is_one_line(tmp_path, penetration_config):
     penetration_config["eval"]["shield_margin"] = "lots"
     d = _saved(tmp_path, penetration_config)
     out = tmp_path / "x.h5"
-    line = one_error_line(run_script("01_collect.py", "--root", tmp_path, "--data.episodes", "4",
+    line = one_error_line(run_script("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "4",
                                      "--data.policy", f"shielded:{d}", "--out", out))
     assert "--eval.shield-margin must be a number, got 'lots'" in line and "config.json" in line
     assert not out.exists()

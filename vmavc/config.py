@@ -668,7 +668,7 @@ def validate(cfg: RunConfig) -> None:
         first = first_collection_budget(cfg)
         if d.episodes is not None and first["episodes"] < 1:
             raise VmavcError(f"{r.rounds} rounds of {r.episodes} episodes leave nothing of the {d.episodes}-episode "
-                             "budget for the first collection")
+                             "budget for the first collection (--rounds.rounds 0: no rounds)")
         if d.steps is not None and first["steps"] < 1:
             raise VmavcError(f"{r.rounds} rounds of {r.episodes} episodes leave nothing of the {d.steps}-step budget "
                              f"for the first collection: {r.rounds * r.episodes + 1} episodes of up to "
