@@ -102,8 +102,8 @@ def test_collect_with_trained_controller(smoke_root, tmp_path, monkeypatch):
     episodes, recorded as such in the file."""
     ck = smoke_root / "checkpoints" / "cartpole"
     out = tmp_path / "more.h5"
-    res = run_script("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "3", "--data.policy", f"controller:{ck}:0.1",
-                     "--out", out)
+    res = run_script("01_collect.py", "--root", tmp_path, "--preset", "paper", "--data.episodes", "3",
+                     "--data.policy", f"controller:{ck}:0.1", "--out", out)
     assert res.returncode == 0, res.stderr[-2000:]
     with h5py.File(out) as f:
         assert json.loads(f.attrs["policies"]) == [f"controller:{ck}:0.1"]

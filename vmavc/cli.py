@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import io
 import json
 import os
@@ -16,7 +15,7 @@ from typing import Callable, TypeVar
 
 import tyro
 
-from vmavc.config import RunConfig, resolve, to_dict, validate
+from vmavc.config import BUDGET_UNITS, RunConfig, budgets_given, resolve, to_dict, validate
 from vmavc.errors import VmavcError
 from vmavc.io import NO_SPACE, hdf5_left_broken, is_no_space
 from vmavc.run import held_locks, release_locks
@@ -129,24 +128,11 @@ def parse_config(cls: type[C] = RunConfig, args: list[str] | None = None) -> tup
         if e.code in (0, None):
             raise
         raise VmavcError(_one_line(err.getvalue())) from None
-    # the data budget given on the command line replaces the env's, whichever unit it is in
-    if _given(argv, "--data.steps") and not _given(argv, "--data.episodes"):
-        cfg = _replace_data(cfg, episodes=None)
-    elif _given(argv, "--data.episodes") and not _given(argv, "--data.steps"):
-        cfg = _replace_data(cfg, steps=None)
-    # so does a round's budget: --rounds.steps replaces the env's --rounds.episodes
-    if _given(argv, "--rounds.steps") and not _given(argv, "--rounds.episodes"):
-        cfg = dataclasses.replace(cfg, rounds=dataclasses.replace(cfg.rounds, episodes=0))
-    elif _given(argv, "--rounds.episodes") and not _given(argv, "--rounds.steps"):
-        cfg = dataclasses.replace(cfg, rounds=dataclasses.replace(cfg.rounds, steps=None))
+    # a budget given on the command line replaces the env's, whichever unit it is in
+    units = {f"{section}.{unit}" for section, pair in BUDGET_UNITS.items() for unit, _ in pair}
+    cfg = budgets_given(cfg, {u for u in units if _given(argv, f"--{u}")})
     validate(cfg)
     return cfg, show
-
-
-def _replace_data(cfg, **kw):
-    import dataclasses
-
-    return dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, **kw))
 
 
 def run_stage(main: Callable[[C], object], cls: type[C] = RunConfig, args: list[str] | None = None) -> None:

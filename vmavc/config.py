@@ -299,18 +299,16 @@ def shield_settings(cfg: "RunConfig | dict") -> dict | None:
     e = c["eval"]
     if e["shield_horizon"] == 0:
         return None
-    pess = c["dream"].get("pessimism", "none")  # a saved config from before the option: none
-    return {"horizon": e["shield_horizon"], "draws": e["shield_draws"], "margin": e["shield_margin"],
-            "failure_hazard": c["dream"]["failure_hazard"],
-            **({"pessimism": pess, "pessimism_k": c["dream"]["pessimism_k"]} if pess != "none" else {})}
+    return {"horizon": e["shield_horizon"], "draws": e["shield_draws"], "margin": e["shield_margin"], **dream_chance(c)}
 
 
-def dream_chance(cfg: "RunConfig") -> dict:
+def dream_chance(cfg: "RunConfig | dict") -> dict:
     """The dream's settings of a step's chance of ending (``MDNOutput.done_prob``'s keywords):
-    its failure hazard and, where on, its pessimism."""
-    d = cfg.dream
-    return {"failure_hazard": d.failure_hazard,
-            **({"pessimism": d.pessimism, "pessimism_k": d.pessimism_k} if d.pessimism != "none" else {})}
+    its failure hazard and, where on, its pessimism; of a resolved config or of its saved form."""
+    d = (cfg if isinstance(cfg, dict) else to_dict(cfg))["dream"]
+    pess = d.get("pessimism", "none")  # a saved config from before the option: none
+    return {"failure_hazard": d["failure_hazard"],
+            **({"pessimism": pess, "pessimism_k": d["pessimism_k"]} if pess != "none" else {})}
 
 
 def saved_shield_settings(ckpt_dir: str | Path) -> dict:
@@ -479,16 +477,26 @@ def resolve(env: str = "cartpole", preset: str = "default", overrides: dict[str,
     cfg = overlay(cfg, spec.recipes.get(preset, {}), f"env {env}'s {preset} recipe", own_sections_only=True)
     cfg = overlay(cfg, presets[preset], f"preset {preset}", own_sections_only=True)
     if overrides:
-        data = overrides.get("data")
-        if isinstance(data, dict) and ("steps" in data) != ("episodes" in data):
-            # the data budget given replaces the env's, whichever unit it is in (as on the command line)
-            overrides = {**overrides, "data": {("episodes" if "steps" in data else "steps"): None, **data}}
-        rounds = overrides.get("rounds")
-        if isinstance(rounds, dict) and ("steps" in rounds) != ("episodes" in rounds):  # so does a round's
-            other = ("episodes", 0) if "steps" in rounds else ("steps", None)
-            overrides = {**overrides, "rounds": {other[0]: other[1], **rounds}}
         cfg = overlay(cfg, overrides, "overrides")
+        cfg = budgets_given(cfg, {f"{section}.{name}" for section, v in overrides.items() if isinstance(v, dict)
+                                  for name in v})
     validate(cfg)
+    return cfg
+
+
+BUDGET_UNITS = {"data": (("episodes", None), ("steps", None)), "rounds": (("episodes", 0), ("steps", None))}
+"""each budget's two units and the value that turns a unit off"""
+
+
+def budgets_given(cfg, given: set[str]):
+    """``cfg`` where a budget given in one unit (``given``: ``"section.field"`` names set by the
+    caller) replaces the env's in the other: ``data.steps`` turns ``data.episodes`` off, and
+    ``rounds.steps`` ``rounds.episodes``, and the reverse."""
+    for section, ((a, a_off), (b, b_off)) in BUDGET_UNITS.items():
+        has_a, has_b = f"{section}.{a}" in given, f"{section}.{b}" in given
+        if has_a != has_b:
+            off = {b: b_off} if has_a else {a: a_off}
+            cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(getattr(cfg, section), **off)})
     return cfg
 
 
@@ -907,9 +915,10 @@ def to_dict(cfg) -> dict[str, Any]:
 def first_collection_budget(cfg: RunConfig) -> dict[str, int | None]:
     """The first collection's budget, ``{"episodes": E, "steps": None}`` or the reverse: the
     whole data budget without rounds, with rounds what they leave. An episode budget gives the
-    rounds their episodes; ``--rounds.steps`` their steps. A budget in steps keeps ``rounds x episodes + 1`` of the env's longest
-    episodes back: the rounds' episodes and the first collection's last one, which may run past
-    its share, so that the file never holds more than ``--data.steps`` steps."""
+    rounds their episodes, ``--rounds.steps`` their steps. A budget in steps otherwise keeps
+    ``rounds x episodes + 1`` of the env's longest episodes back: the rounds' episodes and the
+    first collection's last one, which may run past its share, so that the file never holds
+    more than ``--data.steps`` steps."""
     d, r = cfg.data, cfg.rounds
     if r.rounds == 0:
         return {"episodes": d.episodes, "steps": d.steps}
@@ -920,14 +929,20 @@ def first_collection_budget(cfg: RunConfig) -> dict[str, int | None]:
     return {"episodes": None, "steps": d.steps - (r.rounds * r.episodes + 1) * get_spec(cfg.env).max_episode_steps}
 
 
+def budget_cap(cfg: RunConfig) -> int | None:
+    """The env steps no collection of the run passes: the whole budget where the rounds are
+    budgeted in steps (``--rounds.steps``), else None."""
+    return cfg.data.steps if cfg.rounds.steps is not None else None
+
+
 def round_budget(cfg: RunConfig, r: int, first: int) -> dict[str, int | None]:
     """Round ``r``'s collection (``first``: the first collection's episodes in the file): the
     file's episodes or steps once the round has collected, and the hard cap in env steps
-    (``--rounds.steps``: the whole budget) the file never passes."""
+    (:func:`budget_cap`) the file never passes."""
     d, rc = cfg.data, cfg.rounds
     if rc.steps is not None:
-        return {"episodes": None, "steps": d.steps - (rc.rounds - r) * rc.steps, "cap": d.steps}
-    return {"episodes": first + r * rc.episodes, "steps": None, "cap": None}
+        return {"episodes": None, "steps": d.steps - (rc.rounds - r) * rc.steps, "cap": budget_cap(cfg)}
+    return {"episodes": first + r * rc.episodes, "steps": None, "cap": budget_cap(cfg)}
 
 
 def first_collection_episodes(cfg: RunConfig, lengths) -> int:

@@ -38,6 +38,7 @@ from vmavc.agents.ppo import train_controller
 from vmavc.checkpoint import check_env, load_checkpoint, resolve_device, versions
 from vmavc.config import (
     RunConfig,
+    budget_cap,
     dream_chance,
     eval_base_seed,
     first_collection_budget,
@@ -380,8 +381,7 @@ def main(cfg: RunConfig) -> dict:
         path = run.last(kind)
         return not path.exists() or load_checkpoint(path, kind)["dataset"].get("updated") != updated
 
-    hard = cfg.data.steps if cfg.rounds.steps is not None else None  # the budget no collection passes
-    timed("collect", collect, cfg, **first_collection_budget(cfg), cap=hard)
+    timed("collect", collect, cfg, **first_collection_budget(cfg), cap=budget_cap(cfg))
     with EpisodeStore(cfg.run.episodes) as store:
         first = first_collection_episodes(cfg, store.lengths if store.env_steps is None else store.env_steps)
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand

@@ -33,7 +33,7 @@ from tqdm import tqdm
 
 from vmavc.checkpoint import check_env, load_checkpoint, save_checkpoint
 from vmavc.config import DreamConfig, PPOConfig
-from vmavc.envs.dream import DreamVecEnv
+from vmavc.envs.dream import DreamVecEnv, dream_from_config
 from vmavc.errors import VmavcError
 from vmavc.io import fault_point, file_sha256
 from vmavc.models.avf import AVF, MLPCritic
@@ -501,10 +501,7 @@ def _train_one(ckpt_dir: Path, *, ppo: PPOConfig, dream: DreamConfig, window: in
     device = setup_torch(threads, device, seed)
     run = Run(ckpt_dir)
     mdn = MDNRNN.load(run.mdnrnn, map_location=device)
-    env = DreamVecEnv(model=mdn, num_envs=cfg.num_envs, temperature=dream.temperature, device=str(device),
-                      done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
-                      members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members],
-                      failures=dream.failures, pessimism=dream.pessimism, pessimism_k=dream.pessimism_k)
+    env = dream_from_config(mdn, cfg.num_envs, dream, device, seed)
     Z, H, A, N, T = mdn.z_dim, mdn.hidden, mdn.n_actions, cfg.num_envs, cfg.num_steps
     window = window if cfg.critic == "avf" else 1
     actor = Controller(Z, H, A, cfg.controller_width).to(device)

@@ -128,9 +128,9 @@ def collect(
     spec = get_spec(env)
     if (episodes is None) == (steps is None):
         raise VmavcError("give the budget as episodes or steps, exactly one of them")
-    for name, v in (("episodes", episodes), ("steps", steps), ("cap", cap)):
+    for name, v in (("--data.episodes", episodes), ("--data.steps", steps), ("the step cap", cap)):
         if v is not None and v <= 0:
-            raise VmavcError(f"--data.{name} must be positive, got {v}")
+            raise VmavcError(f"{name} must be positive, got {v}")
     if workers < 1:
         raise VmavcError(f"--data.workers must be at least 1, got {workers}")
     preset = spec.preset(obs, size)

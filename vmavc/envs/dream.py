@@ -297,6 +297,15 @@ def _number(name: str, v, lo: float, hi: float, low_open: bool = False) -> None:
         raise VmavcError(f"{name} must be a finite number in {'(' if low_open else '['}{lo:g}, {hi:g}], got {v!r}")
 
 
+def dream_from_config(mdn: MDNRNN, num_envs: int, dream, device, seed: int) -> DreamVecEnv:
+    """The training dream of a run's ``dream`` settings (``vmavc.config.DreamConfig``) on ``mdn``,
+    tensors in and out: PPO's and the ES rows'."""
+    return DreamVecEnv(model=mdn, num_envs=num_envs, temperature=dream.temperature, device=str(device),
+                       done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
+                       members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members],
+                       failures=dream.failures, pessimism=dream.pessimism, pessimism_k=dream.pessimism_k)
+
+
 def make_dream_vec_env(num_envs: int = 64, **kwargs) -> DreamVecEnv:
     """Vector entry point of ``vmavc/Dream-v0`` (``gymnasium.make_vec``)."""
     kwargs.pop("vectorization_mode", None)

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from vmavc.checkpoint import check_env, load_checkpoint, save_checkpoint
 from vmavc.config import DreamConfig
-from vmavc.envs.dream import DreamVecEnv
+from vmavc.envs.dream import DreamVecEnv, dream_from_config
 from vmavc.errors import VmavcError
 from vmavc.io import file_sha256
 from vmavc.lab.config import ESConfig
@@ -95,12 +95,6 @@ def dream_returns(env: DreamVecEnv, pop: Population, theta: torch.Tensor, seed: 
     return ret.view(P, K), steps
 
 
-def _dream(mdn: MDNRNN, n: int, dream: DreamConfig, device, seed: int) -> DreamVecEnv:
-    return DreamVecEnv(model=mdn, num_envs=n, temperature=dream.temperature, device=str(device),
-                       done_mode=dream.done_mode, as_tensors=True, seed=seed, failure_hazard=dream.failure_hazard,
-                       members=[MDNRNN.load(Path(p), map_location=device) for p in dream.members],
-                       failures=dream.failures, pessimism=dream.pessimism, pessimism_k=dream.pessimism_k)
-
 
 def es_identity(method: str, es: ESConfig, dream: DreamConfig, width: int) -> dict:
     """What an ES controller's training depends on (a complete one with the same identity is skipped)."""
@@ -147,8 +141,8 @@ def train_es(ckpt_dir: Path, method: str, es: ESConfig, dream: DreamConfig, *, w
     symmetric = method == "pgpe" and es.pgpe_sampling == "symmetric"
     if symmetric and P % 2:
         raise VmavcError(f"symmetric PGPE samples pairs: --es.popsize must be even, got {P}")
-    train_env = _dream(mdn, P * K, dream, dev, seed)
-    eval_env = _dream(mdn, es.eval_rollouts, dream, dev, seed + 1)
+    train_env = dream_from_config(mdn, P * K, dream, dev, seed)
+    eval_env = dream_from_config(mdn, es.eval_rollouts, dream, dev, seed + 1)
     rng = np.random.default_rng(seed)
     gen = torch.Generator().manual_seed(seed)
     if method == "cma":
@@ -234,7 +228,7 @@ def gradient_variance(ckpt_dir: Path, mu: torch.Tensor, sigma: torch.Tensor, dre
     if mu.shape != (pop.dim,) or sigma.shape != (pop.dim,):
         raise VmavcError(f"mu and sigma must have the controller's {pop.dim} parameters, got {tuple(mu.shape)}, "
                          f"{tuple(sigma.shape)}")
-    env = _dream(mdn, samples * rollouts, dream, dev, seed)
+    env = dream_from_config(mdn, samples * rollouts, dream, dev, seed)
     gen = torch.Generator().manual_seed(seed)
     est: dict[str, list[torch.Tensor]] = {k: [] for k in BASELINES}
     for r in range(repeats):
