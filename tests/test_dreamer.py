@@ -124,3 +124,57 @@ def test_the_row_trains_on_the_world_models_real_steps_and_evaluates_on_the_runs
     monkeypatch.setattr("vmavc.config.eval_base_seed", lambda c: 777)
     assert m.evaluate(cfg, "strip") == {"mean_return": 1.0}
     assert seen["evaluate"][0] == (run.agent_file("dreamerv3"), "cartpole", "strip", 5, 777)
+
+
+def _trained(folder, seed, steps=10_000, ratio=1 / 32):
+    """An agent's zip and the training record beside it, as ``dreamer.train`` leaves them."""
+    agent = folder / f"seed{seed}" / "dreamerv3.zip"
+    agent.parent.mkdir(parents=True)
+    agent.write_bytes(b"zip")
+    ident = {"algo": "dreamer_v3", "sheeprl": "0.8.4", "env": "cartpole", "obs": "strip", "steps": steps, "seed": seed,
+             "size": "XS", "replay_ratio": ratio, "action_repeat": 1, "policy_steps": steps, "tiny": False}
+    agent.with_suffix(".json").write_text(json.dumps({
+        "identity": ident, "changes": {"algo.replay_ratio": "the CPU's"}, "overrides": ["seed=%d" % seed],
+        "real_env_steps": steps, "gradient_steps": 280, "seconds": 5000.0 + seed, "resumes": 0}))
+    return agent
+
+
+def _flown(folder, seed, returns, base_seed):
+    ev = folder / f"seed{seed}" / "eval_test.json"
+    ev.write_text(json.dumps({"mean_return": float(np.mean(returns)), "returns": returns, "episodes": len(returns),
+                              "reset_seeds": {"base_seed": base_seed, "rule": "episode_seed(base_seed, i)"}}))
+    return ev
+
+
+def test_cells_gather_by_seed_replace_a_rerun_and_refuse_another_recipe(tmp_path):
+    from vmavc.lab.curve import points_of_cells
+
+    cells = tmp_path / "dreamerv3_cells.json"
+    a2 = _trained(tmp_path, 2)
+    dreamer.cell(a2, _flown(tmp_path, 2, [20.0, 30.0], 1_000_002), cells, machine="machine X")
+    a1 = _trained(tmp_path, 1)
+    dreamer.cell(a1, _flown(tmp_path, 1, [10.0, 12.0], 1_000_001), cells, machine="machine X")
+    data = json.loads(cells.read_text())
+    assert [c["seed"] for c in data["cells"]] == [1, 2] and data["machine"] == "machine X"
+    assert data["cells"][0]["reset_seeds"] == "episode_seed(1000001, i)" and data["cells"][0]["mean_return"] == 11.0
+    assert data["cells"][1]["train_seconds"] == 5002.0 and data["cells"][1]["real_env_steps"] == 10_000
+    # the same seed again (a rerun) replaces its cell
+    dreamer.cell(a1, _flown(tmp_path, 1, [14.0, 16.0], 1_000_001), cells, machine="machine X")
+    data = json.loads(cells.read_text())
+    assert [c["mean_return"] for c in data["cells"]] == [15.0, 25.0]
+    (point,) = points_of_cells(data, "cells")
+    assert point["method"] == "dreamerv3" and point["seeds"] == [1, 2]
+    # another budget, another machine, other reset seeds, a missing record: refused, the file unchanged
+    before = cells.read_text()
+    other = _trained(tmp_path / "b", 3, steps=5_000)
+    with pytest.raises(VmavcError, match="steps=5000"):
+        dreamer.cell(other, _flown(tmp_path / "b", 3, [9.0], 1_000_003), cells)
+    a4 = _trained(tmp_path, 4)
+    with pytest.raises(VmavcError, match="machine"):
+        dreamer.cell(a4, _flown(tmp_path, 4, [9.0], 1_000_004), cells, machine="machine Y")
+    with pytest.raises(VmavcError, match="base seed 1000004, not 7"):
+        dreamer.cell(a4, tmp_path / "seed4" / "eval_test.json", cells, base_seed=7)
+    a4.with_suffix(".json").unlink()
+    with pytest.raises(VmavcError, match="no training record"):
+        dreamer.cell(a4, tmp_path / "seed4" / "eval_test.json", cells)
+    assert cells.read_text() == before

@@ -370,8 +370,64 @@ def _evaluate_here(a) -> None:
     for e in envs:
         e.close()
     out = returns_summary(get_spec(a.env), [r.ret for r in recs], [r.length for r in recs], [r.final_info for r in recs])
+    out["reset_seeds"] = {"base_seed": a.base_seed, "rule": "episode_seed(base_seed, i)"}
     Path(a.json).write_text(json.dumps(out, indent=2))
     print(f"dreamerv3: mean return {out['mean_return']:.2f} over {out['episodes']} episodes")
+
+
+# ---- a results file of cells run apart ---------------------------------------------------------------
+CELL_SAME = ("algo", "sheeprl", "env", "obs", "steps", "size", "replay_ratio", "action_repeat", "tiny")
+"""what every cell of one cells file shares (the file is one point of the curve: one budget, one recipe)"""
+
+
+def cell(agent: Path, evaluation: Path, cells: Path, *, base_seed: int | None = None, machine: str | None = None,
+         note: str | None = None) -> dict:
+    """Add one trained and evaluated agent to a cells file (``{"env", "method", "cells"}``, a point
+    of :mod:`vmavc.lab.curve`), replacing the cell of the same seed; written atomically. Refused: an
+    agent without its training record, an evaluation that does not name its reset seeds (or
+    names others than ``base_seed``), a cell whose recipe (:data:`CELL_SAME`) differs from the
+    file's."""
+    from vmavc.io import atomic_write_json
+    from vmavc.version import machine as this_machine
+
+    record = Path(agent).with_suffix(".json")
+    if not record.exists():
+        raise VmavcError(f"{agent}: no training record {record.name} beside it")
+    rec, ev = json.loads(record.read_text()), json.loads(Path(evaluation).read_text())
+    ident = rec["identity"]
+    named = (ev.get("reset_seeds") or {}).get("base_seed")
+    if named is None and base_seed is None:
+        raise VmavcError(f"{evaluation} does not name its reset seeds: give --base-seed")
+    if named is not None and base_seed is not None and named != base_seed:
+        raise VmavcError(f"{evaluation} was flown on base seed {named}, not {base_seed}")
+    base = named if named is not None else base_seed
+    summary = {k: v for k, v in ev.items() if k != "reset_seeds"}
+    new = {"seed": ident["seed"], "real_env_steps": rec["real_env_steps"], **summary,
+           "reset_seeds": f"episode_seed({base}, i)", "gradient_steps": rec["gradient_steps"],
+           "train_seconds": rec["seconds"], "resumes": rec["resumes"], "identity": ident, "changes": rec["changes"],
+           "overrides": rec["overrides"]}
+    data = json.loads(Path(cells).read_text()) if Path(cells).exists() else {
+        "env": ident["env"], "method": "dreamerv3", "note": note or "", "machine": machine or this_machine(), "cells": []}
+    if data.get("env") != ident["env"] or data.get("method") != "dreamerv3":
+        raise VmavcError(f"{cells} holds {data.get('method')} cells of {data.get('env')!r}, not dreamerv3 of {ident['env']!r}")
+    for old in data["cells"]:
+        differ = [k for k in CELL_SAME if old["identity"].get(k) != ident.get(k)]
+        if differ:
+            raise VmavcError(f"{cells}: seed {ident['seed']}'s {', '.join(f'{k}={ident.get(k)!r}' for k in differ)} differ "
+                             f"from seed {old['seed']}'s (one cells file is one budget and recipe)")
+    if machine and data.get("machine") != machine:
+        raise VmavcError(f"{cells} was measured on {data.get('machine')!r}, not {machine!r}")
+    data["cells"] = sorted([c for c in data["cells"] if c["seed"] != ident["seed"]] + [new], key=lambda c: c["seed"])
+    if note:
+        data["note"] = note
+    atomic_write_json(cells, data)
+    return new
+
+
+def _cell_here(a) -> None:
+    new = cell(Path(a.agent), Path(a.eval), Path(a.cells), base_seed=a.base_seed, machine=a.machine, note=a.note)
+    print(f"dreamerv3 cell: seed {new['seed']}, {new['real_env_steps']} real env steps, mean return "
+          f"{new['mean_return']:.2f} -> {a.cells}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -398,8 +454,15 @@ def main(argv: list[str] | None = None) -> None:
     e.add_argument("--batch", type=int, default=10)
     e.add_argument("--threads", type=int, default=1)
     e.add_argument("--json", required=True)
+    c = sub.add_parser("cell", help="add a trained and evaluated agent to a cells file (a point of the curve)")
+    c.add_argument("--agent", required=True, help="the agent's zip (its training record beside it)")
+    c.add_argument("--eval", required=True, help="its evaluation (evaluate --json)")
+    c.add_argument("--cells", required=True, help="the cells file, created where absent")
+    c.add_argument("--base-seed", type=int, default=None, help="the reset seeds' base, where the evaluation names none")
+    c.add_argument("--machine", default=None, help="the machine in words (default: this one's)")
+    c.add_argument("--note", default=None, help="how the cells were trained and evaluated")
     a = p.parse_args(argv)
-    {"train": _train_here, "evaluate": _evaluate_here}[a.cmd](a)
+    {"train": _train_here, "evaluate": _evaluate_here, "cell": _cell_here}[a.cmd](a)
 
 
 if __name__ == "__main__":
