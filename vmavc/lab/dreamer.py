@@ -11,7 +11,7 @@ row's training and evaluation run this module in that venv as a subprocess::
         --folder checkpoints/cartpole/dreamerv3 --out checkpoints/cartpole/dreamerv3.zip --seed 0
     .venv-dreamer/bin/python -m vmavc.lab.dreamer evaluate --agent checkpoints/cartpole/dreamerv3.zip \\
         --env cartpole --obs strip --episodes 100 --base-seed 12345 --json out.json
-    python -m vmavc.lab.dreamer cell --agent checkpoints/cartpole/dreamerv3.zip --eval out.json \
+    python -m vmavc.lab.dreamer cell --agent checkpoints/cartpole/dreamerv3.zip --eval out.json \\
         --cells docs/results/cartpole/dreamerv3_cells.json   # a point of the curve, seed by seed
 
 The env (:class:`DreamerPixels`): :func:`vmavc.envs.registry.make_pixel_env`'s frames of the
