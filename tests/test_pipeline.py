@@ -223,6 +223,27 @@ def test_iterative_rounds(tmp_path):
     assert all(torch.equal(m_after["state_dict"][k], m_before["state_dict"][k]) for k in m_before["state_dict"])
 
 
+def test_a_rerun_killed_in_a_later_round_keeps_the_finished_rounds(tmp_path):
+    """Killed in round 2 of 2 before its evaluation: the rerun goes on from round 2. Round 1
+    finished (round 2's episodes lie in the file), so its controller is not trained again in
+    round 2's world model and its kept evaluation is not overwritten."""
+    args = ("--root", tmp_path, *SMOKE, "--rounds.rounds", "2", "--rounds.episodes", "3")
+    res = run_script("run_pipeline.py", *args, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ck = tmp_path / "checkpoints" / "cartpole"
+    r1 = json.loads((ck / "eval_round1.json").read_text())
+    r1_bytes, c1 = (ck / "eval_round1.json").read_bytes(), _sha(ck / "controller_round1.pt")
+    with EpisodeStore(tmp_path / "data" / "cartpole" / "episodes.h5") as store:
+        assert r1["real_env_steps"] < store.n_env_steps  # the premise: round 2 collected after round 1's evaluation
+    (ck / "eval_round2.json").unlink()
+    resumed = run_script("run_pipeline.py", *args, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert (ck / "eval_round1.json").read_bytes() == r1_bytes and _sha(ck / "controller_round1.pt") == c1
+    assert "pipeline: round 1/2 is complete (eval_round1.json)" in resumed.stdout, resumed.stdout
+    assert "pipeline: round 2/2: 3 real episodes" in resumed.stdout, resumed.stdout
+    assert json.loads((ck / "eval_round2.json").read_text()) == json.loads((ck / "eval.json").read_text())
+
+
 def _sha(path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 

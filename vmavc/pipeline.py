@@ -264,6 +264,21 @@ def train_c(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
     return m
 
 
+def round_complete(cfg: RunConfig, r: int) -> bool:
+    """Whether round ``r``, not the last of the run's rounds, finished: its evaluation was kept
+    (``eval_round<r>.json``) and the episode file has grown past the env steps it was made from
+    (a later round's collection began, which waits for that). A rerun goes on from the first
+    round that did not finish: redoing a finished round would train its controller in a later
+    round's world model and overwrite its record. The last round needs no such test: its stages
+    find their own work done (M, AVF and C of the file as it is)."""
+    path = cfg.run.eval_json(round=r)
+    if r >= cfg.rounds.rounds or not path.exists():
+        return False
+    behind = json.loads(path.read_text()).get("real_env_steps")
+    with EpisodeStore(cfg.run.episodes) as store:
+        return behind is not None and store.n_env_steps > behind
+
+
 def evaluate(cfg: RunConfig) -> dict:
     """Stage 7: the controller in the real env (Algorithm 4) on the ``eval.split`` range of
     reset seeds (``test``, held out, by default: ``episode_seed(seed + eval.test_seed_offset, i)``;
@@ -399,6 +414,9 @@ def main(cfg: RunConfig) -> dict:
     if rounds and not rounds_begun:
         keep(run.eval_json(), run.eval_json(round=0))
     for r in range(1, rounds + 1):
+        if round_complete(cfg, r):  # a rerun: this round's models and evaluation stand, later rounds' data beside them
+            print(f"pipeline: round {r}/{rounds} is complete ({run.eval_json(round=r).name})")
+            continue
         budget = round_budget(cfg, r, first)
         what = f"{k} real episodes" if budget["steps"] is None else f"real episodes up to {budget['steps']} env steps"
         print(f"pipeline: round {r}/{rounds}: {what} by the controller (epsilon {eps}"
