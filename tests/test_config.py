@@ -9,7 +9,7 @@ import pytest
 from conftest import one_error_line, run_inproc, run_script
 
 from vmavc import VmavcError
-from vmavc.config import RunConfig, first_collection_budget, first_collection_episodes, resolve, shield_settings, to_dict
+from vmavc.config import RunConfig, budget_cap, first_collection_budget, first_collection_episodes, resolve, shield_settings, to_dict
 
 
 def test_resolution_order():
@@ -30,7 +30,7 @@ def test_resolution_order():
     assert mc.data.obs == "paper4" and mc.rounds.final_from_scratch and not resolve("cartpole").rounds.final_from_scratch
     assert mc.ppo.gae_lambda == 1.0 and mc.ppo.total_steps == 2_000_000 and mc.ppo.round_steps == 500_000
     assert resolve("cartpole").ppo.gae_lambda == 0.95 and resolve("cartpole").ppo.total_steps == 1_000_000
-    acro = resolve("acrobot")
+    acro = resolve("acrobot", "paper")
     assert acro.data.steps == 29_500 and acro.data.policy == "sticky:8" and acro.vae.colour_weight == 0.5
     assert acro.vae.z_dim == 128 and resolve("cartpole").vae.z_dim == 32  # the env's own latent size, not everyone's
     smoke = resolve("penetration", "smoke")
@@ -89,10 +89,10 @@ def test_first_collection_budget_by_hand():
     assert first_collection_episodes(cfg, [20] * 289 + [35] + [200] * 20) == 290
     assert first_collection_episodes(cfg, [20] * 290 + [200] * 20) == 290  # exactly 5,800
     assert first_collection_episodes(cfg, [20] * 289) == 289  # not reached yet (a killed collection)
-    acro = resolve("acrobot", "default", {"rounds": {"rounds": 1, "episodes": 5}})
+    acro = resolve("acrobot", "paper", {"rounds": {"rounds": 1, "episodes": 5}})
     assert first_collection_budget(acro) == {"episodes": None, "steps": 29_500 - 6 * 500}
     with pytest.raises(VmavcError, match="leave nothing of the 2000-step budget"):
-        resolve("acrobot", "default", {"data": {"steps": 2000}, "rounds": {"rounds": 1, "episodes": 5}})
+        resolve("acrobot", "paper", {"data": {"steps": 2000}, "rounds": {"rounds": 1, "episodes": 5}})
 
 
 def test_presets_the_default_is_few_real_steps_and_paper_the_papers_budgets():
@@ -106,6 +106,13 @@ def test_presets_the_default_is_few_real_steps_and_paper_the_papers_budgets():
     assert resolve("cartpole", "smoke").data.episodes == 24  # smoke: the env's overlay and the tiny settings
     # the budget: no round of the default passes --data.steps (rounds x episodes + 1 longest episodes kept back)
     assert first_collection_budget(d)["steps"] + (2 * 10 + 1) * 200 == 10_000
+    # Acrobot-v1's default: 15,000 env steps, 10,000 random then two rounds of 2,500 under a hard cap;
+    # its paper preset: 29,500 random steps, no rounds
+    a, ap = resolve("acrobot"), resolve("acrobot", "paper")
+    assert (a.data.steps, a.data.episodes, a.rounds.rounds, a.rounds.steps, a.vae.epochs) == (15_000, None, 2, 2_500, 12)
+    assert first_collection_budget(a) == {"episodes": None, "steps": 10_000} and budget_cap(a) == 15_000
+    assert (ap.data.steps, ap.rounds.rounds, ap.vae.epochs, ap.vae.z_dim) == (29_500, 0, 5, 128) and budget_cap(ap) is None
+    assert a.vae.z_dim == 128 and a.data.policy == ap.data.policy == "sticky:8"  # the env's overlay under both
 
 
 def test_a_preset_is_saved_and_reproduces(tmp_path):

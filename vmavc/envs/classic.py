@@ -204,6 +204,13 @@ ACROBOT = EnvSpec(
     # last episode (at most 500 steps) included. The measurements: docs/experiments.md.
     config={"data": {"episodes": None, "steps": 29_500, "test_fraction": 1 / 6, "policy": "sticky:8"},
             "vae": {"colour_weight": 0.5, "z_dim": 128}, "ppo": {"gamma": 0.99}, "mdn": {"predict_reward": False}},
+    # the default: at most 15,000 real env steps, sticky random episodes up to 10,000 of them and
+    # two rounds of 2,500 env steps by the latest controller (epsilon 0.2; the last round ends at
+    # the budget), V for 12 epochs over the fewer frames (chosen on seed 6's validation episodes:
+    # docs/experiments.md)
+    recipes={"default": {"data": {"steps": 15_000},
+                         "rounds": {"rounds": 2, "steps": 2_500},
+                         "vae": {"epochs": 12}}},
     description="Acrobot-v1: swing the tip above the line (-1 per step, 500 steps)",
 )
 
