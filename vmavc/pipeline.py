@@ -264,19 +264,19 @@ def train_c(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = Non
     return m
 
 
-def round_complete(cfg: RunConfig, r: int) -> bool:
-    """Whether round ``r``, not the last of the run's rounds, finished: its evaluation was kept
-    (``eval_round<r>.json``) and the episode file has grown past the env steps it was made from
-    (a later round's collection began, which waits for that). A rerun goes on from the first
-    round that did not finish: redoing a finished round would train its controller in a later
-    round's world model and overwrite its record. The last round needs no such test: its stages
-    find their own work done (M, AVF and C of the file as it is)."""
+def round_complete(cfg: RunConfig, r: int, env_steps: int) -> bool:
+    """Whether round ``r``, not the last of the run's rounds, finished, the episode file holding
+    ``env_steps`` env steps: its evaluation was kept (``eval_round<r>.json``) and the file has
+    grown past the env steps it was made from (a later round's collection began, which waits
+    for that). A rerun goes on from the first round that did not finish: redoing a finished
+    round would train its controller in a later round's world model and overwrite its record.
+    The last round needs no such test: its stages find their own work done (M, AVF and C of the
+    file as it is)."""
     path = cfg.run.eval_json(round=r)
     if r >= cfg.rounds.rounds or not path.exists():
         return False
     behind = json.loads(path.read_text()).get("real_env_steps")
-    with EpisodeStore(cfg.run.episodes) as store:
-        return behind is not None and store.n_env_steps > behind
+    return behind is not None and env_steps > behind
 
 
 def evaluate(cfg: RunConfig) -> dict:
@@ -400,6 +400,8 @@ def main(cfg: RunConfig) -> dict:
     with EpisodeStore(cfg.run.episodes) as store:
         first = first_collection_episodes(cfg, store.lengths if store.env_steps is None else store.env_steps)
         rounds_begun = rounds > 0 and store.n_episodes > first  # a rerun: the rounds' models stand
+        # a rerun goes on from the first round that did not finish; every later one runs again
+        resume_at = next((r for r in range(1, rounds + 1) if not round_complete(cfg, r, store.n_env_steps)), rounds + 1)
     result = None
     v_rounds = rounds and cfg.vae.round_epochs > 0
     if not (rounds_begun and v_rounds):  # once a round has fine-tuned V, V is that round's
@@ -414,7 +416,7 @@ def main(cfg: RunConfig) -> dict:
     if rounds and not rounds_begun:
         keep(run.eval_json(), run.eval_json(round=0))
     for r in range(1, rounds + 1):
-        if round_complete(cfg, r):  # a rerun: this round's models and evaluation stand, later rounds' data beside them
+        if r < resume_at:  # a rerun: this round's models and evaluation stand, later rounds' data beside them
             print(f"pipeline: round {r}/{rounds} is complete ({run.eval_json(round=r).name})")
             continue
         budget = round_budget(cfg, r, first)
