@@ -346,6 +346,17 @@ def test_the_avf_logs_the_scale_of_its_moving_targets():
     assert target_moments(torch.zeros(2, 3), torch.zeros(2, 3, dtype=torch.bool)) == (0.0, 0.0)
 
 
+def test_the_avf_line_says_which_a_rising_loss_is_and_when_the_fit_is_still_worse_than_a_constant():
+    from vmavc.pipeline import avf_fit_verdict
+
+    # Acrobot seed 41's first round: the loss rose with the targets, the share explained rose but stays below 0
+    line = avf_fit_verdict([22.157, 23.357], [-23.22, -15.08], [-4.58, -7.10])
+    assert "22.157 -> 23.357 over 2 epochs" in line and "the fit improved" in line and "still below 0" in line
+    assert "a worse fit" in avf_fit_verdict([1.0, 2.0], [0.5, 0.2], [0.0, -1.0])
+    plain = avf_fit_verdict([2.0, 1.0], [0.1, 0.6], [0.0, 0.0])  # a falling loss, a positive share: nothing to say
+    assert "improved" not in plain and "worse" not in plain and "below 0" not in plain
+
+
 def test_the_dreams_ending_chances_against_what_happened_by_hand():
     """Three episodes of the penetration mission: shot down at its 2nd step, a success, and one
     cut by the time limit (no ending); the chances of each step's failure / other ending."""

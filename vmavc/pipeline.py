@@ -236,14 +236,25 @@ def train_avf(cfg: RunConfig, *, fresh: bool = False) -> dict:
         cfg.run.last("avf").unlink(missing_ok=True)
     m = pretrain_avf(cfg.run.episodes, cfg.run.latents, cfg.run.ckpt, cfg.avf, gamma=cfg.ppo.gamma, seed=cfg.seed,
                      threads=cfg.threads, device=cfg.device)
-    ex, mean = m.get("explained") or [float("nan")], m.get("target_mean") or [float("nan")]
+    print(f"avf: {avf_fit_verdict(m['losses'], m.get('explained'), m.get('target_mean'))}; {m['seconds']:.0f} s")
+    return m
+
+
+def avf_fit_verdict(losses: list[float], explained: list[float] | None, target_mean: list[float] | None) -> str:
+    """The AVF pre-training's line: its loss, the share of the targets' variance it explains
+    and, where the loss rose, which of the two that is (the targets bootstrap from the AVF
+    itself, vmavc.train.avf, so they grow as the values propagate back); where the share ends
+    below 0 the AVF still predicts worse than its targets' mean, which the line says too."""
+    ex, mean = explained or [float("nan")], target_mean or [float("nan")]
     why = ""
-    if m["loss"] > m["losses"][0]:  # a TD loss against targets that bootstrap from the AVF itself (vmavc.train.avf)
+    if losses[-1] > losses[0]:
         why = (f"; the loss rose with the targets, their mean {mean[0]:.2f} -> {mean[-1]:.2f}: the fit improved"
                if ex[-1] >= ex[0] else "; the AVF explains less of its targets than after its first epoch: a worse fit")
-    print(f"avf: n-step TD loss {m['losses'][0]:.3f} -> {m['loss']:.3f} over {len(m['losses'])} epochs (the targets' "
-          f"variance explained {ex[0]:.2f} -> {ex[-1]:.2f}{why}); {m['seconds']:.0f} s")
-    return m
+    if ex[-1] < 0:
+        why += ("; still below 0: the AVF ends further from its targets than their mean is, and PPO's critic "
+                "updates go on from there")
+    return (f"n-step TD loss {losses[0]:.3f} -> {losses[-1]:.3f} over {len(losses)} epochs (the targets' "
+            f"variance explained {ex[0]:.2f} -> {ex[-1]:.2f}{why})")
 
 
 def train_c(cfg: RunConfig, *, fresh: bool = False, init_from: Path | None = None, total_steps: int | None = None,
