@@ -178,3 +178,21 @@ def test_cells_gather_by_seed_replace_a_rerun_and_refuse_another_recipe(tmp_path
     with pytest.raises(VmavcError, match="no training record"):
         dreamer.cell(a4, tmp_path / "seed4" / "eval_test.json", cells)
     assert cells.read_text() == before
+
+
+def test_a_killed_runs_training_time_and_resume_are_kept_while_it_trains(tmp_path):
+    """The cell's training clock (``progress.json``) is written when a run starts and while it
+    trains, not only when sheeprl returns: a run killed between checkpoints still counts."""
+    path = tmp_path / "progress.json"
+    clock = dreamer.TrainClock(path, every=0.05)
+    with clock.running(resumed=False):
+        time.sleep(0.3)
+        mid = json.loads(path.read_text())  # what a kill now would leave
+    assert mid["resumes"] == 0 and 0.1 <= mid["seconds"] <= 0.3
+    first = clock.read()["seconds"]
+    assert first >= 0.3
+    with pytest.raises(KeyboardInterrupt), clock.running(resumed=True):  # the second run, stopped by an interrupt
+        time.sleep(0.1)
+        raise KeyboardInterrupt
+    after = clock.read()
+    assert after["resumes"] == 1 and first + 0.1 <= after["seconds"] < first + 1.0

@@ -41,6 +41,7 @@ import subprocess
 import sys
 import time
 import zipfile
+from contextlib import contextmanager
 from pathlib import Path
 
 import gymnasium as gym
@@ -267,13 +268,10 @@ def _train_here(a) -> None:
             resume = (step, path)
             break
         print(f"dreamerv3: checkpoint {path} cannot be read (a kill while it was written): skipped", flush=True)
-    before = json.loads((work / "progress.json").read_text()) if (work / "progress.json").exists() else {"seconds": 0.0,
-                                                                                                           "resumes": 0}
-    t0 = time.perf_counter()
+    clock = TrainClock(work / "progress.json")
     if resume is None or resume[0] < ident["policy_steps"]:
         if resume is not None:
             print(f"dreamerv3: resuming from {resume[1]} ({resume[0]} of {ident['policy_steps']} policy steps)", flush=True)
-            before["resumes"] += 1
         o = overrides(ident, work, a.threads, a.checkpoint_every, None if resume is None else str(resume[1]))
         print("sheeprl", " ".join(o), flush=True)
         from sheeprl.cli import run as sheeprl_run
@@ -281,11 +279,11 @@ def _train_here(a) -> None:
         argv = sys.argv
         sys.argv = ["sheeprl", *o]
         try:
-            sheeprl_run()
+            with clock.running(resumed=resume is not None):
+                sheeprl_run()
         finally:
             sys.argv = argv
-        before["seconds"] += time.perf_counter() - t0
-        (work / "progress.json").write_text(json.dumps(before))
+    before = clock.read()
     final = _checkpoints(work)[-1] if _checkpoints(work) else None
     if final is None or final[0] < ident["policy_steps"]:
         raise SystemExit(f"dreamerv3: no final checkpoint in {work}")
@@ -375,6 +373,46 @@ def _evaluate_here(a) -> None:
     out["reset_seeds"] = {"base_seed": a.base_seed, "rule": "episode_seed(base_seed, i)"}
     Path(a.json).write_text(json.dumps(out, indent=2))
     print(f"dreamerv3: mean return {out['mean_return']:.2f} over {out['episodes']} episodes")
+
+
+class TrainClock:
+    """A cell's training seconds and resumes over every run of its command, kept in ``path``
+    (``{"seconds", "resumes"}``, written atomically): counted when a run starts and every
+    ``every`` seconds while it trains, so that a run killed between sheeprl's checkpoints still
+    adds its time (to within ``every``), the work it loses after its last checkpoint included."""
+
+    def __init__(self, path: Path, every: float = 30.0):
+        self.path, self.every = Path(path), every
+
+    def read(self) -> dict:
+        return json.loads(self.path.read_text()) if self.path.exists() else {"seconds": 0.0, "resumes": 0}
+
+    @contextmanager
+    def running(self, *, resumed: bool):
+        import threading
+
+        from vmavc.io import atomic_write_json
+
+        before = self.read()
+        before["resumes"] += int(resumed)
+        t0, stop = time.perf_counter(), threading.Event()
+
+        def write() -> None:
+            atomic_write_json(self.path, {**before, "seconds": before["seconds"] + time.perf_counter() - t0})
+
+        def tick() -> None:
+            while not stop.wait(self.every):
+                write()
+
+        write()
+        ticker = threading.Thread(target=tick, daemon=True)
+        ticker.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            ticker.join()
+            write()
 
 
 # ---- a results file of cells run apart ---------------------------------------------------------------
