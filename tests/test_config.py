@@ -24,7 +24,7 @@ def test_resolution_order():
     assert shield_settings(resolve("cartpole")) is None  # the shield is the penetration spec's, off elsewhere
     assert resolve("cartpole").ppo.gamma == 0.95 and resolve("cartpole", "paper").data.episodes == 2000
     assert resolve("cartpole").mdn.epochs == 25
-    mc = resolve("mountaincar")
+    mc = resolve("mountaincar", "paper")
     assert mc.data.episodes == 200 and mc.data.steps is None and mc.data.policy == "sticky:2"
     assert mc.mdn.predict_reward and mc.mdn.reward == "shaped_timed" and mc.rounds.rounds == 2
     assert mc.data.obs == "paper4" and mc.rounds.final_from_scratch and not resolve("cartpole").rounds.final_from_scratch
@@ -113,6 +113,15 @@ def test_presets_the_default_is_few_real_steps_and_paper_the_papers_budgets():
     assert first_collection_budget(a) == {"episodes": None, "steps": 10_000} and budget_cap(a) == 15_000
     assert (ap.data.steps, ap.rounds.rounds, ap.vae.epochs, ap.vae.z_dim) == (29_500, 0, 5, 128) and budget_cap(ap) is None
     assert a.vae.z_dim == 128 and a.data.policy == ap.data.policy == "sticky:8"  # the env's overlay under both
+    # MountainCar-v0's default: 20,000 env steps, 12,000 sticky random then two rounds of 4,000, V for 80
+    # epochs; its paper preset: 100 random episodes then two rounds of 50, V for 30 epochs
+    m, mp = resolve("mountaincar"), resolve("mountaincar", "paper")
+    assert (m.data.steps, m.data.episodes, m.rounds.rounds, m.rounds.steps, m.vae.epochs) == (20_000, None, 2, 4_000, 80)
+    assert first_collection_budget(m) == {"episodes": None, "steps": 12_000} and budget_cap(m) == 20_000
+    assert (mp.data.episodes, mp.rounds.episodes, mp.vae.epochs) == (200, 50, 30) and budget_cap(mp) is None
+    assert first_collection_budget(mp) == {"episodes": 100, "steps": None}
+    assert m.data.policy == mp.data.policy == "sticky:2" and m.data.obs == mp.data.obs == "paper4"
+    assert m.ppo.gae_lambda == mp.ppo.gae_lambda == 1.0 and m.rounds.final_from_scratch and mp.rounds.final_from_scratch
 
 
 def test_a_preset_is_saved_and_reproduces(tmp_path):

@@ -190,6 +190,13 @@ MOUNTAINCAR = EnvSpec(
             "mdn": {"predict_reward": True, "reward": "shaped_timed", "terminal_reward": True, "epochs": 160,
                     "round_epochs": 80},
             "rounds": {"rounds": 2, "episodes": 50, "final_from_scratch": True}},
+    # the default: at most 20,000 real env steps, 12,000 of them sticky random, then two rounds of
+    # 4,000 by the controller; V for 80 epochs over its fewer frames (about the gradient steps of
+    # the paper preset's 30). Chosen on seed 0's validation episodes: -113.4, -105.8, -101.2
+    # after rounds 0-2 (docs/experiments.md). The env's overlay above is `--preset paper`.
+    recipes={"default": {"data": {"episodes": None, "steps": 20_000},
+                         "rounds": {"rounds": 2, "episodes": 0, "steps": 4_000},
+                         "vae": {"epochs": 80}}},
     description="MountainCar-v0: drive up to the flag (-1 per step, 200 steps)",
 )
 
