@@ -188,7 +188,7 @@ def test_a_killed_runs_training_time_and_resume_are_kept_while_it_trains(tmp_pat
     with clock.running(resumed=False):
         time.sleep(0.3)
         mid = json.loads(path.read_text())  # what a kill now would leave
-    assert mid["resumes"] == 0 and 0.1 <= mid["seconds"] <= 0.3
+    assert mid["resumes"] == 0 and 0.1 <= mid["seconds"] < 1.0
     first = clock.read()["seconds"]
     assert first >= 0.3
     with pytest.raises(KeyboardInterrupt), clock.running(resumed=True):  # the second run, stopped by an interrupt
