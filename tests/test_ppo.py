@@ -351,7 +351,9 @@ def test_the_avf_line_says_which_a_rising_loss_is_and_when_the_fit_is_still_wors
 
     # Acrobot seed 41's first round: the loss rose with the targets, the share explained rose but stays below 0
     line = avf_fit_verdict([22.157, 23.357], [-23.22, -15.08], [-4.58, -7.10])
-    assert "22.157 -> 23.357 over 2 epochs" in line and "the fit improved" in line and "still below 0" in line
+    assert "22.157 -> 23.357 over 2 epochs (" in line and "the fit improved" in line and "still below 0" in line
+    assert "--avf.min-steps" in line
+    assert "over 2 epochs, 14 gradient steps (" in avf_fit_verdict([22.157, 23.357], [-23.22, -15.08], [-4.58, -7.10], 14)
     assert "a worse fit" in avf_fit_verdict([1.0, 2.0], [0.5, 0.2], [0.0, -1.0])
     plain = avf_fit_verdict([2.0, 1.0], [0.1, 0.6], [0.0, 0.0])  # a falling loss, a positive share: nothing to say
     assert "improved" not in plain and "worse" not in plain and "below 0" not in plain
@@ -376,3 +378,42 @@ def test_the_dreams_ending_chances_against_what_happened_by_hand():
     assert c["success_rate"] == pytest.approx(1 / 3) and c["failure_rate"] == pytest.approx(1 / 3)
     none = ending_calibration(get_spec("penetration"), [[0.0]], [[0.0]], ["success"], [False], {})
     assert none["failures"] == 0 and none["p_failure_over_failures"] is None
+
+
+def test_the_avf_floor_of_gradient_steps_by_hand():
+    """15,000 Acrobot steps tile into 442 windows: 7 batches of 64 a pass, 70 steps in 10 passes;
+    a floor of 1,000 steps asks for ceil(1000 / 7) = 143 passes; a cap of 3 batches a pass, 334."""
+    from vmavc.config import AVFConfig
+    from vmavc.errors import VmavcError
+    from vmavc.train.avf import planned_epochs
+
+    assert planned_epochs(AVFConfig(), 442) == (10, 7)
+    assert planned_epochs(AVFConfig(min_steps=1000), 442) == (143, 7)
+    assert planned_epochs(AVFConfig(min_steps=50), 442) == (10, 7)  # the epochs already give 70
+    assert planned_epochs(AVFConfig(min_steps=1000, max_batches_per_epoch=3), 442) == (334, 3)
+    with pytest.raises(VmavcError, match="no training windows"):
+        planned_epochs(AVFConfig(min_steps=10), 0)
+
+
+def test_the_avf_pretraining_takes_the_floor_of_steps_and_a_run_without_it_stays_complete(smoke_run, tmp_path):
+    import shutil
+
+    from vmavc.config import AVFConfig
+    from vmavc.train.avf import avf_complete, pretrain_avf
+
+    root = tmp_path / "run"
+    shutil.copytree(smoke_run, root)
+    run = Run.of(root, "cartpole")
+    kw = dict(gamma=0.99, seed=0, progress=False, tensorboard=False, threads=1, device="cpu")
+    plain = AVFConfig(epochs=1, batch_size=2, max_batches_per_epoch=3)
+    m = pretrain_avf(run.episodes, run.latents, run.ckpt, plain, **kw)
+    assert m["steps"] == 3 and len(m["losses"]) == 1
+    # what a run made before the floor existed saved: these keys, no min_steps; it stays complete
+    saved = load_checkpoint(run.avf, "avf")["train_state"]["avf_config"]
+    assert set(saved) == {"window", "n_step", "epochs", "batch_size", "lr", "max_batches_per_epoch", "gamma"}
+    assert avf_complete(run.ckpt, plain, 0.99)
+    floored = AVFConfig(epochs=1, batch_size=2, max_batches_per_epoch=3, min_steps=7)
+    assert not avf_complete(run.ckpt, floored, 0.99)  # another pre-training
+    m = pretrain_avf(run.episodes, run.latents, run.ckpt, floored, **kw)
+    assert m["steps"] == 9 and len(m["losses"]) == 3 == len(m["explained"])  # ceil(7 / 3) passes of 3
+    assert avf_complete(run.ckpt, floored, 0.99) and not avf_complete(run.ckpt, plain, 0.99)

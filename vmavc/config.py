@@ -150,6 +150,10 @@ class AVFConfig:
     """n of the n-step returns of pre-training"""
     epochs: int = 10
     """passes over the training windows"""
+    min_steps: int = 0
+    """a floor of gradient steps: more passes than ``epochs`` where the windows are too few to
+    give this many (0 = ``epochs`` only; a small file gives few steps an epoch: 15,000 Acrobot
+    steps tile into ~7 batches)"""
     batch_size: int = 64
     """windows per gradient step"""
     lr: float = 1e-3
@@ -575,7 +579,8 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
             "head_hidden": (_INT, 0, 16384, True, True), "max_batches_per_epoch": (_INT, 1, 10**9, True, True)},
     "avf": {"window": (_INT, 1, 4096, True, True), "n_step": (_INT, 1, 4096, True, True),
             "epochs": (_INT, 1, 10**6, True, True), "batch_size": (_INT, 1, 65536, True, True),
-            "lr": (_FLOAT, 0, 10, False, True), "max_batches_per_epoch": (_INT, 1, 10**9, True, True)},
+            "lr": (_FLOAT, 0, 10, False, True), "max_batches_per_epoch": (_INT, 1, 10**9, True, True),
+            "min_steps": (_INT, 0, 10**9, True, True)},
     "ppo": {"controller_width": (_INT, 0, 16384, True, True), "num_envs": (_INT, 1, 2**20, True, True),
             "num_steps": (_INT, 1, 2**16, True, True), "total_steps": (_INT, 1, 10**12, True, True),
             "round_steps": (_INT, 1, 10**12, True, True), "final_controllers": (_INT, 1, 256, True, True),

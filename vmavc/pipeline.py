@@ -236,11 +236,12 @@ def train_avf(cfg: RunConfig, *, fresh: bool = False) -> dict:
         cfg.run.last("avf").unlink(missing_ok=True)
     m = pretrain_avf(cfg.run.episodes, cfg.run.latents, cfg.run.ckpt, cfg.avf, gamma=cfg.ppo.gamma, seed=cfg.seed,
                      threads=cfg.threads, device=cfg.device)
-    print(f"avf: {avf_fit_verdict(m['losses'], m.get('explained'), m.get('target_mean'))}; {m['seconds']:.0f} s")
+    print(f"avf: {avf_fit_verdict(m['losses'], m.get('explained'), m.get('target_mean'), m.get('steps'))}; {m['seconds']:.0f} s")
     return m
 
 
-def avf_fit_verdict(losses: list[float], explained: list[float] | None, target_mean: list[float] | None) -> str:
+def avf_fit_verdict(losses: list[float], explained: list[float] | None, target_mean: list[float] | None,
+                    steps: int | None = None) -> str:
     """The AVF pre-training's line: its loss, the share of the targets' variance it explains
     and, where the loss rose, which of the two that is (the targets bootstrap from the AVF
     itself, vmavc.train.avf, so they grow as the values propagate back); where the share ends
@@ -252,8 +253,9 @@ def avf_fit_verdict(losses: list[float], explained: list[float] | None, target_m
                if ex[-1] >= ex[0] else "; the AVF explains less of its targets than after its first epoch: a worse fit")
     if ex[-1] < 0:
         why += ("; still below 0: the AVF ends further from its targets than their mean is, and PPO's critic "
-                "updates go on from there")
-    return (f"n-step TD loss {losses[0]:.3f} -> {losses[-1]:.3f} over {len(losses)} epochs (the targets' "
+                "updates go on from there (more gradient steps: --avf.min-steps)")
+    over = f"{len(losses)} epochs" + (f", {steps} gradient steps" if steps else "")
+    return (f"n-step TD loss {losses[0]:.3f} -> {losses[-1]:.3f} over {over} (the targets' "
             f"variance explained {ex[0]:.2f} -> {ex[-1]:.2f}{why})")
 
 

@@ -86,6 +86,26 @@ def target_moments(y: torch.Tensor, mask: torch.Tensor) -> tuple[float, float]:
         return float(mean), float(((y - mean).pow(2) * m).sum() / n)
 
 
+def avf_identity(cfg: AVFConfig, gamma: float) -> dict:
+    """What makes two pre-trainings the same: the config and gamma (a ``min_steps`` of 0 is left
+    out, so a run made before the floor existed stays complete)."""
+    d = {**asdict(cfg), "gamma": gamma}
+    if not d.get("min_steps"):
+        d.pop("min_steps", None)
+    return d
+
+
+def planned_epochs(cfg: AVFConfig, n_windows: int) -> tuple[int, int]:
+    """-> (passes, batches per pass) of a pre-training over ``n_windows`` training windows: the
+    config's ``epochs``, or more where they would give fewer than ``min_steps`` gradient steps."""
+    nb = -(-n_windows // cfg.batch_size)
+    if cfg.max_batches_per_epoch:
+        nb = min(nb, cfg.max_batches_per_epoch)
+    if nb < 1:
+        raise VmavcError("the AVF has no training windows: the episode file's training split is empty")
+    return max(cfg.epochs, -(-cfg.min_steps // nb)), nb
+
+
 def avf_complete(ckpt_dir: Path, cfg: AVFConfig, gamma: float) -> bool:
     """Is ``avf.pt`` a finished pre-training of this config on the current ``mdnrnn.pt``?"""
     run = Run(ckpt_dir)
@@ -94,7 +114,7 @@ def avf_complete(ckpt_dir: Path, cfg: AVFConfig, gamma: float) -> bool:
         return False
     done = load_checkpoint(out, "avf")
     return (done["dataset"].get("mdnrnn_sha256") == file_sha256(mdn_path)
-            and done["train_state"].get("avf_config") == {**asdict(cfg), "gamma": gamma})
+            and done["train_state"].get("avf_config") == avf_identity(cfg, gamma))
 
 
 def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: AVFConfig, *, gamma: float, seed: int = 0,
@@ -114,10 +134,10 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
                          "rerun stage 4 (stages/04_train_mdnrnn.py --fresh) on them")
     avf = AVF(mdn.z_dim, mdn.hidden, cfg.window).to(device)
     opt = torch.optim.Adam(avf.parameters(), lr=cfg.lr)
-    identity = {**asdict(cfg), "gamma": gamma}
+    identity = avf_identity(cfg, gamma)
     dataset = {**mdn.checkpoint["dataset"], "mdnrnn_sha256": mdn_sha}
     last = run.last("avf")
-    start, losses, explained, target_mean = 0, [], [], []
+    start, losses, explained, target_mean, batches = 0, [], [], [], []
     if last.exists():
         ck = load_checkpoint(last, "avf")
         if ck["dataset"].get("mdnrnn_sha256") == mdn_sha and ck["train_state"].get("avf_config") == identity:
@@ -127,10 +147,12 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
             start, losses = ck["train_state"]["epoch"] + 1, list(ck["train_state"]["losses"])
             explained = list(ck["train_state"].get("explained", []))
             target_mean = list(ck["train_state"].get("target_mean", []))
+            batches = list(ck["train_state"].get("batches", []))
     tb = TBLogger(run.tb("avf_pretrain"), tensorboard)
     seq_len, t0 = 32, time.perf_counter()
+    epochs, _ = planned_epochs(cfg, len(data.windows("train", seq_len)))
     step = 0
-    for epoch in range(start, cfg.epochs):
+    for epoch in range(start, epochs):
         rng = np.random.default_rng([seed, epoch])
         w = data.windows("train", seq_len, rng)
         w = w[rng.permutation(len(w))]
@@ -139,7 +161,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
             nb = min(nb, cfg.max_batches_per_epoch)
         step = epoch * nb
         ep_losses, ep_var, ep_mean = [], [], []
-        for j in tqdm(range(nb), desc=f"avf pre-train {epoch + 1}/{cfg.epochs}", disable=not progress, leave=False):
+        for j in tqdm(range(nb), desc=f"avf pre-train {epoch + 1}/{epochs}", disable=not progress, leave=False):
             b = {k: torch.from_numpy(v).to(device) for k, v in
                  data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], seq_len, rng).items()}
             with torch.no_grad():
@@ -166,14 +188,16 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
         losses.append(float(np.mean(ep_losses)))
         explained.append(float(1.0 - losses[-1] / max(float(np.mean(ep_var)), 1e-12)))
         target_mean.append(float(np.mean(ep_mean)))
+        batches.append(nb)
         tb.scalars(step, **{"avf_pretrain/explained": explained[-1], "avf_pretrain/target_mean": target_mean[-1]})
         save_checkpoint(last, "avf", avf.config, avf.state_dict(), dataset=dataset, metrics={"loss": losses[-1]},
                         train_state={"epoch": epoch, "optimizer": opt.state_dict(), "rng": rng_state(), "losses": losses,
-                                     "explained": explained, "target_mean": target_mean, "avf_config": identity})
+                                     "explained": explained, "target_mean": target_mean, "batches": batches,
+                                     "avf_config": identity})
         fault_point("avf_last")
     tb.close()
     metrics = {"loss": losses[-1], "losses": losses, "explained": explained, "target_mean": target_mean, "gamma": gamma,
-               "seconds": time.perf_counter() - t0}
+               "steps": int(sum(batches)), "seconds": time.perf_counter() - t0}
     save_checkpoint(run.avf, "avf", avf.config, avf.state_dict(), dataset=dataset, metrics=metrics,
                     train_state={"complete": True, "avf_config": identity})
     last.unlink(missing_ok=True)
