@@ -313,3 +313,12 @@ def test_bf16_lstm_where_the_cpu_cannot_is_a_clear_error(monkeypatch):
     with pytest.raises(VmavcError, match="cannot run the LSTM in bfloat16"):
         common.check_lstm_precision("bf16", torch.device("cpu"))
     assert common.check_lstm_precision("fp32", torch.device("cpu")) == "fp32"
+
+
+def test_mdnrnn_hidden_states_are_the_forwards_without_the_heads():
+    torch.manual_seed(0)
+    m = MDNRNN(z_dim=6, n_actions=3, hidden=16, n_gaussians=2)
+    z, a = torch.randn(4, 7, 6), torch.randint(0, 3, (4, 7))
+    out, (hn, _) = m(z, a)
+    h = m.hidden_states(z, a)
+    assert h.shape == (4, 7, 16) and torch.equal(h, out.h) and torch.equal(h[:, -1], hn)

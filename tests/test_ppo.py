@@ -417,3 +417,49 @@ def test_the_avf_pretraining_takes_the_floor_of_steps_and_a_run_without_it_stays
     m = pretrain_avf(run.episodes, run.latents, run.ckpt, floored, **kw)
     assert m["steps"] == 9 and len(m["losses"]) == 3 == len(m["explained"])  # ceil(7 / 3) passes of 3
     assert avf_complete(run.ckpt, floored, 0.99) and not avf_complete(run.ckpt, plain, 0.99)
+
+
+def test_nstep_targets_by_hand():
+    """gamma 0.5. A termination ends the sum (no bootstrap), a padded step stops it, and a sum
+    that runs past the window's last step bootstraps from the value after it."""
+    from vmavc.train.avf import nstep_targets
+
+    r = torch.tensor([[1.0, 2.0, 3.0, 4.0]])
+    v = torch.tensor([[10.0, 20.0, 30.0, 40.0, 50.0]])
+    done, mask = torch.tensor([[0.0, 1.0, 0.0, 0.0]]), torch.tensor([[True, True, True, False]])
+    # t=0: 1 + 0.5 * 2, ends at the termination; t=1: 2, ends; t=2: 3 + 0.5 * V(3) (step 3 is padding); t=3: padding
+    assert nstep_targets(r, done, mask, v, 0.5, 2).tolist() == [[2.0, 2.0, 23.0, 0.0]]
+    free, full = torch.zeros(1, 4), torch.ones(1, 4, dtype=torch.bool)
+    # n=3: t=0: 1 + 1 + 0.75 + 0.125 * V(3); t=1: 2 + 1.5 + 1 + 0.125 * V(4); t=2: 3 + 2 + 0.25 * V(4); t=3: 4 + 0.5 * V(4)
+    assert nstep_targets(r, free, full, v, 0.5, 3).tolist() == [[7.75, 10.75, 17.5, 29.0]]
+
+
+def _nstep_targets_per_start(rewards, done, mask, values, gamma, n):
+    """The n-step targets one start at a time (the loop the vectorised version replaced)."""
+    b, L = rewards.shape
+    y = torch.zeros_like(rewards)
+    maskf, donef = mask.float(), done.float()
+    for t in range(L):
+        acc, disc = torch.zeros(b), torch.ones(b)
+        alive, m = maskf[:, t].clone(), torch.zeros(b, dtype=torch.long)
+        for j in range(t, min(t + n, L)):
+            valid = maskf[:, j] * (alive > 0).float()
+            acc = acc + valid * disc * rewards[:, j]
+            disc = torch.where(valid > 0, disc * gamma, disc)
+            m = m + valid.long()
+            alive = torch.where(valid > 0, alive * (1.0 - donef[:, j]), alive)
+        y[:, t] = acc + alive * disc * values.gather(1, (t + m).clamp(max=L)[:, None]).squeeze(1)
+    return y
+
+
+@pytest.mark.parametrize("n", [1, 5, 40])
+def test_nstep_targets_equal_the_per_start_sums_to_the_bit(n):
+    from vmavc.train.avf import nstep_targets
+
+    g = torch.Generator().manual_seed(n)
+    b, L = 16, 32
+    r, v = torch.randn(b, L, generator=g), torch.randn(b, L + 1, generator=g) * 10
+    done = (torch.rand(b, L, generator=g) < 0.05).float()
+    lengths = torch.randint(1, L + 1, (b,), generator=g)
+    mask = torch.arange(L)[None, :] < lengths[:, None]
+    assert torch.equal(nstep_targets(r, done, mask, v, 0.99, n), _nstep_targets_per_start(r, done, mask, v, 0.99, n))

@@ -184,6 +184,12 @@ class MDNRNN(Loadable, nn.Module):
         with torch.autocast(h.device.type, enabled=False):
             return self._heads(h.float(), z_next), (hn.squeeze(0).float(), cn.squeeze(0).float())
 
+    def hidden_states(self, z: torch.Tensor, a: torch.Tensor) -> torch.Tensor:
+        """z (B, T, Z), a (B, T) -> the LSTM's h_1..h_T (B, T, H) from a zero state: what
+        :meth:`forward` computes before its heads (the AVF's inputs need no mixture)."""
+        h, _ = self.lstm(self._inputs(z, a))
+        return h.float()
+
     def sample_step(self, z: torch.Tensor, a: torch.Tensor, state, temperature: float = 1.0,
                     generator: torch.Generator | None = None, in_place: bool = False,
                     noise: tuple[torch.Tensor, torch.Tensor] | None = None) -> tuple[MDNOutput, torch.Tensor, tuple]:

@@ -55,24 +55,25 @@ def nstep_targets(rewards, done, mask, values, gamma: float, n: int) -> torch.Te
 
     Summing stops at a termination (no bootstrap), after n steps or at the window's last
     real step (bootstrap from the value at the next position, which exists: a window of L
-    steps has L + 1 latents, so truncated episodes bootstrap from their final frame)."""
+    steps has L + 1 latents, so truncated episodes bootstrap from their final frame).
+    Every start t at once: its k-th term is step t + k, the steps past the window masked out
+    (a masked step adds an exact 0 and moves nothing, as if the sum had stopped there)."""
     b, L = rewards.shape
-    y = torch.zeros_like(rewards)
-    maskf, donef = mask.float(), done.float()
-    for t in range(L):
-        acc = torch.zeros(b, device=rewards.device)
-        disc = torch.ones(b, device=rewards.device)
-        alive = maskf[:, t].clone()
-        m = torch.zeros(b, dtype=torch.long, device=rewards.device)
-        for j in range(t, min(t + n, L)):
-            valid = maskf[:, j] * (alive > 0).float()
-            acc = acc + valid * disc * rewards[:, j]
-            disc = torch.where(valid > 0, disc * gamma, disc)
-            m = m + valid.long()
-            alive = torch.where(valid > 0, alive * (1.0 - donef[:, j]), alive)
-        boot = values.gather(1, (t + m).clamp(max=L)[:, None]).squeeze(1)
-        y[:, t] = acc + alive * disc * boot
-    return y
+    pad = lambda x: torch.cat([x, x.new_zeros(b, n)], dim=1)  # noqa: E731
+    r, d, mk = pad(rewards), pad(done.float()), pad(mask.float())
+    acc = torch.zeros(b, L, device=rewards.device)
+    disc = torch.ones(b, L, device=rewards.device)
+    alive = mk[:, :L].clone()
+    m = torch.zeros(b, L, dtype=torch.long, device=rewards.device)
+    for k in range(n):
+        valid = mk[:, k : k + L] * (alive > 0).float()
+        acc = acc + valid * disc * r[:, k : k + L]
+        disc = torch.where(valid > 0, disc * gamma, disc)
+        m = m + valid.long()
+        alive = torch.where(valid > 0, alive * (1.0 - d[:, k : k + L]), alive)
+    t = torch.arange(L, device=rewards.device)
+    boot = values.gather(1, (t + m).clamp(max=L))
+    return acc + alive * disc * boot
 
 
 def target_moments(y: torch.Tensor, mask: torch.Tensor) -> tuple[float, float]:
@@ -165,8 +166,8 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
             b = {k: torch.from_numpy(v).to(device) for k, v in
                  data.batch(w[j * cfg.batch_size : (j + 1) * cfg.batch_size], seq_len, rng).items()}
             with torch.no_grad():
-                out, _ = mdn(b["z"][:, :-1], b["actions"])
-                h_seq = torch.cat([torch.zeros_like(out.h[:, :1]), out.h], dim=1)  # h_0..h_L
+                h = mdn.hidden_states(b["z"][:, :-1], b["actions"])
+                h_seq = torch.cat([torch.zeros_like(h[:, :1]), h], dim=1)  # h_0..h_L
             wins, wmask = hidden_windows(h_seq, cfg.window)
             B, L1 = h_seq.shape[:2]
             flat_v, _ = avf(b["z"].reshape(B * L1, -1), wins.reshape(B * L1, cfg.window, -1),
