@@ -59,8 +59,7 @@ def nstep_targets(rewards, done, mask, values, gamma: float, n: int) -> torch.Te
     Every start t at once: its k-th term is step t + k, the steps past the window masked out
     (a masked step adds an exact 0 and moves nothing, as if the sum had stopped there)."""
     b, L = rewards.shape
-    pad = lambda x: torch.cat([x, x.new_zeros(b, n)], dim=1)  # noqa: E731
-    r, d, mk = pad(rewards), pad(done.float()), pad(mask.float())
+    r, d, mk = (torch.cat([x, x.new_zeros(b, n)], dim=1) for x in (rewards, done.float(), mask.float()))
     acc = torch.zeros(b, L, device=rewards.device)
     disc = torch.ones(b, L, device=rewards.device)
     alive = mk[:, :L].clone()
