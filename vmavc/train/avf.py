@@ -95,12 +95,16 @@ def avf_identity(cfg: AVFConfig, gamma: float) -> dict:
     return d
 
 
+def batches_per_pass(cfg: AVFConfig, n_windows: int) -> int:
+    """Gradient steps of one pass over ``n_windows`` windows (capped by ``max_batches_per_epoch``)."""
+    nb = -(-n_windows // cfg.batch_size)
+    return min(nb, cfg.max_batches_per_epoch) if cfg.max_batches_per_epoch else nb
+
+
 def planned_epochs(cfg: AVFConfig, n_windows: int) -> tuple[int, int]:
     """-> (passes, batches per pass) of a pre-training over ``n_windows`` training windows: the
     config's ``epochs``, or more where they would give fewer than ``min_steps`` gradient steps."""
-    nb = -(-n_windows // cfg.batch_size)
-    if cfg.max_batches_per_epoch:
-        nb = min(nb, cfg.max_batches_per_epoch)
+    nb = batches_per_pass(cfg, n_windows)
     if nb < 1:
         raise VmavcError("the AVF has no training windows: the episode file's training split is empty")
     return max(cfg.epochs, -(-cfg.min_steps // nb)), nb
@@ -156,9 +160,7 @@ def pretrain_avf(episodes_path: Path, latents_path: Path, ckpt_dir: Path, cfg: A
         rng = np.random.default_rng([seed, epoch])
         w = data.windows("train", seq_len, rng)
         w = w[rng.permutation(len(w))]
-        nb = -(-len(w) // cfg.batch_size)
-        if cfg.max_batches_per_epoch:
-            nb = min(nb, cfg.max_batches_per_epoch)
+        nb = batches_per_pass(cfg, len(w))
         step = epoch * nb
         ep_losses, ep_var, ep_mean = [], [], []
         for j in tqdm(range(nb), desc=f"avf pre-train {epoch + 1}/{epochs}", disable=not progress, leave=False):
