@@ -4,6 +4,8 @@ the dream's pessimistic failure chance (never below any head's with ``max``)."""
 
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 from conftest import SMOKE, one_error_line, run_script
@@ -35,7 +37,7 @@ def test_identical_heads_do_not_disagree_and_max_is_their_chance():
     out, _ = m(torch.randn(3, 6, 8), torch.randint(0, 2, (3, 6)))
     assert torch.allclose(out.disagreement(), torch.zeros(3, 6), atol=1e-7)
     assert torch.allclose(out.done_prob(pessimism="max"), torch.sigmoid(out.done_logit))
-    assert torch.allclose(out.done_prob(pessimism="mean_std", k=2.0), torch.sigmoid(out.done_logit), atol=1e-6)
+    assert torch.allclose(out.done_prob(pessimism="mean_std", pessimism_k=2.0), torch.sigmoid(out.done_logit), atol=1e-6)
 
 
 def test_the_pessimistic_failure_chance_is_never_below_any_heads():
@@ -48,12 +50,30 @@ def test_the_pessimistic_failure_chance_is_never_below_any_heads():
     p = out.done_prob(pessimism="max")
     assert (p[fail][:, None] >= q[fail]).all() and torch.allclose(p[fail], q[fail].amax(-1))
     assert torch.allclose(p[~fail], q[~fail, 0])  # another ending: the first head's chance
-    ms = out.done_prob(pessimism="mean_std", k=1.0)
+    ms = out.done_prob(pessimism="mean_std", pessimism_k=1.0)
     assert (ms[fail] >= q[fail].mean(-1)).all() and (ms[fail] >= q[fail, 0]).all()
     # the failure hazard on top, as in the dream: 1 - (1 - p)^k on failures
     assert torch.allclose(out.done_prob(4.0, "max")[fail], 1 - (1 - q[fail].amax(-1)) ** 4)
     with pytest.raises(ValueError, match="several done heads"):
         MDNOutput(torch.zeros(2, 1), None, None, torch.zeros(2), None, torch.zeros(2, 4)).done_prob(pessimism="max")
+
+
+def test_the_evaluations_chance_reads_the_configs_pessimism():
+    """The calibration along the real episodes calls ``done_prob(**dream_chance(cfg))``: the
+    saved config's keywords must be done_prob's (a run with pessimism on once failed there).
+    Two heads at 0.2 and 0.6 on a failure step: max 0.6; mean_std at k 0.5: 0.4 + 0.5 x 0.2 = 0.5;
+    with the penetration mission's failure hazard of 4 on top: 1 - (1 - p)^4."""
+    from vmavc.config import dream_chance, to_dict
+
+    logit = lambda p: math.log(p / (1 - p))  # noqa: E731
+    out = MDNOutput(torch.zeros(1, 1), None, None, torch.tensor([logit(0.2)]), torch.zeros(1), torch.zeros(1, 4),
+                    torch.tensor([-1.0]), done_members=torch.tensor([[logit(0.2), logit(0.6)]]))
+    for pess, k, p in (("max", 1.0, 0.6), ("mean_std", 0.5, 0.5)):
+        cfg = resolve("penetration", "smoke", {"mdn": {"done_members": 2}, "dream": {"pessimism": pess, "pessimism_k": k}})
+        chance = dream_chance(cfg)
+        assert chance == dream_chance(to_dict(cfg))  # the saved config's form says the same
+        assert chance["failure_hazard"] == 4.0
+        assert float(out.done_prob(**chance)[0]) == pytest.approx(1 - (1 - p) ** 4)
 
 
 def test_bootstrapped_heads_agree_on_the_data_and_part_off_it():

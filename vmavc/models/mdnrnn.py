@@ -44,14 +44,15 @@ class MDNOutput:
             return self.reward
         return torch.where(done.bool(), self.terminal_reward, self.reward)
 
-    def done_prob(self, failure_hazard: float = 1.0, pessimism: str = "none", k: float = 1.0) -> torch.Tensor:
+    def done_prob(self, failure_hazard: float = 1.0, pessimism: str = "none", pessimism_k: float = 1.0) -> torch.Tensor:
         """Each step's chance of ending the episode: sigmoid of the done logit, and where the
         terminal-reward head pays the ending below zero (a failure; every ending of an M without
         that head), 1 - (1 - p)^failure_hazard, as if the step's danger were faced that many
         times (the dream's pessimism). ``pessimism`` (an M with several done heads): a failure's
         chance from the members that does not under-rate where they disagree, ``max`` (the
-        members' largest, never below any member's) or ``mean_std`` (their mean + ``k`` x their
-        standard deviation, at least member 0's); ``none``: member 0's."""
+        members' largest, never below any member's) or ``mean_std`` (their mean + ``pessimism_k`` x
+        their standard deviation, at least member 0's); ``none``: member 0's. The keywords are the
+        config's ``dream`` fields (:func:`vmavc.config.dream_chance`)."""
         p = torch.sigmoid(self.done_logit)
         failing = None if self.terminal_reward is None else self.terminal_reward < 0
         if pessimism != "none":
@@ -61,7 +62,7 @@ class MDNOutput:
             if pessimism == "max":
                 pess = q.amax(-1)
             elif pessimism == "mean_std":
-                pess = torch.maximum((q.mean(-1) + k * q.std(-1, unbiased=False)).clamp(max=1.0), p)
+                pess = torch.maximum((q.mean(-1) + pessimism_k * q.std(-1, unbiased=False)).clamp(max=1.0), p)
             else:
                 raise ValueError(f"pessimism must be 'none', 'max' or 'mean_std', got {pessimism!r}")
             p = pess if failing is None else torch.where(failing, pess, p)
