@@ -4,6 +4,7 @@ the dream's pessimistic failure chance (never below any head's with ``max``)."""
 
 from __future__ import annotations
 
+import json
 import math
 
 import pytest
@@ -127,13 +128,19 @@ def test_pessimism_needs_several_done_heads():
 
 
 def test_a_pipeline_with_bootstrapped_done_heads_and_a_pessimistic_dream(tmp_path):
-    res = run_script("run_pipeline.py", "--root", tmp_path, *SMOKE, "--mdn.done-members", "3",
-                     "--dream.pessimism", "max", timeout=300)
+    """The penetration mission (an env with a failure outcome: its evaluation reports the dream's
+    calibration along the real episodes, read with the same pessimism) on smoke settings."""
+    res = run_script("run_pipeline.py", "--env", "penetration", "--root", tmp_path, *SMOKE, "--rounds.rounds", "0",
+                     "--mdn.done-members", "3", "--dream.pessimism", "mean_std", "--dream.pessimism-k", "2", timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
-    ck = tmp_path / "checkpoints" / "cartpole"
+    ck = tmp_path / "checkpoints" / "penetration"
     m = torch.load(ck / "mdnrnn.pt", weights_only=False)
     assert m["config"]["done_members"] == 3 and m["metrics"]["done_disagreement"] >= 0
     c = torch.load(ck / "controller.pt", weights_only=False)
-    assert c["train_state"]["identity"]["dream"]["pessimism"] == "max"  # the dream it was trained in says so
+    assert c["train_state"]["identity"]["dream"]["pessimism"] == "mean_std"  # the dream it was trained in says so
+    ev = json.loads((ck / "eval.json").read_text())
+    cal = ev["calibration"]
+    assert cal["failures"] == sum(o != "success" for o in ev["outcomes"])  # every other ending a failure
+    assert 0 <= cal["brier"] <= 1 and cal["sum_p_failure"] >= 0
     bad = run_script("run_pipeline.py", "--root", tmp_path / "b", *SMOKE, "--dream.pessimism", "max")
     assert "needs --mdn.done-members 2 or more" in one_error_line(bad)
