@@ -112,3 +112,31 @@ def test_make_report_rebuilds_the_committed_report(tmp_path):
     committed = (REPO / "docs" / "report.md").read_text()
     assert report.build(REPO / "docs" / "results", out_dir=tmp_path) == committed, \
         "docs/report.md is not what `make report` writes from docs/results/: run `make report`"
+
+
+def _point(method, mean, lo, hi, steps, n):
+    return {"method": method, "steps": float(sum(steps) / 2), "steps_range": list(steps), "mean": mean,
+            "mean_ci": [lo, hi], "per_seed": [mean] * n, "seeds": list(range(n)), "source": "x.json"}
+
+
+def test_table_1_at_the_default_budget_takes_each_rows_point_within_it(tmp_path):
+    """CartPole-v0's default budget is 10,000 real env steps (its spec): a row's point with the
+    most steps within it, a point past it never (VMAV-C's 45,000); a row with none within it (DQN)
+    is left out; Acrobot-v1 without a curve too."""
+    (tmp_path / "cartpole").mkdir()
+    cv = {"env": "cartpole", "key": "mean_return", "floors": {"random": {"mean": 22.69, "mean_ci": [21.92, 23.18]}},
+          "points": {"vmavc": [_point("vmavc", 150.0, 140.0, 160.0, (4000, 5000), 3),
+                               _point("vmavc", 194.98, 190.0, 200.0, (7352, 8027), 5),
+                               _point("vmavc", 200.0, 200.0, 200.0, (44766, 46181), 5)],
+                     "sb3_dqn": [_point("sb3_dqn", 83.1, 34.0, 144.5, (44768, 46184), 5)],
+                     "dreamerv3": [_point("dreamerv3", 10.2, 9.5, 11.4, (10000, 10000), 3)]}}
+    (tmp_path / "cartpole" / "curve.json").write_text(json.dumps(cv))
+    assert report.default_budget("cartpole") == 10_000
+    lines = report.default_budget_table(tmp_path, ["cartpole", "acrobot"])
+    table = "\n".join(lines)
+    assert ("| method | CartPole-v0 (<= 10,000 steps) |\n|---|---|\n"
+            "| PPO in the dream, AVF critic (VMAV-C) | **194.98 [190.0, 200.0]**; 5 seeds, 7,352-8,027 steps |\n"
+            "| DreamerV3-XS (sheeprl) from pixels | 10.2 [9.5, 11.4]; 3 seeds, 10,000 steps |\n"
+            "| random actions (floor) | 22.7 [21.9, 23.2] |\n") in table
+    assert "Acrobot" not in table and "DQN" not in table
+    assert report.default_budget_table(tmp_path, ["acrobot"]) == []

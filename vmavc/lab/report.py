@@ -3,8 +3,9 @@ written by ``tools/compare.py``) -> ``RUNS/report.md`` and the page ``RUNS/repor
 (:mod:`vmavc.views.viewer`).
 
 Table 1 (the envs without outcomes: the real return, mean and IQM with 95% stratified-bootstrap
-intervals over seeds, per method and env) and Table 2 (each env with outcomes, e.g. success,
-shot-down and fuel-out rates), each cell with its seeds; per env what each method spent (real env
+intervals over seeds, per method and env; then again at each env's default budget of real env
+steps, from the envs' curves, DreamerV3's cells among them) and Table 2 (each env with outcomes,
+e.g. success, shot-down and fuel-out rates), each cell with its seeds; per env what each method spent (real env
 steps, dream steps, training time), Fig. 7 (AVF against MLP critic: real and dream return and
 value loss over training, drawn beside the report as ``img/critics_<env>.png``), the attention
 weights, the real-against-dream filmstrip, real return against real env steps and the temperature
@@ -216,6 +217,65 @@ def marked(text: str, is_best: bool) -> str:
     return f"**{text}**" if is_best else text
 
 
+def default_budget(env: str) -> int | None:
+    """The real env steps of ``env``'s default preset (its spec's ``recipes["default"]``), or None
+    where the default has no budget in steps."""
+    steps = get_spec(env).recipes.get("default", {}).get("data", {}).get("steps")
+    return int(steps) if steps else None
+
+
+def at_budget(curve: dict, budget: int) -> dict[str, dict]:
+    """Each row's point of ``curve`` with the most real env steps within ``budget`` (every seed's
+    steps at most the budget), by method; a row with no such point is left out."""
+    out = {}
+    for m, pts in curve["points"].items():
+        within = [p for p in pts if p["steps_range"][1] <= budget]
+        if within:
+            out[m] = max(within, key=lambda p: p["steps"])
+    return out
+
+
+def default_budget_table(runs: Path, envs: list[str]) -> list[str]:
+    """Table 1 at each env's default budget: every row of the env's curve (``RUNS/<env>/curve.json``,
+    :mod:`tools.curve`) at its point with the most real env steps within the default preset's
+    budget, DreamerV3's cells among them, with its seeds and steps; the random floor last. Envs
+    without a curve or a default budget in steps are left out, and the table where none is left."""
+    from vmavc.lab import curve as curves
+
+    cols = [(e, b, json.loads((runs / e / "curve.json").read_text())) for e in envs
+            if (b := default_budget(e)) and (runs / e / "curve.json").exists()]
+    if not cols:
+        return []
+    points = {e: at_budget(cv, b) for e, b, cv in cols}
+    labels = curves.labels()
+    methods = [m for m in curves.order() if any(m in points[e] for e, _, _ in cols)]
+    top = {e: best({"score": {m: {"mean": p["mean"]} for m, p in points[e].items()}}, "score", True) for e, _, _ in cols}
+    lines = ["## Table 1 at the default budget", "",
+             "Each row at the default preset's budget of real env steps (`make pipeline`'s): its point of the env's "
+             "curve (`curve.json`) with the most real env steps within the budget, every seed on its own held-out "
+             "episodes; mean [95% stratified-bootstrap CI], then the seeds and the real env steps per seed "
+             "(`-`: not measured within the budget).", "",
+             "| method | " + " | ".join(f"{get_spec(e).gym_id} (<= {b:,} steps)" for e, b, _ in cols) + " |",
+             "|---|" + "---|" * len(cols)]
+    for m in methods:
+        row = []
+        for e, _, _ in cols:
+            p, t = points[e].get(m), _threshold(e)
+            if p is None:
+                row.append("-")
+                continue
+            lo, hi = p["steps_range"]
+            f = lambda x, t=t: _number(x, t)  # noqa: E731
+            row.append(marked(f"{f(p['mean'])} [{f(p['mean_ci'][0])}, {f(p['mean_ci'][1])}]", top[e] == m)
+                       + f"; {_seeds(len(p['per_seed']))}, " + (f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}") + " steps")
+        lines.append(f"| {labels.get(m, m)} | " + " | ".join(row) + " |")
+    floor = [cv["floors"].get("random") for _, _, cv in cols]
+    if any(floor):
+        lines.append(f"| {METHODS['random']} | " + " | ".join(
+            f"{a['mean']:.1f} [{a['mean_ci'][0]:.1f}, {a['mean_ci'][1]:.1f}]" if a else "-" for a in floor) + " |")
+    return lines + ["", "The best trained row's mean per column in bold (none where tied).", ""]
+
+
 def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None = None) -> str:
     found = found or comparisons(runs)
     lines = ["# Results: VMAV-C against the comparison methods", "",
@@ -237,6 +297,7 @@ def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None
             f"{get_spec(e).gym_id} {found[e]['evaluation']['episodes']} per seed, {found[e]['evaluation']['name']} range "
             f"({found[e]['evaluation'][found[e]['evaluation']['name']]})" for e in classic), ""]
         lines += ["The best trained row's mean per column in bold (none where tied).", ""]
+        lines += default_budget_table(runs, classic)
         for e in classic:
             lines += [f"### {get_spec(e).gym_id}", "", *note(found[e]), *cost_table(found[e]),
                       *figures(runs, e, found[e], out_dir or runs)]
