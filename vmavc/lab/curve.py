@@ -178,6 +178,12 @@ def save_with_legend(fig, ax, path: Path, title: str) -> Path:
     return path
 
 
+def steps_text(point: dict) -> str:
+    """A point's real env steps per seed as printed: ``7,352-8,027``, or ``15,000`` where every seed's are one."""
+    lo, hi = point["steps_range"]
+    return f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}"
+
+
 def table(curve: dict, labels: dict[str, str] | None = None) -> list[str]:
     """The curve as markdown lines: one row per method and point."""
     labels = labels or {}
@@ -187,8 +193,7 @@ def table(curve: dict, labels: dict[str, str] | None = None) -> list[str]:
              "|---|---|---|---|---|"]
     for m, pts in curve["points"].items():
         for p in pts:
-            lo, hi = p["steps_range"]
-            steps = f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}"
+            steps = steps_text(p)
             per = ", ".join(f"{x * scale:.1f}" for x in p["per_seed"])
             lines.append(f"| {labels.get(m, m)} | {steps} | {p['mean'] * scale:.1f}{unit} "
                          f"[{p['mean_ci'][0] * scale:.1f}, {p['mean_ci'][1] * scale:.1f}] | {per} | `{p['source']}` |")

@@ -218,10 +218,11 @@ def marked(text: str, is_best: bool) -> str:
 
 
 def default_budget(env: str) -> int | None:
-    """The real env steps of ``env``'s default preset (its spec's ``recipes["default"]``), or None
-    where the default has no budget in steps."""
-    steps = get_spec(env).recipes.get("default", {}).get("data", {}).get("steps")
-    return int(steps) if steps else None
+    """The real env steps of ``env``'s default preset (its resolved config's ``data.steps``), or
+    None where the default's budget is not in steps."""
+    from vmavc.config import resolve
+
+    return resolve(env).data.steps
 
 
 def at_budget(curve: dict, budget: int) -> dict[str, dict]:
@@ -264,10 +265,9 @@ def default_budget_table(runs: Path, envs: list[str]) -> list[str]:
             if p is None:
                 row.append("-")
                 continue
-            lo, hi = p["steps_range"]
             f = lambda x, t=t: _number(x, t)  # noqa: E731
             row.append(marked(f"{f(p['mean'])} [{f(p['mean_ci'][0])}, {f(p['mean_ci'][1])}]", top[e] == m)
-                       + f"; {_seeds(len(p['per_seed']))}, " + (f"{lo:,}" if lo == hi else f"{lo:,}-{hi:,}") + " steps")
+                       + f"; {_seeds(len(p['per_seed']))}, {curves.steps_text(p)} steps")
         lines.append(f"| {labels.get(m, m)} | " + " | ".join(row) + " |")
     floor = [cv["floors"].get("random") for _, _, cv in cols]
     if any(floor):
