@@ -96,3 +96,37 @@ def test_the_targets_tool_prints_each_figure_beside_its_target(tmp_path):
     assert "640 s / 1300 s = 0.49x" in lines[3] and lines[3].endswith("met")
     dup = run_inproc("targets.py", "--env", "cartpole", "--experiments", a, a, folder="tools")
     assert "seed 41 is in two experiment files" in dup.stderr
+
+
+def test_the_targets_of_the_paper_budget_on_the_penetration_mission_with_the_dreams_calibration(tmp_path):
+    from conftest import run_inproc
+
+    def cal(predicted, real, ratio):
+        return {"predicted_success_rate": predicted, "success_rate": real, "p_failure_over_failures": ratio}
+
+    rows = [{"seed": s, "real_env_steps": n, "success_rate": r, "shot_down_rate": d, "pipeline_seconds": 5000,
+             "stage_seconds": {"mdnrnn": 2000}, "calibration": {**cal(r + g, r, x), "done_head": cal(r - 0.1, r, 0.5)}}
+            for s, n, r, d, g, x in [(41, 99_000, 0.97, 0.02, 0.01, 1.2), (42, 101_000, 0.91, 0.05, -0.04, 0.95)]]
+    a = tmp_path / "a.json"
+    a.write_text(json.dumps({"env": "penetration", "preset": "paper", "rows": rows}))
+    out = run_inproc("targets.py", "--env", "penetration", "--experiments", a, folder="tools")
+    lines = out.stdout.splitlines()
+    assert "the paper preset, seeds [41, 42]" in lines[0]
+    assert "99,000-101,000" in lines[1] and not lines[1].endswith(("met", "MISSED"))  # no budget at the paper's
+    assert "mean success_rate >= 0.95" in lines[2] and "0.940 [" in lines[2] and lines[2].endswith("MISSED")
+    assert "0.970, 0.910" in lines[3] and lines[3].endswith("MISSED")  # seed 42 below 0.92
+    assert "0.035 (0.020, 0.050)" in lines[4] and lines[4].endswith("MISSED")  # shot down, mean over 0.03
+    assert "+0.010, -0.040" in lines[5] and lines[5].endswith("MISSED")  # seed 42's prediction 4 points off
+    assert "1.20, 0.95" in lines[6] and lines[6].endswith("met")
+    assert "-0.100, -0.100" in lines[7] and "0.50, 0.50" in lines[8]  # the done head's own reading, no verdict
+    assert lines[9].startswith("seeds >= 5") and lines[9].endswith("MISSED")
+    b = tmp_path / "b.json"
+    b.write_text(json.dumps({"env": "penetration", "rows": [{**rows[0], "seed": 43}]}))  # no preset: the default
+    mixed = run_inproc("targets.py", "--env", "penetration", "--experiments", a, b, folder="tools")
+    assert "several presets (default, paper)" in mixed.stderr
+    other = run_inproc("targets.py", "--env", "cartpole", "--experiments", a, folder="tools")
+    assert "is an experiment of 'penetration', not of --env cartpole" in other.stderr
+    c = tmp_path / "c.json"
+    c.write_text(json.dumps({"env": "cartpole", "preset": "paper", "rows": []}))
+    none = run_inproc("targets.py", "--env", "cartpole", "--experiments", c, folder="tools")
+    assert "no targets for env 'cartpole' with preset 'paper'" in none.stderr

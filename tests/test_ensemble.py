@@ -142,5 +142,7 @@ def test_a_pipeline_with_bootstrapped_done_heads_and_a_pessimistic_dream(tmp_pat
     cal = ev["calibration"]
     assert cal["failures"] == sum(o != "success" for o in ev["outcomes"])  # every other ending a failure
     assert 0 <= cal["brier"] <= 1 and cal["sum_p_failure"] >= 0
+    # the pessimism (mean + 2 std, never below member 0's) and the hazard over member 0's own chances
+    assert cal["pessimism"] == "mean_std" and cal["done_head"]["sum_p_failure"] <= cal["sum_p_failure"]
     bad = run_script("run_pipeline.py", "--root", tmp_path / "b", *SMOKE, "--dream.pessimism", "max")
     assert "needs --mdn.done-members 2 or more" in one_error_line(bad)

@@ -489,6 +489,11 @@ def test_penetration_smoke_pipeline(tmp_path, monkeypatch):
     assert cal["success_rate"] == report["success_rate"] and 0 <= cal["predicted_success_rate"] <= 1
     assert 0 <= cal["brier"] <= 1 and cal["sum_p_failure"] >= 0
     assert "the dream along these episodes:" in res.stdout
+    # beside it the done head's own chances on the same steps: a hazard of 4 only raises a failure's chance
+    head = cal["done_head"]
+    assert "failure_hazard" not in head and (head["decisions"], head["failures"]) == (cal["decisions"], cal["failures"])
+    assert head["sum_p_failure"] <= cal["sum_p_failure"] and head["predicted_success_rate"] >= cal["predicted_success_rate"]
+    assert "the done head alone (no failure hazard or pessimism)" in res.stdout
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
     assert (ck / "routes.png").stat().st_size > 5000 and "routes.png:" in res.stdout
     # the last round's controller is an ensemble of 3, each member from round 1's controller with

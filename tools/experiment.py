@@ -46,7 +46,8 @@ def row(seed: int, root: Path, result: dict, outcome_keys) -> dict:
             "eval_json": str(run.eval_json()), "split": ev.get("split"),
             "probe_r2": {k: probe["r2"][k] for k in probe.get("position_like", []) if k in probe.get("r2", {})},
             "probe_r2_mlp": {k: probe["r2_mlp"][k] for k in probe.get("position_like", []) if k in probe.get("r2_mlp", {})},
-            **{k: ev[k] for k in (*outcome_keys, *(f"{k}_ci95" for k in outcome_keys), "references") if k in ev},
+            **{k: ev[k] for k in (*outcome_keys, *(f"{k}_ci95" for k in outcome_keys), "references", "calibration")
+               if k in ev},
             "rounds": [{k: e.get(k) for k in ("mean_return", *outcome_keys, "real_env_steps")} for e in result["rounds"]]}
 
 

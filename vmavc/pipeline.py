@@ -318,6 +318,12 @@ def evaluate(cfg: RunConfig) -> dict:
         print(f"evaluate: the dream along these episodes: {c['failures']} failures, summed p(failure) "
               f"{c['sum_p_failure']:.1f}{ratio}, Brier {c['brier']:.4f}; predicted success "
               f"{100 * c['predicted_success_rate']:.1f}% (real {100 * c['success_rate']:.1f}%)")
+        if "done_head" in c:  # the same of M's done head alone, without the dream's hazard or pessimism
+            h = c["done_head"]
+            ratio = "" if h["p_failure_over_failures"] is None else f" ({h['p_failure_over_failures']:.2f} of them)"
+            print(f"evaluate: the done head alone (no failure hazard or pessimism): summed p(failure) "
+                  f"{h['sum_p_failure']:.1f}{ratio}, Brier {h['brier']:.4f}; predicted success "
+                  f"{100 * h['predicted_success_rate']:.1f}%")
     if "shield" in r:
         sh = r["shield"]
         print(f"evaluate: the shield ({sh['horizon']} decisions ahead, margin {sh['margin']}) "

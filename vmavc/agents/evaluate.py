@@ -101,12 +101,17 @@ class _EndingChances:
     pessimism; teacher-forced: the
     heads that read z_{t+1} are given the real next frame's), split by the sign of its terminal
     reward, as the dream tells a failure from a success: per episode (by its index in the
-    loop's seeds) the lists of each step's chance of a failure and of another ending."""
+    loop's seeds) the lists of each step's chance of a failure and of another ending; and the
+    same of the done head alone (``head_fail`` / ``head_other``: ``done_prob()``, member 0's
+    chance without the dream's failure hazard or pessimism), to tell M's calibration from the
+    pessimism the dream adds on purpose."""
 
     def __init__(self, agent: Agent, chance: dict):
         self.agent, self.chance = agent, dict(chance)
         self.fail: dict[int, list[float]] = {}
         self.other: dict[int, list[float]] = {}
+        self.head_fail: dict[int, list[float]] = {}
+        self.head_other: dict[int, list[float]] = {}
 
     @torch.no_grad()
     def on_step(self, slot, index, next_obs, action, reward, term, trunc, before, after) -> None:
@@ -114,10 +119,11 @@ class _EndingChances:
         row = MDNOutput(**{f.name: None if (v := getattr(o, f.name)) is None else v[slot : slot + 1] for f in fields(o)})
         if mdn.heads_see_next:
             row = mdn.scalars(row, self.agent.encode(next_obs[None]))
-        p = float(row.done_prob(**self.chance)[0])
         failure = float(row.terminal_reward[0]) < 0
-        self.fail.setdefault(index, []).append(p if failure else 0.0)
-        self.other.setdefault(index, []).append(0.0 if failure else p)
+        for p, fail, other in ((float(row.done_prob(**self.chance)[0]), self.fail, self.other),
+                               (float(row.done_prob()[0]), self.head_fail, self.head_other)):
+            fail.setdefault(index, []).append(p if failure else 0.0)
+            other.setdefault(index, []).append(0.0 if failure else p)
 
 
 def calibrates(agent: Agent) -> bool:
@@ -182,7 +188,8 @@ def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episod
     if agent.shield is not None:  # this share's decisions and overrides (a worker's agent is a copy)
         counts = {"shield_decisions": agent.shield.decisions - decisions0, "shield_overrides": agent.shield.overrides - overrides0}
     if chances is not None:
-        counts["chances"] = {indices[j]: (chances.fail[j], chances.other[j]) for j in chances.fail}
+        counts["chances"] = {indices[j]: (chances.fail[j], chances.other[j], chances.head_fail[j], chances.head_other[j])
+                             for j in chances.fail}
     return {"episodes": out, "videos": {indices[j]: v for j, v in videos.items()}, **counts}
 
 
@@ -208,7 +215,9 @@ def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episod
     agent.batch`` episodes are played by that many worker processes, each with a copy of the
     agent (the same episodes; the rendering, most of the time, runs on every core).
     ``chance``: also the dream's calibration along the episodes (``calibration``:
-    :func:`ending_calibration`, the dream's chances drawn with these ``done_prob`` settings)."""
+    :func:`ending_calibration`, the dream's chances drawn with these ``done_prob`` settings; its
+    ``done_head``: the same of the done head's own chances, member 0's without failure hazard or
+    pessimism)."""
     spec = get_spec(agent.env)
     seeds = [episode_seed(seed, i) for i in range(episodes)]
     bar = tqdm(total=episodes, desc="evaluate (real)", disable=not progress, dynamic_ncols=True)
@@ -231,9 +240,12 @@ def evaluate_real(agent: Agent, episodes: int = 100, seed: int = 0, video_episod
     if chance is not None:
         chances = {i: c for p in parts for i, c in p["chances"].items()}
         ends = [played[i][2].get("outcome") for i in range(episodes)]
-        counts["calibration"] = ending_calibration(
-            spec, [chances[i][0] for i in range(episodes)], [chances[i][1] for i in range(episodes)], ends,
-            [oc is None for oc in ends], chance)
+        cut = [oc is None for oc in ends]
+        counts["calibration"] = {
+            **ending_calibration(spec, [chances[i][0] for i in range(episodes)], [chances[i][1] for i in range(episodes)],
+                                 ends, cut, chance),
+            "done_head": ending_calibration(spec, [chances[i][2] for i in range(episodes)],
+                                            [chances[i][3] for i in range(episodes)], ends, cut, {})}
     return {"returns": returns, "lengths": lengths, "infos": infos, "videos": videos, "env": agent.env,
             "action_repeat": spec.preset(agent.obs_preset).action_repeat, **counts}
 
@@ -309,7 +321,8 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     Where the env has a failure outcome and M a terminal-reward head (:func:`calibrates`), the
     report's ``calibration`` sets the dream's chances along the agent's real episodes (``chance``:
     the dream's own ``done_prob`` settings, its failure hazard and pessimism) against what
-    happened (:func:`ending_calibration`)."""
+    happened (:func:`ending_calibration`), and its ``done_head`` the done head's own chances
+    (member 0's, without the hazard or the pessimism) against the same."""
     if episodes <= 0:
         raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
     run = Run(ckpt_dir)
