@@ -376,8 +376,12 @@ def test_the_dreams_ending_chances_against_what_happened_by_hand():
     assert c["predicted_failure_rate"] == pytest.approx((0.55 + 0.1 + 0.3) / 3)
     assert c["predicted_success_rate"] == pytest.approx(0.5 / 3)
     assert c["success_rate"] == pytest.approx(1 / 3) and c["failure_rate"] == pytest.approx(1 / 3)
+    # at the step each ending happened: the success at its 2nd step had 0.0 of another ending there,
+    # the failure at its 2nd step 0.5 of a failure; the cut episode has no ending
+    assert c["chance_at_success"] == 0.0 and c["chance_at_failure"] == pytest.approx(0.5)
     none = ending_calibration(get_spec("penetration"), [[0.0]], [[0.0]], ["success"], [False], {})
     assert none["failures"] == 0 and none["p_failure_over_failures"] is None
+    assert none["chance_at_failure"] is None and none["chance_at_success"] == 0.0
 
 
 def test_the_avf_floor_of_gradient_steps_by_hand():

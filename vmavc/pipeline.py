@@ -317,7 +317,9 @@ def evaluate(cfg: RunConfig) -> dict:
         ratio = "" if c["p_failure_over_failures"] is None else f" ({c['p_failure_over_failures']:.2f} of them)"
         print(f"evaluate: the dream along these episodes: {c['failures']} failures, summed p(failure) "
               f"{c['sum_p_failure']:.1f}{ratio}, Brier {c['brier']:.4f}; predicted success "
-              f"{100 * c['predicted_success_rate']:.1f}% (real {100 * c['success_rate']:.1f}%)")
+              f"{100 * c['predicted_success_rate']:.1f}% (real {100 * c['success_rate']:.1f}%)"
+              + "".join(f"; at the step of a real {what}: p {c[k]:.2f}" for what, k in
+                        (("success", "chance_at_success"), ("failure", "chance_at_failure")) if c.get(k) is not None))
         if "done_head" in c:  # the same of M's done head alone, without the dream's hazard or pessimism
             h = c["done_head"]
             ratio = "" if h["p_failure_over_failures"] is None else f" ({h['p_failure_over_failures']:.2f} of them)"

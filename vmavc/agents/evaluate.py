@@ -141,11 +141,19 @@ def ending_calibration(spec: EnvSpec, fail: list[list[float]], other: list[list[
     the time limit (no ending). Gives the failures that happened beside the summed chances of a
     failure over every step, the Brier score of the steps' failure chances (the failure step of
     a failed episode the event), and the dream's predicted success and failure rates (each
-    episode's chance of that ending before any other, along its real route) beside the real ones."""
+    episode's chance of that ending before any other, along its real route) beside the real ones;
+    and, at the step each real ending happened, the mean chance of that ending there (of a
+    success: the step's chance of another ending; of a failure: of a failure; None where none
+    happened), which tells an ending the dream misses at its step from one it spreads over the route."""
     success = spec.outcomes.get(spec.solved[0]) if spec.solved else None
     real_fail = [(not t) and oc != success for oc, t in zip(outcomes, truncated)]
     pf_ep, ps_ep, sq, n = [], [], 0.0, 0
-    for f, o, failed in zip(fail, other, real_fail):
+    at_success, at_failure = [], []
+    for f, o, failed, oc, cut in zip(fail, other, real_fail, outcomes, truncated):
+        if len(f) and failed:
+            at_failure.append(f[-1])
+        elif len(f) and not cut and oc == success:
+            at_success.append(o[-1])
         f, o = np.asarray(f, np.float64), np.asarray(o, np.float64)
         alive = np.concatenate([[1.0], np.cumprod(1.0 - np.clip(f + o, 0.0, 1.0))[:-1]])  # no ending before step t
         pf_ep.append(float((alive * f).sum()))
@@ -162,7 +170,9 @@ def ending_calibration(spec: EnvSpec, fail: list[list[float]], other: list[list[
             "predicted_success_rate": float(np.mean(ps_ep)) if ps_ep else None,
             "success_rate": float(np.mean([oc == success for oc in outcomes])) if outcomes else None,
             "predicted_failure_rate": float(np.mean(pf_ep)) if pf_ep else None,
-            "failure_rate": failures / max(len(outcomes), 1)}
+            "failure_rate": failures / max(len(outcomes), 1),
+            "chance_at_success": float(np.mean(at_success)) if at_success else None,
+            "chance_at_failure": float(np.mean(at_failure)) if at_failure else None}
 
 
 def _play_share(agent: Agent, indices: list[int], seeds: list[int], video_episodes: int, bar=None,
