@@ -292,6 +292,13 @@ def round_complete(cfg: RunConfig, r: int, env_steps: int) -> bool:
     return behind is not None and env_steps > behind
 
 
+def _chance_text(c: dict) -> str:
+    """A calibration's summed p(failure) (over the failures), Brier score and predicted success."""
+    ratio = "" if c["p_failure_over_failures"] is None else f" ({c['p_failure_over_failures']:.2f} of them)"
+    return (f"summed p(failure) {c['sum_p_failure']:.1f}{ratio}, Brier {c['brier']:.4f}; predicted success "
+            f"{100 * c['predicted_success_rate']:.1f}%")
+
+
 def evaluate(cfg: RunConfig) -> dict:
     """Stage 7: the controller in the real env (Algorithm 4) on the ``eval.split`` range of
     reset seeds (``test``, held out, by default: ``episode_seed(seed + eval.test_seed_offset, i)``;
@@ -314,18 +321,12 @@ def evaluate(cfg: RunConfig) -> dict:
           f"{e.split} episodes (dream {r['dream_mean_return']:.1f}; {r['real_env_steps']} real steps behind the model{extra})")
     if "calibration" in r:
         c = r["calibration"]
-        ratio = "" if c["p_failure_over_failures"] is None else f" ({c['p_failure_over_failures']:.2f} of them)"
-        print(f"evaluate: the dream along these episodes: {c['failures']} failures, summed p(failure) "
-              f"{c['sum_p_failure']:.1f}{ratio}, Brier {c['brier']:.4f}; predicted success "
-              f"{100 * c['predicted_success_rate']:.1f}% (real {100 * c['success_rate']:.1f}%)"
+        print(f"evaluate: the dream along these episodes: {c['failures']} failures, {_chance_text(c)} "
+              f"(real {100 * c['success_rate']:.1f}%)"
               + "".join(f"; at the step of a real {what}: p {c[k]:.2f}" for what, k in
                         (("success", "chance_at_success"), ("failure", "chance_at_failure")) if c.get(k) is not None))
         if "done_head" in c:  # the same of M's done head alone, without the dream's hazard or pessimism
-            h = c["done_head"]
-            ratio = "" if h["p_failure_over_failures"] is None else f" ({h['p_failure_over_failures']:.2f} of them)"
-            print(f"evaluate: the done head alone (no failure hazard or pessimism): summed p(failure) "
-                  f"{h['sum_p_failure']:.1f}{ratio}, Brier {h['brier']:.4f}; predicted success "
-                  f"{100 * h['predicted_success_rate']:.1f}%")
+            print(f"evaluate: the done head alone (no failure hazard or pessimism): {_chance_text(c['done_head'])}")
     if "shield" in r:
         sh = r["shield"]
         print(f"evaluate: the shield ({sh['horizon']} decisions ahead, margin {sh['margin']}) "
