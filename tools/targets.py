@@ -87,24 +87,27 @@ def _rows(paths, env: str) -> tuple[str, list[dict]]:
     return presets.pop(), [rows[s] for s in sorted(rows)]
 
 
+def _gaps(cal: list[dict]) -> list[float]:
+    return [c["predicted_success_rate"] - c["success_rate"] for c in cal]
+
+
+def _ratios_text(cal: list[dict]) -> str:
+    return ", ".join("-" if c["p_failure_over_failures"] is None else f"{c['p_failure_over_failures']:.2f}" for c in cal)
+
+
 def _calibration_lines(rows: list[dict]) -> list[str]:
     """Per seed, the dream's predicted success beside the real one and its summed p(failure)
     against the failures, each against its target; the done head's own reading beside them."""
     cal = [r["calibration"] for r in rows]
-    gaps = [c["predicted_success_rate"] - c["success_rate"] for c in cal]
-    seen = [c["p_failure_over_failures"] for c in cal]
+    gaps, seen = _gaps(cal), [c["p_failure_over_failures"] for c in cal]
     lines = [_line(f"every seed's predicted success within {PREDICTED_WITHIN:.2f} of the real",
                    ", ".join(f"{g:+.3f}" for g in gaps), max(abs(g) for g in gaps) <= PREDICTED_WITHIN),
-             _line(f"every seed's summed p(failure) >= {FAILURES_SEEN} x failures",
-                   ", ".join("-" if x is None else f"{x:.2f}" for x in seen),
+             _line(f"every seed's summed p(failure) >= {FAILURES_SEEN} x failures", _ratios_text(cal),
                    all(x is None or x >= FAILURES_SEEN for x in seen))]
     if all("done_head" in c for c in cal):  # M's own chances, without the dream's hazard or pessimism
         heads = [c["done_head"] for c in cal]
-        lines += [_line("  the done head alone: predicted - real success",
-                        ", ".join(f"{h['predicted_success_rate'] - h['success_rate']:+.3f}" for h in heads), None),
-                  _line("  the done head alone: summed p(failure) / failures",
-                        ", ".join("-" if h["p_failure_over_failures"] is None else f"{h['p_failure_over_failures']:.2f}"
-                                  for h in heads), None)]
+        lines += [_line("  the done head alone: predicted - real success", ", ".join(f"{g:+.3f}" for g in _gaps(heads)), None),
+                  _line("  the done head alone: summed p(failure) / failures", _ratios_text(heads), None)]
     return lines
 
 
