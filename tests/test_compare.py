@@ -239,6 +239,31 @@ def test_model_free_rows_on_a_fresh_seed_collect_the_real_data_and_train_no_worl
     assert called == [3, 3]
 
 
+def test_model_free_rows_on_a_budget_the_rounds_use_exactly_need_no_world_model(tmp_path):
+    """Rounds that end exactly at a budget in steps (--data.steps with --rounds.steps) fix the
+    model-free rows' real env steps without the world model: nothing is collected or trained but
+    the rows, each on the budget; rounds of episodes (an upper bound only) need the pipeline."""
+    from vmavc.config import resolve
+    from vmavc.errors import VmavcError
+    from vmavc.lab.methods import world_data
+
+    out = run_inproc("compare.py", "--seeds", "0", "--runs", tmp_path, *SMOKE, "--data.episodes", "None",
+                     "--data.steps", "1000", "--rounds.rounds", "1", "--rounds.episodes", "0", "--rounds.steps", "100",
+                     "--methods", "random", "sb3_ppo", folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    run = tmp_path / "cartpole" / "seed0"
+    assert not (run / "data" / "cartpole" / "episodes.h5").exists()
+    ck = run / "checkpoints" / "cartpole"
+    assert not any((ck / n).exists() for n in ("vae.pt", "mdnrnn.pt", "eval.json"))
+    assert json.loads((ck / "config.json").read_text())["config"]["data"]["steps"] == 1000
+    ppo = json.loads((ck / "compare.json").read_text())["methods"]["sb3_ppo"]["train"]
+    assert ppo["identity"]["steps"] == 1000 and 1000 <= ppo["real_env_steps"] < 1000 + 8
+    cfg = resolve("cartpole", "smoke", {"data": {"episodes": None, "steps": 1000}, "rounds": {"rounds": 1, "episodes": 1}},
+                  root=tmp_path / "r", seed=1)
+    with pytest.raises(VmavcError, match="not known yet"):
+        world_data(cfg)
+
+
 def _cell(ret: float, steps: int | None = None) -> dict:
     return {"mean_return": ret, "episodes": 3, "train": {} if steps is None else {"real_env_steps": steps, "seconds": 1.0}}
 

@@ -115,7 +115,10 @@ def test_the_row_trains_on_the_world_models_real_steps_and_evaluates_on_the_runs
     monkeypatch.setattr(dreamer, "train", lambda *a, **k: seen.update(train=(a, k)) or {"real_env_steps": a[2]})
     monkeypatch.setattr(dreamer, "evaluate", lambda *a, **k: seen.update(evaluate=(a, k)) or {"mean_return": 1.0})
     run = Run.of(tmp_path, "cartpole")
-    cfg = SimpleNamespace(run=run, env="cartpole", seed=3, threads=2, eval=SimpleNamespace(episodes=5, split="test"))
+    run.episodes.parent.mkdir(parents=True)
+    run.episodes.touch()  # the store is stubbed; a run without rounds reads its data's budget from it
+    cfg = SimpleNamespace(run=run, env="cartpole", seed=3, threads=2, eval=SimpleNamespace(episodes=5, split="test"),
+                          rounds=SimpleNamespace(rounds=0))
     m = get("dreamerv3")
     assert m.train(cfg) == {"real_env_steps": 1234}
     a, k = seen["train"]

@@ -56,7 +56,7 @@ from vmavc.errors import VmavcError
 from vmavc.io import atomic_write_json, file_sha256
 from vmavc.lab.config import LabConfig
 from vmavc.lab.es import gradient_variance
-from vmavc.lab.methods import REGISTRY, Labels, get, is_model_free, train_sb3_in_dream  # noqa: F401 - names of this module
+from vmavc.lab.methods import REGISTRY, Labels, exact_budget, get, is_model_free, train_sb3_in_dream, world_data  # noqa: F401 - names of this module
 from vmavc.run import Run, held_locks, release_locks
 
 METHODS = Labels()
@@ -91,7 +91,7 @@ def evaluate_method(cfg: LabConfig, method: str, *, progress: bool = True) -> di
     from vmavc.train.common import set_threads
 
     set_threads(cfg.threads)
-    obs = str(read_header(cfg.run.episodes)["obs_preset"])
+    obs = world_data(cfg)[1] if is_model_free(method) else str(read_header(cfg.run.episodes)["obs_preset"])
     return get(method).evaluate(cfg, obs, progress=progress)
 
 
@@ -165,12 +165,20 @@ def seed_configs(cfg: LabConfig, folder: Path, seeds) -> list[LabConfig]:
 def world_model(cfg: LabConfig, methods=None) -> None:
     """Run the whole pipeline where ``cfg.root`` has no finished run (its real evaluation). Where
     every one of ``methods`` is model-free and the run has no rounds (whose episodes the
-    controller collects), the real data alone fix their budget: only the collection runs."""
+    controller collects), the real data alone fix their budget: only the collection runs; where
+    its rounds use exactly a budget in steps (:func:`vmavc.lab.methods.exact_budget`), the budget
+    alone does: nothing runs but the config's save."""
     if cfg.run.eval_json().exists():
         return
     from vmavc import pipeline
 
-    if methods is not None and all(is_model_free(m) for m in methods) and cfg.rounds.rounds == 0:
+    model_free = methods is not None and all(is_model_free(m) for m in methods)
+    if model_free and exact_budget(cfg):
+        print(f"seed {cfg.seed}: model-free rows only, on the budget's {cfg.data.steps} real env steps (its rounds use "
+              f"exactly that many): no world model runs under {cfg.root}")
+        pipeline.prepare(cfg, "compare: model-free rows")
+        return
+    if model_free and cfg.rounds.rounds == 0:
         print(f"seed {cfg.seed}: model-free rows only, collecting the world model's real data under {cfg.root}")
         pipeline.prepare(cfg, "compare: collect")
         pipeline.collect(cfg)  # the whole data budget: without rounds it is the first collection's

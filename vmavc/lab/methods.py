@@ -224,6 +224,33 @@ class PGPEScalar(ESRow):
     strategy, variant, baseline, pgpe = "pgpe", "pgpe_ob", "scalar", True
 
 
+def exact_budget(cfg: "LabConfig") -> bool:
+    """Whether the run's rounds use exactly its budget in steps (``--data.steps`` with
+    ``--rounds.steps``: the last round ends at the budget), so that the budget alone, without the
+    world model's data, gives the real env steps a model-free row is trained on."""
+    return cfg.rounds.rounds > 0 and cfg.data.steps is not None and cfg.rounds.steps is not None
+
+
+def world_data(cfg: "LabConfig") -> tuple[int, str]:
+    """The real env steps and the observation preset of the run's world model data: a model-free
+    row's budget and frames. The run's episode file where the pipeline finished (its real
+    evaluation), or where it has no rounds (the first collection is the whole of its data); else,
+    where the rounds use exactly a budget in steps (:func:`exact_budget`), that budget and the
+    config's preset, so such a row needs no world model; else an error."""
+    from vmavc.data.store import EpisodeStore
+    from vmavc.envs import get_spec
+
+    run = cfg.run
+    if run.episodes.exists() and (run.eval_json().exists() or cfg.rounds.rounds == 0):
+        with EpisodeStore(run.episodes) as store:
+            return store.n_env_steps or store.n_steps, str(store.attrs["obs_preset"])
+    if exact_budget(cfg):
+        return int(cfg.data.steps), get_spec(cfg.env).preset(cfg.data.obs, cfg.data.size).name
+    raise VmavcError(f"{run.root}: the world model's real data are not complete (no finished pipeline), and its "
+                     "rounds do not use exactly a budget in steps (--data.steps with --rounds.steps): the real env "
+                     "steps a model-free row should train on are not known yet; run the pipeline first")
+
+
 # ---- model-free SB3 agents from the same pixels ------------------------------------------------------
 class PixelAgent(Method):
     """Model-free SB3 from the same pixels (:mod:`vmavc.lab.model_free`), trained on ``times`` x
@@ -237,13 +264,11 @@ class PixelAgent(Method):
         return run.agent_file(self.name)
 
     def train(self, cfg: "LabConfig", *, progress: bool = True) -> dict:
-        from vmavc.data.store import EpisodeStore
         from vmavc.lab import model_free
         from vmavc.train.common import setup_torch
 
         dev = setup_torch(cfg.threads, cfg.device, cfg.seed)
-        with EpisodeStore(cfg.run.episodes) as store:
-            steps, obs = store.n_env_steps or store.n_steps, str(store.attrs["obs_preset"])
+        steps, obs = world_data(cfg)
         return model_free.train(self.algo, cfg.env, obs, self.times * steps, self.artefact(cfg.run), seed=cfg.seed,
                                 device=str(dev), progress=progress)
 
@@ -412,11 +437,9 @@ class DreamerV3(Method):
         dreamer.python()  # error: the dreamerv3 row needs sheeprl: make venv-dreamer
 
     def train(self, cfg: "LabConfig", *, progress: bool = True) -> dict:
-        from vmavc.data.store import EpisodeStore
         from vmavc.lab import dreamer
 
-        with EpisodeStore(cfg.run.episodes) as store:
-            steps, obs = store.n_env_steps or store.n_steps, str(store.attrs["obs_preset"])
+        steps, obs = world_data(cfg)
         return dreamer.train(cfg.env, obs, steps, self.artefact(cfg.run), dreamer.folder(cfg.run), seed=cfg.seed,
                              threads=_threads(cfg), size=self.size, replay_ratio=self.replay_ratio)
 
