@@ -105,7 +105,8 @@ def test_the_targets_of_the_paper_budget_on_the_penetration_mission_with_the_dre
         return {"predicted_success_rate": predicted, "success_rate": real, "p_failure_over_failures": ratio}
 
     rows = [{"seed": s, "real_env_steps": n, "success_rate": r, "shot_down_rate": d, "pipeline_seconds": 5000,
-             "stage_seconds": {"mdnrnn": 2000}, "calibration": {**cal(r + g, r, x), "done_head": cal(r - 0.1, r, 0.5)}}
+             "stage_seconds": {"mdnrnn": 2000}, "calibration": {**cal(r + g, r, x), "done_head": cal(r - 0.1, r, 0.5),
+                                                                "dream_rollouts": {"success_rate": r - 0.02}}}
             for s, n, r, d, g, x in [(41, 99_000, 0.97, 0.02, 0.01, 1.2), (42, 101_000, 0.91, 0.05, -0.04, 0.95)]]
     a = tmp_path / "a.json"
     a.write_text(json.dumps({"env": "penetration", "preset": "paper", "rows": rows}))
@@ -118,8 +119,9 @@ def test_the_targets_of_the_paper_budget_on_the_penetration_mission_with_the_dre
     assert "0.035 (0.020, 0.050)" in lines[4] and lines[4].endswith("MISSED")  # shot down, mean over 0.03
     assert "+0.010, -0.040" in lines[5] and lines[5].endswith("MISSED")  # seed 42's prediction 4 points off
     assert "1.20, 0.95" in lines[6] and lines[6].endswith("met")
-    assert "-0.100, -0.100" in lines[7] and "0.50, 0.50" in lines[8]  # the done head's own reading, no verdict
-    assert lines[9].startswith("seeds >= 5") and lines[9].endswith("MISSED")
+    assert "dream's own rollouts" in lines[7] and "-0.020, -0.020" in lines[7] and lines[7].endswith(" ")  # no verdict
+    assert "-0.100, -0.100" in lines[8] and "0.50, 0.50" in lines[9]  # the done head's own reading, no verdict
+    assert lines[10].startswith("seeds >= 5") and lines[10].endswith("MISSED")
     b = tmp_path / "b.json"
     b.write_text(json.dumps({"env": "penetration", "rows": [{**rows[0], "seed": 43}]}))  # no preset: the default
     mixed = run_inproc("targets.py", "--env", "penetration", "--experiments", a, b, folder="tools")

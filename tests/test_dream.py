@@ -197,6 +197,29 @@ def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
 
 
 @pytest.mark.parametrize("terminal", [-1.0, 1.0])
+def test_dream_outcomes_count_each_ending_by_its_terminal_reward(tmp_path, terminal):
+    """The dream's own outcome rates: with p(done) = 0.1 every step and 20 steps, an episode
+    reaches the limit with chance 0.9^20 and else ends paid the terminal reward: a failure where
+    it is negative, another ending (a success) where it is not; the dream's failure hazard of 4
+    (its chance 1 - 0.9^4) reaches only failures."""
+    from types import SimpleNamespace
+
+    from vmavc.agents.evaluate import dream_outcomes
+
+    mdn = MDNRNN.load(save_mdn(tmp_path, constant_heads_mdn(math.log(0.1 / 0.9), terminal)) / "mdnrnn.pt")
+    agent = SimpleNamespace(mdn=mdn, controller=SimpleNamespace(act=lambda z, h: torch.zeros(len(z), dtype=torch.long)))
+    limit, ended = 0.9**MAX_STEPS, 1 - 0.9**MAX_STEPS
+    r = dream_outcomes(agent, seed=0, episodes=4000)
+    assert r["episodes"] == 4000 and abs(r["success_rate"] + r["failure_rate"] + r["limit_rate"] - 1) < 1e-9
+    assert abs(r["limit_rate"] - limit) < 0.02
+    assert abs(r["failure_rate" if terminal < 0 else "success_rate"] - ended) < 0.02
+    assert r["success_rate" if terminal < 0 else "failure_rate"] == 0.0
+    hazard = dream_outcomes(agent, seed=0, chance={"failure_hazard": 4.0}, episodes=4000)
+    want = 1 - (0.9**4) ** MAX_STEPS if terminal < 0 else ended
+    assert abs(hazard["failure_rate" if terminal < 0 else "success_rate"] - want) < 0.02
+
+
+@pytest.mark.parametrize("terminal", [-1.0, 1.0])
 def test_expected_failures_weigh_instead_of_ending(tmp_path, terminal):
     """failures='expected': with p(done) = 0.2 (hazard 2: 1 - 0.8^2 = 0.36), a step whose ending
     would be a failure (terminal reward -1) never ends; it pays 0.64 * 0.05 + 0.36 * -1 and

@@ -494,6 +494,10 @@ def test_penetration_smoke_pipeline(tmp_path, monkeypatch):
     assert "failure_hazard" not in head and (head["decisions"], head["failures"]) == (cal["decisions"], cal["failures"])
     assert head["sum_p_failure"] <= cal["sum_p_failure"] and head["predicted_success_rate"] >= cal["predicted_success_rate"]
     assert "the done head alone (no failure hazard or pessimism)" in res.stdout
+    # the dream's own rollouts of the controller: its endings' shares, read with its settings and as fitted
+    for d in (cal["dream_rollouts"], head["dream_rollouts"]):
+        assert d["episodes"] == 1000 and abs(d["success_rate"] + d["failure_rate"] + d["limit_rate"] - 1) < 1e-9
+    assert "evaluate: the controller in the dream (no shield; the dream: success" in res.stdout
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
     assert (ck / "routes.png").stat().st_size > 5000 and "routes.png:" in res.stdout
     # the last round's controller is an ensemble of 3, each member from round 1's controller with

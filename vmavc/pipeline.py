@@ -327,6 +327,11 @@ def evaluate(cfg: RunConfig) -> dict:
                         (("success", "chance_at_success"), ("failure", "chance_at_failure")) if c.get(k) is not None))
         if "done_head" in c:  # the same of M's done head alone, without the dream's hazard or pessimism
             print(f"evaluate: the done head alone (no failure hazard or pessimism): {_chance_text(c['done_head'])}")
+        if "dream_rollouts" in c:  # the controller alone, flown in the dream from its own starts
+            print("evaluate: the controller in the dream (no shield; " + "; ".join(
+                f"{what}: success {100 * d['success_rate']:.1f}%, failure {100 * d['failure_rate']:.1f}%"
+                for what, d in (("the dream", c["dream_rollouts"]), ("the done head alone", c["done_head"]["dream_rollouts"])))
+                + f"; over {c['dream_rollouts']['episodes']} dream episodes each)")
     if "shield" in r:
         sh = r["shield"]
         print(f"evaluate: the shield ({sh['horizon']} decisions ahead, margin {sh['margin']}) "

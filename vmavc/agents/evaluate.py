@@ -284,25 +284,54 @@ def evaluate_policy(env: str, obs: str, policy: str, episodes: int, seed: int) -
     return out
 
 
+DREAM_RATE_EPISODES = 1000
+"""dream episodes behind the dream's own outcome rates (:func:`dream_outcomes`): a rate's
+standard error at most 1.6 points"""
+
+
 @torch.no_grad()
-def evaluate_dream(agent: Agent, episodes: int = 256, seed: int = 0, temperature: float = 1.0) -> dict:
-    """The same greedy controller in the dream: mean return of ``episodes`` dream episodes."""
-    env = DreamVecEnv(model=agent.mdn, num_envs=episodes, temperature=temperature, as_tensors=True, seed=seed)
+def evaluate_dream(agent: Agent, episodes: int = 256, seed: int = 0, temperature: float = 1.0,
+                   chance: dict | None = None) -> dict:
+    """The same greedy controller in the dream: mean return of ``episodes`` dream episodes, the
+    dream drawing its endings with ``chance`` (``done_prob``'s settings; none: M as fitted). Where
+    M has a terminal-reward head, also each episode's ending: ``failure`` (a step paid a negative
+    terminal reward: the dream's failures), ``other`` (any other ending) or ``limit`` (the time
+    limit)."""
+    env = DreamVecEnv(model=agent.mdn, num_envs=episodes, temperature=temperature, as_tensors=True, seed=seed,
+                      **(chance or {}))
     obs, _ = env.reset(seed=seed)
     Z = env.z_dim
     ret = torch.zeros(episodes)
     finished = torch.zeros(episodes, dtype=torch.bool)
     final = torch.zeros(episodes)
+    failed = torch.zeros(episodes, dtype=torch.bool)
+    other = torch.zeros(episodes, dtype=torch.bool)
     for _ in range(env.max_episode_steps):
         a = agent.controller.act(obs[:, :Z], obs[:, Z:])
         obs, r, term, trunc, _ = env.step(a)
         ret += torch.where(finished, torch.zeros_like(r), r)
         done = (term | trunc) & ~finished
+        ending = term & ~finished  # a terminal step is paid the terminal head's reward: its sign tells the ending
+        failed |= ending & (r < 0)
+        other |= ending & (r >= 0)
         final[done] = ret[done]
         finished |= done
         if finished.all():
             break
-    return {"dream_returns": final.tolist(), "dream_mean_return": float(final.mean())}
+    out = {"dream_returns": final.tolist(), "dream_mean_return": float(final.mean())}
+    if agent.mdn.terminal_reward:
+        out["endings"] = ["failure" if f else "other" if o else "limit" for f, o in zip(failed.tolist(), other.tolist())]
+    return out
+
+
+def dream_outcomes(agent: Agent, seed: int, chance: dict | None = None, episodes: int = DREAM_RATE_EPISODES) -> dict:
+    """The dream's own prediction of the agent's outcome rates: the greedy controller flown for
+    ``episodes`` dream episodes from the dream's starts (the training episodes' first frames),
+    the endings drawn with ``chance`` (:func:`evaluate_dream`), the shares of its successes (an
+    ending paid a non-negative terminal reward), failures and time limits."""
+    endings = evaluate_dream(agent, episodes, seed=seed, chance=chance)["endings"]
+    return {"episodes": episodes, "success_rate": endings.count("other") / episodes,
+            "failure_rate": endings.count("failure") / episodes, "limit_rate": endings.count("limit") / episodes}
 
 
 def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int = 3) -> Path | None:
@@ -332,7 +361,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     report's ``calibration`` sets the dream's chances along the agent's real episodes (``chance``:
     the dream's own ``done_prob`` settings, its failure hazard and pessimism) against what
     happened (:func:`ending_calibration`), and its ``done_head`` the done head's own chances
-    (member 0's, without the hazard or the pessimism) against the same."""
+    (member 0's, without the hazard or the pessimism) against the same; each with its
+    ``dream_rollouts``, the dream's own outcome rates for the controller (:func:`dream_outcomes`:
+    the controller alone, without the shield, from the dream's starts)."""
     if episodes <= 0:
         raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
     run = Run(ckpt_dir)
@@ -381,8 +412,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     }
     report.update({k: v for k, v in summarise(spec, real["returns"], real["lengths"], real["infos"]).items()
                    if k not in ("mean_return", "mean_length")})
-    if "calibration" in real:
-        report["calibration"] = real["calibration"]
+    if "calibration" in real:  # the dream's own rollouts of the agent beside its chances along the real routes
+        report["calibration"] = {**real["calibration"], "dream_rollouts": dream_outcomes(agent, seed, chance)}
+        report["calibration"]["done_head"] = {**real["calibration"]["done_head"], "dream_rollouts": dream_outcomes(agent, seed)}
     if member_reports:
         report["members"] = member_reports
     if shield:
