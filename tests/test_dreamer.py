@@ -167,14 +167,19 @@ def test_cells_gather_by_seed_replace_a_rerun_and_refuse_another_recipe(tmp_path
     assert [c["mean_return"] for c in data["cells"]] == [15.0, 25.0]
     (point,) = points_of_cells(data, "cells")
     assert point["method"] == "dreamerv3" and point["seeds"] == [1, 2]
-    # another budget, another machine, other reset seeds, a missing record: refused, the file unchanged
+    # a cell trained on another machine joins, naming its own; the file's machine stays its first cells'
+    a5 = _trained(tmp_path, 5)
+    dreamer.cell(a5, _flown(tmp_path, 5, [7.0], 1_000_005), cells, machine="machine Y")
+    data = json.loads(cells.read_text())
+    assert [c["machine"] for c in data["cells"]] == ["machine X", "machine X", "machine Y"]
+    assert data["machine"] == "machine X"
+    # another budget, other reset seeds, a missing record: refused, the file unchanged
     before = cells.read_text()
     other = _trained(tmp_path / "b", 3, steps=5_000)
     with pytest.raises(VmavcError, match="steps=5000"):
         dreamer.cell(other, _flown(tmp_path / "b", 3, [9.0], 1_000_003), cells)
     a4 = _trained(tmp_path, 4)
-    with pytest.raises(VmavcError, match="machine"):
-        dreamer.cell(a4, _flown(tmp_path, 4, [9.0], 1_000_004), cells, machine="machine Y")
+    _flown(tmp_path, 4, [9.0], 1_000_004)
     with pytest.raises(VmavcError, match="base seed 1000004, not 7"):
         dreamer.cell(a4, tmp_path / "seed4" / "eval_test.json", cells, base_seed=7)
     a4.with_suffix(".json").unlink()

@@ -426,7 +426,8 @@ def cell(agent: Path, evaluation: Path, cells: Path, *, base_seed: int | None = 
     of :mod:`vmavc.lab.curve`), replacing the cell of the same seed; written atomically. Refused: an
     agent without its training record, an evaluation that does not name its reset seeds (or
     names others than ``base_seed``), a cell whose recipe (:data:`CELL_SAME`) differs from the
-    file's."""
+    file's. Each cell names the machine that trained it (``machine``, default this one's: its
+    training time holds there only); the file's ``machine`` is its first cells'."""
     from vmavc.io import atomic_write_json
     from vmavc.version import machine as this_machine
 
@@ -445,7 +446,7 @@ def cell(agent: Path, evaluation: Path, cells: Path, *, base_seed: int | None = 
     new = {"seed": ident["seed"], "real_env_steps": rec["real_env_steps"], **summary,
            "reset_seeds": f"episode_seed({base}, i)", "gradient_steps": rec["gradient_steps"],
            "train_seconds": rec["seconds"], "resumes": rec["resumes"], "identity": ident, "changes": rec["changes"],
-           "overrides": rec["overrides"]}
+           "overrides": rec["overrides"], "machine": machine or this_machine()}
     data = json.loads(Path(cells).read_text()) if Path(cells).exists() else {
         "env": ident["env"], "method": "dreamerv3", "note": note or "", "machine": machine or this_machine(), "cells": []}
     if data.get("env") != ident["env"] or data.get("method") != "dreamerv3":
@@ -455,8 +456,6 @@ def cell(agent: Path, evaluation: Path, cells: Path, *, base_seed: int | None = 
         if differ:
             raise VmavcError(f"{cells}: seed {ident['seed']}'s {', '.join(f'{k}={ident.get(k)!r}' for k in differ)} differ "
                              f"from seed {old['seed']}'s (one cells file is one budget and recipe)")
-    if machine and data.get("machine") != machine:
-        raise VmavcError(f"{cells} was measured on {data.get('machine')!r}, not {machine!r}")
     data["cells"] = sorted([c for c in data["cells"] if c["seed"] != ident["seed"]] + [new], key=lambda c: c["seed"])
     if note:
         data["note"] = note
