@@ -226,8 +226,9 @@ class PGPEScalar(ESRow):
 
 def exact_budget(cfg: "LabConfig") -> bool:
     """Whether the run's rounds use exactly its budget in steps (``--data.steps`` with
-    ``--rounds.steps``: the last round ends at the budget), so that the budget alone, without the
-    world model's data, gives the real env steps a model-free row is trained on."""
+    ``--rounds.steps``: the last round ends at the budget, or less than one action repeat under
+    it), so that the budget alone, without the world model's data, gives the real env steps a
+    model-free row is trained on."""
     return cfg.rounds.rounds > 0 and cfg.data.steps is not None and cfg.rounds.steps is not None
 
 
