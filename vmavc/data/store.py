@@ -83,7 +83,8 @@ _EPISODE_DTYPES = {
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+    # microseconds: the rounds compare files by this stamp, and a fast machine grows a file twice in one second
+    return datetime.now(timezone.utc).isoformat(timespec="microseconds")
 
 
 @dataclass
