@@ -294,9 +294,9 @@ def evaluate_dream(agent: Agent, episodes: int = 256, seed: int = 0, temperature
                    chance: dict | None = None) -> dict:
     """The same greedy controller in the dream: mean return of ``episodes`` dream episodes, the
     dream drawing its endings with ``chance`` (``done_prob``'s settings; none: M as fitted). Where
-    M has a terminal-reward head, also each episode's ending: ``failure`` (a step paid a negative
-    terminal reward: the dream's failures), ``other`` (any other ending) or ``limit`` (the time
-    limit)."""
+    M has a terminal-reward head, also how many episodes ended in a ``failure`` (a step paid a
+    negative terminal reward: the dream's failures) and in any ``other`` ending; the rest met the
+    time limit."""
     env = DreamVecEnv(model=agent.mdn, num_envs=episodes, temperature=temperature, as_tensors=True, seed=seed,
                       **(chance or {}))
     obs, _ = env.reset(seed=seed)
@@ -320,7 +320,7 @@ def evaluate_dream(agent: Agent, episodes: int = 256, seed: int = 0, temperature
             break
     out = {"dream_returns": final.tolist(), "dream_mean_return": float(final.mean())}
     if agent.mdn.terminal_reward:
-        out["endings"] = ["failure" if f else "other" if o else "limit" for f, o in zip(failed.tolist(), other.tolist())]
+        out["endings"] = {"failure": int(failed.sum()), "other": int(other.sum())}
     return out
 
 
@@ -329,9 +329,9 @@ def dream_outcomes(agent: Agent, seed: int, chance: dict | None = None, episodes
     ``episodes`` dream episodes from the dream's starts (the training episodes' first frames),
     the endings drawn with ``chance`` (:func:`evaluate_dream`), the shares of its successes (an
     ending paid a non-negative terminal reward), failures and time limits."""
-    endings = evaluate_dream(agent, episodes, seed=seed, chance=chance)["endings"]
-    return {"episodes": episodes, "success_rate": endings.count("other") / episodes,
-            "failure_rate": endings.count("failure") / episodes, "limit_rate": endings.count("limit") / episodes}
+    n = evaluate_dream(agent, episodes, seed=seed, chance=chance)["endings"]
+    return {"episodes": episodes, "success_rate": n["other"] / episodes, "failure_rate": n["failure"] / episodes,
+            "limit_rate": (episodes - n["other"] - n["failure"]) / episodes}
 
 
 def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int = 3) -> Path | None:
