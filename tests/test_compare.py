@@ -145,8 +145,8 @@ def test_compare_trains_and_evaluates_every_method_on_the_held_out_range(compare
     dqn = per["methods"]["sb3_dqn"]["train"]
     # the world model's real steps: DQN (one env) stops on the step that reaches them
     assert dqn["identity"]["steps"] == budget and dqn["real_env_steps"] == dqn["decisions"] == budget
-    ppo = per["methods"]["sb3_ppo"]["train"]  # PPO's 8 envs step together: up to 7 steps over
-    assert ppo["identity"]["steps"] == budget and budget <= ppo["real_env_steps"] < budget + 8
+    ppo = per["methods"]["sb3_ppo"]["train"]  # PPO's 8 envs step together: stopped up to 7 steps under
+    assert ppo["identity"]["steps"] == budget and budget - 8 < ppo["real_env_steps"] <= budget
     assert per["methods"]["sb3_dream"]["train"]["dream_steps"] >= 1024  # at least the smoke PPO's dream steps
     from vmavc.agents.ppo import SNAPSHOTS
 
@@ -227,8 +227,8 @@ def test_model_free_rows_on_a_fresh_seed_collect_the_real_data_and_train_no_worl
     assert not any((ck / n).exists() for n in ("vae.pt", "mdnrnn.pt", "eval.json"))
     rep = json.loads((ck / "compare.json").read_text())
     assert list(rep["methods"]) == ["random", "sb3_ppo_10x"] and rep["methods"]["random"]["episodes"] == 3
-    ppo = rep["methods"]["sb3_ppo_10x"]["train"]  # 10x the data's env steps (8 envs step together: up to 7 over)
-    assert ppo["identity"]["steps"] == 10 * budget and 10 * budget <= ppo["real_env_steps"] < 10 * budget + 8
+    ppo = rep["methods"]["sb3_ppo_10x"]["train"]  # 10x the data's env steps (8 envs step together: up to 7 under)
+    assert ppo["identity"]["steps"] == 10 * budget and 10 * budget - 8 < ppo["real_env_steps"] <= 10 * budget
     cost = json.loads((tmp_path / "cartpole" / "comparison.json").read_text())["cost"]["sb3_ppo_10x"]
     assert cost["real_env_steps"] == [ppo["real_env_steps"]]
     called = []
@@ -257,7 +257,7 @@ def test_model_free_rows_on_a_budget_the_rounds_use_exactly_need_no_world_model(
     assert not any((ck / n).exists() for n in ("vae.pt", "mdnrnn.pt", "eval.json"))
     assert json.loads((ck / "config.json").read_text())["config"]["data"]["steps"] == 1000
     ppo = json.loads((ck / "compare.json").read_text())["methods"]["sb3_ppo"]["train"]
-    assert ppo["identity"]["steps"] == 1000 and 1000 <= ppo["real_env_steps"] < 1000 + 8
+    assert ppo["identity"]["steps"] == 1000 and 1000 - 8 < ppo["real_env_steps"] <= 1000
     cfg = resolve("cartpole", "smoke", {"data": {"episodes": None, "steps": 1000}, "rounds": {"rounds": 1, "episodes": 1}},
                   root=tmp_path / "r", seed=1)
     with pytest.raises(VmavcError, match="not known yet"):
@@ -393,6 +393,54 @@ def test_model_free_rows_carry_over_to_a_comparison_on_new_world_models(tmp_path
     line = one_error_line(run_inproc("compare.py", *args, "--methods", "random", folder="tools"))
     assert "--carry" in line and "is the comparison of 'cartpole'" in line
     line = one_error_line(run_inproc("compare.py", "--env", "acrobot", "--carry", src, folder="tools"))
+    assert "it needs --into" in line
+
+
+def test_dreamer_cells_trained_apart_join_a_comparison_on_their_world_models_steps(tmp_path):
+    """--into with --dreamer-cells: DreamerV3 cells (python -m vmavc.lab.dreamer cell) join a
+    comparison as its dreamerv3 row, each on a seed it holds, with the cell's outcomes, steps and
+    time; a cell on other episodes, on another budget than its seed's world model or on a seed the
+    comparison lacks is refused, and the file is left as it was."""
+    from vmavc.lab import compare
+
+    ev = {"name": "test", "episodes": 2, "base_seeds": {"3": 1000003, "4": 1000004}}
+    old = [{"seed": 3, "methods": {"vmavc": {**_cell(1.3), "success_rate": 0.9}}},
+           {"seed": 4, "methods": {"vmavc": {**_cell(1.2), "success_rate": 0.8}}}]
+    keys = ("mean_return", "success_rate")
+    comparison = {"env": "penetration", "seeds": [3, 4], "methods": {"vmavc": compare.METHODS["vmavc"]},
+                  "evaluation": ev, "aggregate": compare.aggregate(old, ("vmavc",), keys),
+                  "cost": compare.costs(old, ("vmavc",), {3: 95557, 4: 99846}),
+                  "per_seed": [{"seed": r["seed"], **r["methods"]} for r in old]}
+    into, cells = tmp_path / "comparison.json", tmp_path / "dreamerv3_cells.json"
+    into.write_text(json.dumps(comparison))
+    ident = {"algo": "dreamer_v3", "env": "penetration", "obs": "ego4zt", "steps": 95557, "seed": 3}
+    cell = {"seed": 3, "real_env_steps": 95557, "mean_return": -0.5, "success_rate": 0.25, "episodes": 2,
+            "reset_seeds": "episode_seed(1000003, i)", "gradient_steps": 715, "train_seconds": 6000.0, "resumes": 1,
+            "identity": ident, "changes": {}, "overrides": [], "machine": "machine D"}
+    cells.write_text(json.dumps({"env": "penetration", "method": "dreamerv3", "cells": [cell]}))
+    args = ("compare.py", "--env", "penetration", "--runs", tmp_path / "runs", "--into", into, "--dreamer-cells", cells)
+    out = run_inproc(*args, folder="tools")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert "merged: seed 3 dreamerv3" in out.stdout
+    got = json.loads(into.read_text())
+    assert list(got["methods"]) == ["vmavc", "dreamerv3"]
+    assert got["aggregate"]["success_rate"]["dreamerv3"]["per_seed"] == [0.25]
+    assert got["aggregate"]["success_rate"]["vmavc"]["per_seed"] == [0.9, 0.8]  # unchanged
+    assert got["cost"]["dreamerv3"] == {"seeds": [3], "real_env_steps": [95557], "dream_steps": [None], "seconds": [6000.0]}
+    assert got["per_seed"][0]["dreamerv3"]["train"]["gradient_steps"] == 715
+    assert got["per_seed"][0]["dreamerv3"]["train"]["machine"] == "machine D"
+    compare.check_aggregates(got)
+    before = into.read_text()
+    for bad, message in (({"reset_seeds": "episode_seed(1003, i)"}, "not the comparison's 2 episode_seed(1000003, i)"),
+                         ({"episodes": 200}, "flown on 200 episodes"),
+                         ({"identity": {**ident, "steps": 33000}}, "budget is 33000 real env steps, not its world model's 95557"),
+                         ({"seed": 7}, "seed 7 is not one of the comparison's seeds [3, 4]")):
+        cells.write_text(json.dumps({"env": "penetration", "method": "dreamerv3", "cells": [{**cell, **bad}]}))
+        assert message in one_error_line(run_inproc(*args, folder="tools"))
+    cells.write_text(json.dumps({"env": "cartpole", "method": "dreamerv3", "cells": [cell]}))
+    assert "not dreamerv3 of 'penetration'" in one_error_line(run_inproc(*args, folder="tools"))
+    assert into.read_text() == before
+    line = one_error_line(run_inproc("compare.py", "--env", "penetration", "--dreamer-cells", cells, folder="tools"))
     assert "it needs --into" in line
 
 

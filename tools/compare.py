@@ -14,6 +14,8 @@ Fig. 7's ``critics.png`` (AVF against MLP critic) and the first seed's ``attenti
         --carry docs/results/acrobot/comparison.json --methods sb3_ppo sb3_dqn random   # rows of other world models
     python tools/compare.py --env penetration --seeds 3 --into docs/results/penetration/comparison.json \
         --cells vmc_cma pgpe_vob sb3_dream   # rows run later on the same world model, rebuilt by its pipeline
+    python tools/compare.py --env penetration --into docs/results/penetration/comparison.json \
+        --dreamer-cells docs/results/penetration/dreamerv3_cells.json   # DreamerV3 trained and flown apart
 """
 
 from __future__ import annotations
@@ -81,6 +83,10 @@ class Config(LabConfig):
     """with --into: take the cells from this other comparison.json of the env (e.g. one on the
     world models of an earlier default) instead of the seeds' compare.json files: the --methods
     on --seeds, model-free rows only, as their controllers do not depend on the world models"""
+    dreamer_cells: Path | None = None
+    """with --into: take the dreamerv3 row's cells from this cells file (python -m vmavc.lab.dreamer cell:
+    DreamerV3 trained and flown apart) instead of the seeds' compare.json files; each cell on a seed the
+    comparison holds, flown on its episodes, on its world model's real env steps"""
     aggregate_only: bool = False
     """train and evaluate nothing: aggregate what each seed's compare.json already holds (every
     method measured on any of the seeds; --methods is ignored)"""
@@ -158,16 +164,26 @@ def merge_into(cfg: Config, folder: Path) -> dict:
     if cfg.aggregate_only:
         raise VmavcError("--into and --aggregate-only are two ways to aggregate: give one")
     comparison = read_comparison(cfg.into, "--into", cfg.env)
-    if cfg.carry is None:
-        reports = seed_reports(cfg, folder)
+    if cfg.carry is not None and cfg.dreamer_cells is not None:
+        raise VmavcError("--carry and --dreamer-cells are two sources of cells: give one")
+    if cfg.dreamer_cells is not None:
+        from vmavc.lab import dreamer
+
+        if not cfg.dreamer_cells.is_file():
+            raise VmavcError(f"--dreamer-cells {cfg.dreamer_cells}: no such cells file")
+        reports = dreamer.comparison_reports(json.loads(cfg.dreamer_cells.read_text()), comparison,
+                                             f"--dreamer-cells {cfg.dreamer_cells}")
+        only: tuple[str, ...] = ("dreamerv3",)  # a merge needs no sheeprl: the row's check is not asked for
     else:
-        reports = compare.carried_reports(read_comparison(cfg.carry, "--carry", cfg.env), cfg.methods, cfg.seeds)
+        reports = seed_reports(cfg, folder) if cfg.carry is None else compare.carried_reports(
+            read_comparison(cfg.carry, "--carry", cfg.env), cfg.methods, cfg.seeds)
+        only = compare.check_methods(cfg.cells, cfg.env) if cfg.cells else ()
     new = {}
     if cfg.new_seeds:
-        if cfg.carry is not None:
-            raise VmavcError("--new-seeds adds seeds from their own runs under --runs, not from --carry")
+        if cfg.carry is not None or cfg.dreamer_cells is not None:
+            raise VmavcError("--new-seeds adds seeds from their own runs under --runs, not from --carry or --dreamer-cells")
         new = {s: world_steps(Run.of_seed(folder, s, cfg.env)) for s in cfg.seeds if s not in comparison["seeds"]}
-    merged = compare.merge_cells(comparison, reports, compare.check_methods(cfg.cells, cfg.env) if cfg.cells else (), new)
+    merged = compare.merge_cells(comparison, reports, only, new)
     if new:  # Fig. 7's curves of the new seeds' two PPO runs join the comparison's, in its order of seeds
         curves = compare.critic_curves([Run.of_seed(folder, s, cfg.env) for s in merged["seeds"] if s in new])
         old = comparison.get("critic_curves") or {"avf": [], "mlp": [], "real": {"avf": [], "mlp": []}}
@@ -188,6 +204,8 @@ def main(cfg: Config) -> dict:
     folder = cfg.runs / cfg.env
     if cfg.carry is not None and cfg.into is None:
         raise VmavcError("--carry gives the cells of a merge: it needs --into")
+    if cfg.dreamer_cells is not None and cfg.into is None:
+        raise VmavcError("--dreamer-cells gives the cells of a merge: it needs --into")
     if cfg.into is not None:  # reads the seeds' reports, writes only --into
         return merge_into(cfg, folder)
     methods = compare.check_methods(cfg.methods, cfg.env)

@@ -463,6 +463,42 @@ def cell(agent: Path, evaluation: Path, cells: Path, *, base_seed: int | None = 
     return new
 
 
+CELL_RECORD = ("seed", "real_env_steps", "reset_seeds", "gradient_steps", "train_seconds", "resumes", "identity",
+               "changes", "overrides", "machine")
+"""a cell's training record: the rest of a cell is its evaluation's summary"""
+
+
+def comparison_reports(cells: dict, comparison: dict, source: str = "the cells file") -> list[dict]:
+    """The DreamerV3 cells of a cells file (:func:`cell`) as the per-seed reports that
+    :func:`vmavc.lab.compare.merge_cells` takes: its ``dreamerv3`` row of a comparison, each cell
+    on a seed the comparison holds. Refused: cells of another env, a seed the comparison lacks, a
+    cell flown on other episodes (its reset seeds' base or their number), and a cell whose budget
+    is not that seed's world model's real env steps (the row's meaning: the same real steps)."""
+    from vmavc.lab.compare import episodes_of, world_steps_of
+
+    if cells.get("method") != "dreamerv3" or cells.get("env") != comparison["env"]:
+        raise VmavcError(f"{source} holds {cells.get('method')} cells of {cells.get('env')!r}, "
+                         f"not dreamerv3 of {comparison['env']!r}")
+    world, out = world_steps_of(comparison), []
+    for c in cells["cells"]:
+        seed = c["seed"]
+        if seed not in comparison["seeds"]:
+            raise VmavcError(f"{source}: seed {seed} is not one of the comparison's seeds {comparison['seeds']}")
+        where = episodes_of(comparison, seed)
+        if c["reset_seeds"] != f"episode_seed({where['base_seed']}, i)" or c.get("episodes") != where["episodes"]:
+            raise VmavcError(f"{source}: seed {seed} was flown on {c.get('episodes')} episodes {c['reset_seeds']}, not "
+                             f"the comparison's {where['episodes']} episode_seed({where['base_seed']}, i)")
+        if c["identity"]["steps"] != world.get(seed):
+            raise VmavcError(f"{source}: seed {seed}'s budget is {c['identity']['steps']} real env steps, not its world "
+                             f"model's {world.get(seed)}")
+        summary = {k: v for k, v in c.items() if k not in CELL_RECORD}
+        train = {"identity": c["identity"], "real_env_steps": c["real_env_steps"], "gradient_steps": c["gradient_steps"],
+                 "seconds": c["train_seconds"], "resumes": c["resumes"], "machine": c["machine"]}
+        out.append({"seed": seed, "env": comparison["env"], "evaluation": where,
+                    "methods": {"dreamerv3": {**summary, "train": train}}})
+    return out
+
+
 def _cell_here(a) -> None:
     new = cell(Path(a.agent), Path(a.eval), Path(a.cells), base_seed=a.base_seed, machine=a.machine, note=a.note)
     print(f"dreamerv3 cell: seed {new['seed']}, {new['real_env_steps']} real env steps, mean return "
