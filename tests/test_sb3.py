@@ -112,9 +112,9 @@ def test_model_free_budget_counts_env_steps_not_decisions(tmp_path, env, repeat)
 
     obs = get_spec(env).default_obs
     meta = model_free.train("dqn", env, obs, 240, tmp_path / "dqn.zip", seed=0)
-    # one env: training stops on the step that brings the env steps to the budget; CartPole's
-    # random episodes end every ~20 steps, so a count that missed a reset would run long
-    assert 240 <= meta["real_env_steps"] < 240 + repeat
+    # one env: training stops before a decision could pass the budget (less than one repeat under
+    # it); CartPole's random episodes end every ~20 steps, so a count that missed a reset would run long
+    assert 240 - repeat < meta["real_env_steps"] <= 240
     if repeat == 1:
         assert meta["decisions"] == meta["real_env_steps"] == 240
     else:  # 4 env steps a decision (fewer only on an episode's last one)

@@ -5,7 +5,8 @@ the comparison's evaluation episodes through the one real-env loop.
 The observation is the env's pixel preset (the frame the VAE sees, e.g. CartPole's 48x80
 strip, with its action repeat), so the model-free rows differ from VMAV-C only in how they
 learn. The budget counts env steps, as the world model's data does (with an action repeat of k
-a decision plays up to k of them): training stops when the env steps played reach it. Settings: RL Zoo's
+a decision plays up to k of them): training stops before the next step could pass it, as the
+world model's collection does. Settings: RL Zoo's
 Atari defaults for both, scaled to a budget of tens of thousands of steps (DQN: replay as
 large as the budget up to RL Zoo's Atari 100,000 transitions, learning from step 1,000, the
 target net every 1,000 steps, exploration over the first 10%).
@@ -135,6 +136,10 @@ def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0
     from stable_baselines3.common.vec_env import VecFrameStack
 
     cls, s = _algo(algo), settings(algo, steps)
+    repeat = get_spec(env).preset(obs).action_repeat
+    if steps < s["n_envs"] * repeat:
+        raise VmavcError(f"sb3 {algo}: a budget of {steps} env steps is less than one step of its {s['n_envs']} envs "
+                         f"({s['n_envs'] * repeat} env steps at an action repeat of {repeat})")
     identity = {"algo": algo, "env": env, "obs": obs, "steps": int(steps), "seed": seed, "n_stack": N_STACK,
                 "n_envs": s["n_envs"], "kwargs": s["kwargs"]}
     part = Partial(out)
@@ -153,7 +158,7 @@ def train(algo: str, env: str, obs: str, steps: int, out: Path, *, seed: int = 0
         if state.get("replay"):
             model.load_replay_buffer(part.folder / state["replay"])
         print(f"sb3 {algo}: resuming {out.name} after {state['env_steps']} of {steps} env steps (resume {resumes})")
-    budget = _EnvStepBudget(int(steps), s["n_envs"], f"sb3 {algo} (real env)" if progress else None,
+    budget = _EnvStepBudget(int(steps), s["n_envs"], f"sb3 {algo} (real env)" if progress else None, repeat=repeat,
                             start=state, save=lambda b, sec: part.save(model, identity, b, sec, resumes), every=save_every)
     model.learn(total_timesteps=int(steps) - model.num_timesteps, callback=budget,  # a decision is at least one env step
                 reset_num_timesteps=state is None)  # resumed: SB3's schedules go on over the same total
@@ -247,9 +252,11 @@ def save_model(model, out: Path, meta: dict) -> dict:
 
 
 def _EnvStepBudget(budget: int, n_envs: int, desc: str | None, start: dict | None = None, save=None,
-                   every: float = SAVE_EVERY):
+                   every: float = SAVE_EVERY, repeat: int = 1):
     """An SB3 callback that counts the env steps played (each env's ``info["env_steps"]``,
-    below any action repeat) and stops training when they reach ``budget``; a tqdm bar over
+    below any action repeat) and stops training before the next step of the ``n_envs`` envs could
+    pass ``budget`` (each decision plays up to ``repeat`` env steps): the budget is never exceeded,
+    and training stops less than ``n_envs * repeat`` env steps under it; a tqdm bar over
     them when ``desc`` is given (SB3's own bar needs ``rich``). ``episodes``: each finished
     training episode's (env steps played when it ended, its return from SB3's ``Monitor``).
     ``start``: a partial save's counts to go on from; ``save(callback, seconds)`` is called at the
@@ -281,10 +288,11 @@ def _EnvStepBudget(budget: int, n_envs: int, desc: str | None, start: dict | Non
                 self.last[i] = 0 if done else n  # the next step's count starts after the reset
                 if done and "episode" in info:
                     self.episodes.append((self.env_steps, float(info["episode"]["r"])))
-            if self.bar is not None and (self.n_calls % 256 == 0 or self.env_steps >= budget):
+            go_on = self.env_steps + n_envs * repeat <= budget
+            if self.bar is not None and (self.n_calls % 256 == 0 or not go_on):
                 self.bar.n = min(self.env_steps, budget)
                 self.bar.refresh()
-            return self.env_steps < budget
+            return go_on
 
         def _on_rollout_start(self) -> None:
             # between rollouts every step played is in the model (PPO trained on it, DQN's replay holds it)
