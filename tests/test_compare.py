@@ -401,7 +401,7 @@ def test_dreamer_cells_trained_apart_join_a_comparison_on_their_world_models_ste
     comparison as its dreamerv3 row, each on a seed it holds, with the cell's outcomes, steps and
     time; a cell on other episodes, on another budget than its seed's world model or on a seed the
     comparison lacks is refused, and the file is left as it was."""
-    from vmavc.lab import compare
+    from vmavc.lab import compare, dreamer
 
     ev = {"name": "test", "episodes": 2, "base_seeds": {"3": 1000003, "4": 1000004}}
     old = [{"seed": 3, "methods": {"vmavc": {**_cell(1.3), "success_rate": 0.9}}},
@@ -439,6 +439,9 @@ def test_dreamer_cells_trained_apart_join_a_comparison_on_their_world_models_ste
         assert message in one_error_line(run_inproc(*args, folder="tools"))
     cells.write_text(json.dumps({"env": "cartpole", "method": "dreamerv3", "cells": [cell]}))
     assert "not dreamerv3 of 'penetration'" in one_error_line(run_inproc(*args, folder="tools"))
+    with pytest.raises(Exception, match="no model-based row on seed 3"):  # no world model: no budget to hold it to
+        dreamer.comparison_reports({"env": "penetration", "method": "dreamerv3", "cells": [cell]},
+                                   {**comparison, "cost": {}})
     assert into.read_text() == before
     line = one_error_line(run_inproc("compare.py", "--env", "penetration", "--dreamer-cells", cells, folder="tools"))
     assert "it needs --into" in line

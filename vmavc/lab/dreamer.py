@@ -488,7 +488,10 @@ def comparison_reports(cells: dict, comparison: dict, source: str = "the cells f
         if c["reset_seeds"] != f"episode_seed({where['base_seed']}, i)" or c.get("episodes") != where["episodes"]:
             raise VmavcError(f"{source}: seed {seed} was flown on {c.get('episodes')} episodes {c['reset_seeds']}, not "
                              f"the comparison's {where['episodes']} episode_seed({where['base_seed']}, i)")
-        if c["identity"]["steps"] != world.get(seed):
+        if world.get(seed) is None:
+            raise VmavcError(f"{source}: the comparison has no model-based row on seed {seed}, so no world model's "
+                             "real env steps to hold the cell's budget against")
+        if c["identity"]["steps"] != world[seed]:
             raise VmavcError(f"{source}: seed {seed}'s budget is {c['identity']['steps']} real env steps, not its world "
                              f"model's {world.get(seed)}")
         summary = {k: v for k, v in c.items() if k not in CELL_RECORD}
