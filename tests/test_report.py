@@ -140,3 +140,24 @@ def test_table_1_at_the_default_budget_takes_each_rows_point_within_it(tmp_path)
             "| random actions (floor) | 22.7 [21.9, 23.2] |\n") in table
     assert "Acrobot" not in table and "DQN" not in table
     assert report.default_budget_table(tmp_path, ["acrobot"]) == []
+
+
+def test_dreamers_cells_are_listed_with_their_config_ratio_steps_and_time(tmp_path):
+    """Each DreamerV3 cell of RUNS/<env>/dreamerv3_cells.json on a line of its own: its real env
+    steps, replay ratio, gradient steps, training time, machine and result (the penetration
+    mission's success rate in %); the settings changed from sheeprl's config named once."""
+    ident = {"sheeprl": "0.8.4", "size": "XS", "replay_ratio": 0.03125}
+    common = {"gradient_steps": 715, "train_seconds": 6012.4, "resumes": 1, "machine": "machine D",
+              "changes": {"algo.replay_ratio": "the CPU's", "env.num_envs": "1"}, "identity": ident}
+    for env, cell in (("penetration", {"seed": 3, "real_env_steps": 95557, "success_rate": 0.125, "episodes": 200}),
+                      ("acrobot", {"seed": 41, "real_env_steps": 15000, "mean_return": -454.16, "episodes": 100})):
+        (tmp_path / env).mkdir()
+        (tmp_path / env / "dreamerv3_cells.json").write_text(json.dumps(
+            {"env": env, "method": "dreamerv3", "cells": [{**cell, **common}]}))
+    lines = report.dreamer_cells(tmp_path)
+    assert lines[0] == "## DreamerV3's cells"
+    assert "`exp=dreamer_v3 algo=dreamer_v3_XS`" in lines[2] and "`algo.replay_ratio`, `env.num_envs`" in lines[2]
+    rows = [line for line in lines if line.startswith("| ") and "---" not in line][1:]
+    assert rows == ["| Acrobot-v1 | 41 | 15,000 | 0.03125 | 715 | 6,012 | 1 | machine D | -454.2 return (100 episodes) |",
+                    "| vmavc/Penetration-v0 | 3 | 95,557 | 0.03125 | 715 | 6,012 | 1 | machine D | 12.5% success (200 episodes) |"]
+    assert report.dreamer_cells(tmp_path / "acrobot") == []  # no cells: no section

@@ -9,8 +9,9 @@ e.g. success, shot-down and fuel-out rates), each cell with its seeds; per env w
 steps, dream steps, training time), Fig. 7 (AVF against MLP critic: real and dream return and
 value loss over training, drawn beside the report as ``img/critics_<env>.png``), the attention
 weights, the real-against-dream filmstrip, real return against real env steps and the temperature
-sweep where the env's results have them; last, both tables again by seed (every seed named, ``-``
-where a seed has no cell). ``tools/report.py`` is its command line::
+sweep where the env's results have them; DreamerV3's cells one by one (config, replay ratio, real
+steps, time and machine); last, both tables again by seed (every seed named, ``-`` where a seed
+has no cell). ``tools/report.py`` is its command line::
 
     python tools/report.py --runs runs
     python tools/report.py --runs docs/results --out docs/report.md   # the committed report (make report)
@@ -276,6 +277,43 @@ def default_budget_table(runs: Path, envs: list[str]) -> list[str]:
     return lines + ["", "The best trained row's mean per column in bold (none where tied).", ""]
 
 
+DREAMER_CELLS = "dreamerv3_cells.json"
+"""an env's DreamerV3 cells under the runs (``python -m vmavc.lab.dreamer cell``)"""
+
+
+def dreamer_cells(runs: Path) -> list[str]:
+    """Every DreamerV3 cell under ``runs`` (``RUNS/<env>/dreamerv3_cells.json``): its config (sheeprl's
+    published one and the settings changed from it), then per cell the real env steps, the replay
+    ratio, the gradient steps, the training time and the machine that measured it, and the result
+    on the seed's held-out episodes; nothing where there is no cell."""
+    from vmavc.lab import curve as curves
+
+    files = [(e, json.loads(f.read_text())) for e in env_names() if (f := runs / e / DREAMER_CELLS).exists()]
+    files = [(e, d) for e, d in files if d["cells"]]
+    if not files:
+        return []
+    first = files[0][1]["cells"][0]
+    lines = ["## DreamerV3's cells", "",
+             f"sheeprl {first['identity']['sheeprl']}'s `exp=dreamer_v3 algo=dreamer_v3_{first['identity']['size']}`, "
+             "every published setting kept but these (each cell's `changes` in its cells file gives the reason): "
+             + ", ".join(f"`{k}`" for k in first["changes"]) + ". A cell: trained at one thread (`python -m vmavc.lab.dreamer "
+             "train`, resumed from sheeprl's checkpoints after a kill), flown greedy on its seed's held-out episodes "
+             "through vmavc's real-env loop (`evaluate`), gathered by `cell`; its training time holds on its machine "
+             "only.", "",
+             "| env | seed | real env steps | replay ratio | gradient steps | training (s) | resumes | machine | result |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for e, d in files:
+        spec, key = get_spec(e), curves.score_key(e)
+        for c in d["cells"]:
+            value = c.get(key)
+            shown = "-" if value is None else (f"{100 * value:.1f}% {key.removesuffix('_rate')}" if key != "mean_return"
+                                               else f"{_number(value, _threshold(e))} return")
+            lines.append(f"| {spec.gym_id} | {c['seed']} | {c['real_env_steps']:,} | {c['identity']['replay_ratio']:g} | "
+                         f"{c['gradient_steps']:,} | {c['train_seconds']:,.0f} | {c['resumes']} | {c['machine']} | "
+                         f"{shown} ({c['episodes']} episodes) |")
+    return lines + [""]
+
+
 def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None = None) -> str:
     found = found or comparisons(runs)
     lines = ["# Results: VMAV-C against the comparison methods", "",
@@ -316,7 +354,7 @@ def build(runs: Path, found: dict[str, dict] | None = None, out_dir: Path | None
         lines += ["", f"Rates in %; the best trained row per column in bold ({aimed} and the return: highest; the "
                   f"failures: lowest). Evaluation episodes: {ev['episodes']} per seed, {ev['name']} range ({ev[ev['name']]}).",
                   "", *note(found[e]), *cost_table(found[e]), *figures(runs, e, found[e], out_dir or runs)]
-    return "\n".join(lines + by_seed(found))
+    return "\n".join(lines + dreamer_cells(runs) + by_seed(found))
 
 
 # The tables by seed: one line per method, its seeds in one cell (Table 1) or a column (Table 2)
