@@ -119,7 +119,8 @@ def test_the_targets_of_the_paper_budget_on_the_penetration_mission_with_the_dre
     assert "0.035 (0.020, 0.050)" in lines[4] and lines[4].endswith("MISSED")  # shot down, mean over 0.03
     assert "+0.010, -0.040" in lines[5] and lines[5].endswith("MISSED")  # seed 42's prediction 4 points off
     assert "1.20, 0.95" in lines[6] and lines[6].endswith("met")
-    assert "dream's own rollouts" in lines[7] and "-0.020, -0.020" in lines[7] and lines[7].endswith(" ")  # no verdict
+    assert "dream's own rollouts (temperature 1)" in lines[7] and "-0.020, -0.020" in lines[7]  # a second reading
+    assert lines[7].endswith("met")
     assert "-0.100, -0.100" in lines[8] and "0.50, 0.50" in lines[9]  # the done head's own reading, no verdict
     assert lines[10].startswith("seeds >= 5") and lines[10].endswith("MISSED")
     b = tmp_path / "b.json"

@@ -197,7 +197,7 @@ def test_failure_hazard_raises_only_failure_endings(tmp_path, terminal):
 
 
 @pytest.mark.parametrize("terminal", [-1.0, 1.0])
-def test_dream_outcomes_count_each_ending_by_its_terminal_reward(tmp_path, terminal):
+def test_dream_outcomes_count_each_ending_by_its_terminal_reward(tmp_path, terminal, monkeypatch):
     """The dream's own outcome rates: with p(done) = 0.1 every step and 20 steps, an episode
     reaches the limit with chance 0.9^20 and else ends paid the terminal reward: a failure where
     it is negative, another ending (a success) where it is not; the dream's failure hazard of 4
@@ -217,6 +217,13 @@ def test_dream_outcomes_count_each_ending_by_its_terminal_reward(tmp_path, termi
     hazard = dream_outcomes(agent, seed=0, chance={"failure_hazard": 4.0}, episodes=4000)
     want = 1 - (0.9**4) ** MAX_STEPS if terminal < 0 else ended
     assert abs(hazard["failure_rate" if terminal < 0 else "success_rate"] - want) < 0.02
+    assert r["temperature"] == hazard["temperature"] == 1.0  # the dream as PPO trains in it, by default
+    import vmavc.agents.evaluate as evaluate_mod
+
+    seen, dream = [], evaluate_mod.DreamVecEnv
+    monkeypatch.setattr(evaluate_mod, "DreamVecEnv", lambda **k: seen.append(k["temperature"]) or dream(**k))
+    cold = dream_outcomes(agent, seed=0, episodes=100, temperature=0.2)  # a colder dream: its temperature reaches M
+    assert seen == [0.2] and cold["temperature"] == 0.2
 
 
 @pytest.mark.parametrize("terminal", [-1.0, 1.0])

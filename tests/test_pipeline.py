@@ -495,9 +495,21 @@ def test_penetration_smoke_pipeline(tmp_path, monkeypatch):
     assert head["sum_p_failure"] <= cal["sum_p_failure"] and head["predicted_success_rate"] >= cal["predicted_success_rate"]
     assert "the done head alone (no failure hazard or pessimism)" in res.stdout
     # the dream's own rollouts of the controller: its endings' shares, read with its settings and as fitted
-    for d in (cal["dream_rollouts"], head["dream_rollouts"]):
-        assert d["episodes"] == 1000 and abs(d["success_rate"] + d["failure_rate"] + d["limit_rate"] - 1) < 1e-9
-    assert "evaluate: the controller in the dream (no shield; the dream: success" in res.stdout
+    # (at the env's rollout temperature, and in the training dream beside them)
+    for key, temperature in (("dream_rollouts", 0.2), ("dream_rollouts_training", 1.0)):
+        for d in (cal[key], head[key]):
+            assert d["episodes"] == 1000 and abs(d["success_rate"] + d["failure_rate"] + d["limit_rate"] - 1) < 1e-9
+            assert d["temperature"] == temperature
+    assert "evaluate: the controller in the dream at temperature 0.2 (no shield; the dream: success" in res.stdout
+    assert "evaluate: the controller in the dream at temperature 1 (the training dream's) (no shield;" in res.stdout
+    # the temperature sweep of tools/rollout_temperature.py flies the same rollouts: at 0.2 and 1 it gives eval.json's
+    sweep = run_script("rollout_temperature.py", "--env", "penetration", "--root", tmp_path, *SMOKE, "--temperatures",
+                       "0.2", "1.0", "--out", tmp_path / "rt.json", folder="tools", timeout=300)
+    assert sweep.returncode == 0, sweep.stderr[-3000:]
+    rows = json.loads((tmp_path / "rt.json").read_text())["rows"]
+    assert [r["temperature"] for r in rows] == [0.2, 1.0]
+    for r, key in zip(rows, ("dream_rollouts", "dream_rollouts_training")):
+        assert r["the_dream"] == cal[key] and r["done_head"] == head[key]
     assert (ck / "controller_round0.pt").exists() and (ck / "controller_round1.pt").exists()
     assert (ck / "routes.png").stat().st_size > 5000 and "routes.png:" in res.stdout
     # the last round's controller is an ensemble of 3, each member from round 1's controller with

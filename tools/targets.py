@@ -105,8 +105,11 @@ def _calibration_lines(rows: list[dict]) -> list[str]:
              _line(f"every seed's summed p(failure) >= {FAILURES_SEEN} x failures", _ratios_text(cal),
                    all(x is None or x >= FAILURES_SEEN for x in seen))]
     if all("dream_rollouts" in c for c in cal):  # the controller flown in the dream itself, without the shield
-        lines.append(_line("  the dream's own rollouts: predicted - real success",
-                           ", ".join(f"{c['dream_rollouts']['success_rate'] - c['success_rate']:+.3f}" for c in cal), None))
+        gaps = [c["dream_rollouts"]["success_rate"] - c["success_rate"] for c in cal]
+        temps = sorted({c["dream_rollouts"].get("temperature", 1.0) for c in cal})
+        lines.append(_line(f"  or the dream's own rollouts (temperature {', '.join(f'{t:g}' for t in temps)}) within "
+                           f"{PREDICTED_WITHIN:.2f}", ", ".join(f"{g:+.3f}" for g in gaps),
+                           max(abs(g) for g in gaps) <= PREDICTED_WITHIN))
     if all("done_head" in c for c in cal):  # M's own chances, without the dream's hazard or pessimism
         heads = [c["done_head"] for c in cal]
         lines += [_line("  the done head alone: predicted - real success", ", ".join(f"{g:+.3f}" for g in _gaps(heads)), None),

@@ -280,6 +280,11 @@ class EvalConfig:
     one per core is the sweet spot, as for collection)"""
     dream_episodes: int = 256
     """dream episodes for dream_mean_return"""
+    rollout_temperature: float = 1.0
+    """the dream's temperature for the controller's own rollouts in the calibration
+    (``eval.json``'s ``calibration.dream_rollouts``: its predicted outcome rates); where it is not
+    the training dream's (``dream.temperature``), ``calibration.dream_rollouts_training`` gives the
+    rates in that one beside them"""
     shield_horizon: int = 0
     """a look-ahead in M before each real decision (vmavc.agents.shield), this many decisions
     deep for each possible action, the controller choosing the later ones; 0: no shield. The
@@ -597,6 +602,7 @@ _BOUNDS: dict[str, dict[str, tuple]] = {
     "eval": {"episodes": (_INT, 1, 10**7, True, True), "seed_offset": (_INT, 0, 2**30, True, True),
              "test_seed_offset": (_INT, 0, 2**30, True, True),
              "video_episodes": (_INT, 0, 1000, True, True), "dream_episodes": (_INT, 1, 2**20, True, True),
+             "rollout_temperature": (_FLOAT, 0, 100, False, True),
              "workers": (_INT, 1, 256, True, True), "shield_horizon": (_INT, 0, 10**4, True, True),
              "shield_draws": (_INT, 1, 2**16, True, True), "shield_margin": (_FLOAT, 0, 1, True, True)},
 }

@@ -310,7 +310,8 @@ def evaluate(cfg: RunConfig) -> dict:
                        video_episodes=min(e.video_episodes, e.episodes), dream_episodes=e.dream_episodes, workers=e.workers,
                        split={"name": e.split, "validation": f"episode_seed({eval_base_seed(cfg, 'validation')}, i)",
                               "test": f"episode_seed({eval_base_seed(cfg, 'test')}, i)"}, shield=shield_settings(cfg),
-                       members=e.members, chance=dream_chance(cfg))
+                       members=e.members, chance=dream_chance(cfg), rollout_temperature=e.rollout_temperature,
+                       dream_temperature=cfg.dream.temperature)
     if cfg.run.attention_critic.exists():
         attention_figure(cfg.run.ckpt, cfg.run.episodes, cfg.run.attention_png, env=cfg.env)
     spec = get_spec(cfg.env)
@@ -327,11 +328,13 @@ def evaluate(cfg: RunConfig) -> dict:
                         (("success", "chance_at_success"), ("failure", "chance_at_failure")) if c.get(k) is not None))
         if "done_head" in c:  # the same of M's done head alone, without the dream's hazard or pessimism
             print(f"evaluate: the done head alone (no failure hazard or pessimism): {_chance_text(c['done_head'])}")
-        if "dream_rollouts" in c:  # the controller alone, flown in the dream from its own starts
-            print("evaluate: the controller in the dream (no shield; " + "; ".join(
-                f"{what}: success {100 * d['success_rate']:.1f}%, failure {100 * d['failure_rate']:.1f}%"
-                for what, d in (("the dream", c["dream_rollouts"]), ("the done head alone", c["done_head"]["dream_rollouts"])))
-                + f"; over {c['dream_rollouts']['episodes']} dream episodes each)")
+        for key in ("dream_rollouts", "dream_rollouts_training"):  # the controller alone, in the dream from its starts
+            if key in c:
+                print(f"evaluate: the controller in the dream at temperature {c[key].get('temperature', 1.0):g}"
+                      + (" (the training dream's)" if key == "dream_rollouts_training" else "") + " (no shield; " + "; ".join(
+                          f"{what}: success {100 * d['success_rate']:.1f}%, failure {100 * d['failure_rate']:.1f}%"
+                          for what, d in (("the dream", c[key]), ("the done head alone", c["done_head"][key])))
+                      + f"; over {c[key]['episodes']} dream episodes each)")
     if "shield" in r:
         sh = r["shield"]
         print(f"evaluate: the shield ({sh['horizon']} decisions ahead, margin {sh['margin']}) "

@@ -324,14 +324,15 @@ def evaluate_dream(agent: Agent, episodes: int = 256, seed: int = 0, temperature
     return out
 
 
-def dream_outcomes(agent: Agent, seed: int, chance: dict | None = None, episodes: int = DREAM_RATE_EPISODES) -> dict:
+def dream_outcomes(agent: Agent, seed: int, chance: dict | None = None, episodes: int = DREAM_RATE_EPISODES,
+                   temperature: float = 1.0) -> dict:
     """The dream's own prediction of the agent's outcome rates: the greedy controller flown for
-    ``episodes`` dream episodes from the dream's starts (the training episodes' first frames),
-    the endings drawn with ``chance`` (:func:`evaluate_dream`), the shares of its successes (an
-    ending paid a non-negative terminal reward), failures and time limits."""
-    n = evaluate_dream(agent, episodes, seed=seed, chance=chance)["endings"]
-    return {"episodes": episodes, "success_rate": n["other"] / episodes, "failure_rate": n["failure"] / episodes,
-            "limit_rate": (episodes - n["other"] - n["failure"]) / episodes}
+    ``episodes`` dream episodes from the dream's starts (the training episodes' first frames) at
+    the dream's ``temperature``, the endings drawn with ``chance`` (:func:`evaluate_dream`), the
+    shares of its successes (an ending paid a non-negative terminal reward), failures and time limits."""
+    n = evaluate_dream(agent, episodes, seed=seed, chance=chance, temperature=temperature)["endings"]
+    return {"episodes": episodes, "temperature": float(temperature), "success_rate": n["other"] / episodes,
+            "failure_rate": n["failure"] / episodes, "limit_rate": (episodes - n["other"] - n["failure"]) / episodes}
 
 
 def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int = 3) -> Path | None:
@@ -349,7 +350,8 @@ def write_video(videos: dict[int, list], path: Path, fps: int = 30, scale: int =
 
 def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 100, seed: int = 0, video_episodes: int = 3,
              dream_episodes: int = 256, progress: bool = True, split: dict | None = None, workers: int = 1,
-             shield: dict | None = None, members: bool = False, chance: dict | None = None) -> dict:
+             shield: dict | None = None, members: bool = False, chance: dict | None = None,
+             rollout_temperature: float = 1.0, dream_temperature: float = 1.0) -> dict:
     """Real and dream evaluation of the agent in ``ckpt_dir``; writes ``eval.json`` (and
     ``eval_real.gif``) there and returns the report. ``members``: an ensemble controller's
     members are also evaluated on the same real episodes, each alone, after the ensemble (the report's
@@ -363,7 +365,9 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     happened (:func:`ending_calibration`), and its ``done_head`` the done head's own chances
     (member 0's, without the hazard or the pessimism) against the same; each with its
     ``dream_rollouts``, the dream's own outcome rates for the controller (:func:`dream_outcomes`:
-    the controller alone, without the shield, from the dream's starts)."""
+    the controller alone, without the shield, from the dream's starts, at ``rollout_temperature``)
+    and, where the training dream's ``dream_temperature`` is another, its ``dream_rollouts_training``
+    at that one."""
     if episodes <= 0:
         raise VmavcError(f"--eval.episodes must be positive, got {episodes}")
     run = Run(ckpt_dir)
@@ -413,8 +417,13 @@ def evaluate(ckpt_dir: Path, episodes_path: Path, *, env: str, episodes: int = 1
     report.update({k: v for k, v in summarise(spec, real["returns"], real["lengths"], real["infos"]).items()
                    if k not in ("mean_return", "mean_length")})
     if "calibration" in real:  # the dream's own rollouts of the agent beside its chances along the real routes
-        report["calibration"] = {**real["calibration"], "dream_rollouts": dream_outcomes(agent, seed, chance)}
-        report["calibration"]["done_head"] = {**real["calibration"]["done_head"], "dream_rollouts": dream_outcomes(agent, seed)}
+        temps = {"dream_rollouts": rollout_temperature}
+        if dream_temperature != rollout_temperature:
+            temps["dream_rollouts_training"] = dream_temperature
+        report["calibration"] = {**real["calibration"], **{k: dream_outcomes(agent, seed, chance, temperature=t)
+                                                           for k, t in temps.items()}}
+        report["calibration"]["done_head"] = {**real["calibration"]["done_head"],
+                                              **{k: dream_outcomes(agent, seed, temperature=t) for k, t in temps.items()}}
     if member_reports:
         report["members"] = member_reports
     if shield:

@@ -114,7 +114,11 @@ PENETRATION = EnvSpec(
         # looks 8 decisions ahead in M before each real decision and takes another action when the
         # controller's is 30 points riskier (both chosen on validation episodes: docs/experiments.md;
         # a smaller margin steers round the circles so often that the aircraft runs out of fuel)
-        "eval": {"episodes": 200, "shield_horizon": 8, "shield_margin": 0.3},
+        # The dream's own rollouts of the final controller predict its success rate at temperature 0.2:
+        # at the training dream's 1.0 its sampled flights drift into the circles (69.9-83.2% against the
+        # real 90.5-97.0%); at 0.2 they came within -2.4 to +0.8 points of the real rate on the four
+        # validation runs of seeds 15-17 measured (docs/experiments.md)
+        "eval": {"episodes": 200, "shield_horizon": 8, "shield_margin": 0.3, "rollout_temperature": 0.2},
     },
     description="the penetration mission: fly through an air-defence area to a target (success, shot down, fuel out)",
 )
