@@ -116,8 +116,8 @@ PENETRATION = EnvSpec(
         # a smaller margin steers round the circles so often that the aircraft runs out of fuel)
         # The dream's own rollouts of the final controller predict its success rate at temperature 0.2:
         # at the training dream's 1.0 its sampled flights drift into the circles (69.9-83.2% against the
-        # real 90.5-97.0%); at 0.2 they came within -2.4 to +0.8 points of the real rate on the four
-        # validation runs of seeds 15-17 measured (docs/experiments.md)
+        # real 90.5-97.0%); at 0.2 they came within -0.7 to +1.1 points of the real rate on the five
+        # validation runs of seeds 15-17 (tools/rollout_temperature.py; seed 18's: +4.3, docs/experiments.md)
         "eval": {"episodes": 200, "shield_horizon": 8, "shield_margin": 0.3, "rollout_temperature": 0.2},
     },
     description="the penetration mission: fly through an air-defence area to a target (success, shot down, fuel out)",
