@@ -493,7 +493,7 @@ def comparison_reports(cells: dict, comparison: dict, source: str = "the cells f
                              "real env steps to hold the cell's budget against")
         if c["identity"]["steps"] != world[seed]:
             raise VmavcError(f"{source}: seed {seed}'s budget is {c['identity']['steps']} real env steps, not its world "
-                             f"model's {world.get(seed)}")
+                             f"model's {world[seed]}")
         summary = {k: v for k, v in c.items() if k not in CELL_RECORD}
         train = {"identity": c["identity"], "real_env_steps": c["real_env_steps"], "gradient_steps": c["gradient_steps"],
                  "seconds": c["train_seconds"], "resumes": c["resumes"], "machine": c["machine"]}
